@@ -1,0 +1,443 @@
+//! Biovision BVH motion files: reader and forward kinematics.
+//!
+//! The reader accepts what real files contain: any whitespace (tabs, spaces,
+//! CRLF, LF and mixed line endings), any channel subset and order per joint,
+//! `End Site` blocks, `Frame Time` written as `.0083333`.
+//!
+//! Conventions (those of the format as Blender, MotionBuilder and bvhio read
+//! it): a joint's local transform is `T(offset + position channels) * R`,
+//! where `R` is the product of the rotation channels *in the order listed*,
+//! e.g. `Zrotation Xrotation Yrotation` gives `R = Rz(z) * Rx(x) * Ry(y)`
+//! (intrinsic rotations applied to column vectors), angles in degrees. A
+//! joint's world transform is its parent's world transform times its local
+//! transform.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// What was wrong with a BVH file.
+#[derive(Debug, Error)]
+pub enum BvhError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// File concerned.
+        path: PathBuf,
+        /// Underlying error.
+        source: std::io::Error,
+    },
+    /// The file is malformed.
+    #[error("{path}: {problem}")]
+    Format {
+        /// File concerned.
+        path: PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
+}
+
+/// One BVH channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Channel {
+    /// Translation along x.
+    Xposition,
+    /// Translation along y.
+    Yposition,
+    /// Translation along z.
+    Zposition,
+    /// Rotation about x (degrees).
+    Xrotation,
+    /// Rotation about y (degrees).
+    Yrotation,
+    /// Rotation about z (degrees).
+    Zrotation,
+}
+
+impl Channel {
+    fn parse(s: &str) -> Option<Self> {
+        Some(match s.to_ascii_lowercase().as_str() {
+            "xposition" => Channel::Xposition,
+            "yposition" => Channel::Yposition,
+            "zposition" => Channel::Zposition,
+            "xrotation" => Channel::Xrotation,
+            "yrotation" => Channel::Yrotation,
+            "zrotation" => Channel::Zrotation,
+            _ => return None,
+        })
+    }
+
+    /// The channel's name as written in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Channel::Xposition => "Xposition",
+            Channel::Yposition => "Yposition",
+            Channel::Zposition => "Zposition",
+            Channel::Xrotation => "Xrotation",
+            Channel::Yrotation => "Yrotation",
+            Channel::Zrotation => "Zrotation",
+        }
+    }
+}
+
+/// One joint of a BVH hierarchy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BvhJoint {
+    /// Joint name.
+    pub name: String,
+    /// Parent joint index; `None` for the root.
+    pub parent: Option<usize>,
+    /// Offset from the parent joint in the parent's frame (file units).
+    pub offset: [f64; 3],
+    /// Channels in file order.
+    pub channels: Vec<Channel>,
+    /// Offset of the `End Site`, if the joint has one.
+    pub end_site: Option<[f64; 3]>,
+    /// Index of this joint's first channel in a motion row.
+    pub channel_start: usize,
+}
+
+/// A parsed BVH file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bvh {
+    /// Joints in file order (parents before children).
+    pub joints: Vec<BvhJoint>,
+    /// Seconds per frame.
+    pub frame_time: f64,
+    /// Channel values, `frame_count * channel_count`, row-major.
+    pub motion: Vec<f64>,
+    /// Number of frames.
+    pub frame_count: usize,
+}
+
+struct Tokens<'a> {
+    path: &'a Path,
+    words: std::iter::Peekable<std::str::SplitAsciiWhitespace<'a>>,
+}
+
+impl<'a> Tokens<'a> {
+    fn err(&self, problem: impl Into<String>) -> BvhError {
+        BvhError::Format {
+            path: self.path.to_path_buf(),
+            problem: problem.into(),
+        }
+    }
+    fn next(&mut self, what: &str) -> Result<&'a str, BvhError> {
+        self.words
+            .next()
+            .ok_or_else(|| self.err(format!("file ends where {what} was expected")))
+    }
+    fn expect(&mut self, word: &str) -> Result<(), BvhError> {
+        let w = self.next(&format!("'{word}'"))?;
+        if w.eq_ignore_ascii_case(word) {
+            Ok(())
+        } else {
+            Err(self.err(format!("expected '{word}', found '{w}'")))
+        }
+    }
+    fn number(&mut self, what: &str) -> Result<f64, BvhError> {
+        let w = self.next(what)?;
+        let v: f64 = w
+            .parse()
+            .map_err(|_| self.err(format!("{what}: '{w}' is not a number")))?;
+        if !v.is_finite() {
+            return Err(self.err(format!("{what}: '{w}' is not finite")));
+        }
+        Ok(v)
+    }
+    fn vec3(&mut self, what: &str) -> Result<[f64; 3], BvhError> {
+        Ok([self.number(what)?, self.number(what)?, self.number(what)?])
+    }
+}
+
+impl Bvh {
+    /// Reads and parses a BVH file.
+    pub fn read(path: &Path) -> Result<Self, BvhError> {
+        let bytes = std::fs::read(path).map_err(|source| BvhError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let text = String::from_utf8_lossy(&bytes);
+        Self::parse(path, &text)
+    }
+
+    /// Parses BVH text; `path` only names the source in errors.
+    pub fn parse(path: &Path, text: &str) -> Result<Self, BvhError> {
+        let mut t = Tokens {
+            path,
+            words: text.split_ascii_whitespace().peekable(),
+        };
+        t.expect("HIERARCHY")?;
+        t.expect("ROOT")?;
+        let mut joints: Vec<BvhJoint> = Vec::new();
+        let mut channel_count = 0usize;
+        let root_name = t.next("the root's name")?.to_string();
+        // Stack of open joints; `None` marks an open End Site block.
+        let mut stack: Vec<Option<usize>> = Vec::new();
+        let mut pending: Option<(String, Option<usize>)> = Some((root_name, None));
+        loop {
+            if let Some((name, parent)) = pending.take() {
+                t.expect("{")?;
+                t.expect("OFFSET")?;
+                let offset = t.vec3(&format!("OFFSET of joint '{name}'"))?;
+                let mut channels = Vec::new();
+                if t.words
+                    .peek()
+                    .is_some_and(|w| w.eq_ignore_ascii_case("CHANNELS"))
+                {
+                    t.next("CHANNELS")?;
+                    let n = t.number(&format!("channel count of joint '{name}'"))?;
+                    if !(n >= 0.0 && n <= 6.0 && n.fract() == 0.0) {
+                        return Err(t.err(format!(
+                            "joint '{name}' declares {n} channels; 0 to 6 allowed"
+                        )));
+                    }
+                    for _ in 0..n as usize {
+                        let w = t.next("a channel name")?;
+                        channels.push(Channel::parse(w).ok_or_else(|| {
+                            t.err(format!("joint '{name}': unknown channel '{w}'"))
+                        })?);
+                    }
+                }
+                let idx = joints.len();
+                joints.push(BvhJoint {
+                    name,
+                    parent,
+                    offset,
+                    channel_start: channel_count,
+                    channels,
+                    end_site: None,
+                });
+                channel_count += joints[idx].channels.len();
+                stack.push(Some(idx));
+            }
+            let w = t.next("a joint, End Site or '}'")?;
+            if w == "}" {
+                stack.pop();
+                if stack.is_empty() {
+                    break;
+                }
+                continue;
+            }
+            let Some(Some(current)) = stack.last().copied() else {
+                return Err(t.err(format!("unexpected '{w}' inside an End Site")));
+            };
+            if w.eq_ignore_ascii_case("JOINT") {
+                let name = t.next("a joint name")?.to_string();
+                pending = Some((name, Some(current)));
+            } else if w.eq_ignore_ascii_case("End") {
+                t.expect("Site")?;
+                t.expect("{")?;
+                t.expect("OFFSET")?;
+                let off = t.vec3("End Site OFFSET")?;
+                t.expect("}")?;
+                if joints[current].end_site.is_some() {
+                    return Err(t.err(format!(
+                        "joint '{}' has two End Sites",
+                        joints[current].name
+                    )));
+                }
+                joints[current].end_site = Some(off);
+            } else {
+                return Err(t.err(format!("expected JOINT, End Site or '}}', found '{w}'")));
+            }
+        }
+        let w = t.next("MOTION")?;
+        if w.eq_ignore_ascii_case("ROOT") {
+            return Err(t.err("more than one ROOT is not supported"));
+        }
+        if !w.eq_ignore_ascii_case("MOTION") {
+            return Err(t.err(format!("expected 'MOTION', found '{w}'")));
+        }
+        t.expect("Frames:")?;
+        let frames = t.number("frame count")?;
+        if !(frames >= 0.0 && frames.fract() == 0.0) {
+            return Err(t.err(format!("frame count {frames} is not a whole number")));
+        }
+        t.expect("Frame")?;
+        t.expect("Time:")?;
+        let frame_time = t.number("Frame Time")?;
+        if frame_time <= 0.0 {
+            return Err(t.err(format!("Frame Time must be > 0, got {frame_time}")));
+        }
+        let frame_count = frames as usize;
+        let total = frame_count
+            .checked_mul(channel_count)
+            .filter(|&n| n <= text.len())
+            .ok_or_else(|| {
+                t.err(format!(
+                    "{frame_count} frames of {channel_count} channels cannot fit in the file"
+                ))
+            })?;
+        let mut motion = Vec::with_capacity(total);
+        for k in 0..total {
+            let v = t.words.next().ok_or_else(|| {
+                t.err(format!(
+                    "MOTION holds {} of {} frames (truncated)",
+                    k / channel_count.max(1),
+                    frame_count
+                ))
+            })?;
+            let x: f64 = v.parse().map_err(|_| {
+                t.err(format!(
+                    "frame {}: '{v}' is not a number",
+                    k / channel_count.max(1)
+                ))
+            })?;
+            if !x.is_finite() {
+                return Err(t.err(format!(
+                    "frame {}: '{v}' is not finite",
+                    k / channel_count.max(1)
+                )));
+            }
+            motion.push(x);
+        }
+        Ok(Bvh {
+            joints,
+            frame_time,
+            motion,
+            frame_count,
+        })
+    }
+
+    /// Total channels per frame.
+    pub fn channel_count(&self) -> usize {
+        self.joints.iter().map(|j| j.channels.len()).sum()
+    }
+
+    /// Channel values of frame `f`.
+    pub fn frame(&self, f: usize) -> &[f64] {
+        let c = self.channel_count();
+        &self.motion[f * c..(f + 1) * c]
+    }
+
+    /// Index of the joint called `name`.
+    pub fn joint_index(&self, name: &str) -> Option<usize> {
+        self.joints.iter().position(|j| j.name == name)
+    }
+
+    /// Local transform of joint `j` in frame `f`: `T(offset + p) * R`.
+    pub fn local_transform(&self, j: usize, f: usize) -> Isometry3<f64> {
+        let joint = &self.joints[j];
+        let row = &self.frame(f)[joint.channel_start..joint.channel_start + joint.channels.len()];
+        let mut t = Vector3::from(joint.offset);
+        let mut r = UnitQuaternion::identity();
+        for (c, &v) in joint.channels.iter().zip(row) {
+            match c {
+                Channel::Xposition => t.x += v,
+                Channel::Yposition => t.y += v,
+                Channel::Zposition => t.z += v,
+                Channel::Xrotation => {
+                    r *= UnitQuaternion::from_axis_angle(&Vector3::x_axis(), v.to_radians())
+                }
+                Channel::Yrotation => {
+                    r *= UnitQuaternion::from_axis_angle(&Vector3::y_axis(), v.to_radians())
+                }
+                Channel::Zrotation => {
+                    r *= UnitQuaternion::from_axis_angle(&Vector3::z_axis(), v.to_radians())
+                }
+            }
+        }
+        Isometry3::from_parts(Translation3::from(t), r)
+    }
+
+    /// World transforms of every joint in frame `f` (file units).
+    pub fn world_transforms(&self, f: usize) -> Vec<Isometry3<f64>> {
+        let mut out: Vec<Isometry3<f64>> = Vec::with_capacity(self.joints.len());
+        for j in 0..self.joints.len() {
+            let local = self.local_transform(j, f);
+            let world = match self.joints[j].parent {
+                Some(p) => out[p] * local,
+                None => local,
+            };
+            out.push(world);
+        }
+        out
+    }
+
+    /// World positions of every joint in frame `f` (file units).
+    pub fn world_positions(&self, f: usize) -> Vec<[f64; 3]> {
+        self.world_transforms(f)
+            .iter()
+            .map(|w| w.translation.vector.into())
+            .collect()
+    }
+
+    /// Positions of the joints in the rest pose (all channels zero).
+    pub fn rest_positions(&self) -> Vec<[f64; 3]> {
+        let mut out: Vec<[f64; 3]> = Vec::with_capacity(self.joints.len());
+        for j in &self.joints {
+            let p = match j.parent {
+                Some(p) => std::array::from_fn(|a| out[p][a] + j.offset[a]),
+                None => j.offset,
+            };
+            out.push(p);
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TWO_LINK: &str = "HIERARCHY\r\nROOT base\n{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n\
+        \tJOINT elbow\n\t{\n\t\tOFFSET 0 10 0\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation\n\t\tEnd Site\n\t\t{\n\t\t\tOFFSET 0 5 0\n\t\t}\n\t}\n}\n\
+        MOTION\r\nFrames: 2\nFrame Time: .0333333\n1 2 3 0 0 0 0 0 0\r\n0 0 0 90 0 0 -90 0 0\n";
+
+    #[test]
+    fn two_link_arm_known_positions() {
+        let b = Bvh::parse(Path::new("arm.bvh"), TWO_LINK).unwrap();
+        assert_eq!(b.joints.len(), 2);
+        assert_eq!(b.frame_count, 2);
+        assert!((b.frame_time - 0.0333333).abs() < 1e-12);
+        let p = b.world_positions(0);
+        assert_eq!(p[0], [1.0, 2.0, 3.0]);
+        assert!((p[1][1] - 12.0).abs() < 1e-12);
+        // Frame 1: base rotated +90 about z sends +y to -x; elbow -90 brings the
+        // end site back to +y direction.
+        let w = b.world_transforms(1);
+        let elbow = w[1].translation.vector;
+        assert!((elbow - Vector3::new(-10.0, 0.0, 0.0)).norm() < 1e-9);
+        let end = w[1] * nalgebra::Point3::from(Vector3::new(0.0, 5.0, 0.0));
+        assert!((end.coords - Vector3::new(-10.0, 5.0, 0.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn rotation_order_is_as_listed() {
+        // Z then X (intrinsic): Rz(90) * Rx(90) applied to +y.
+        let txt = "HIERARCHY ROOT a { OFFSET 0 0 0 CHANNELS 3 Zrotation Xrotation Yrotation \
+                   JOINT b { OFFSET 0 1 0 End Site { OFFSET 0 1 0 } } } MOTION Frames: 1 Frame Time: 0.1 90 90 0 0 0 0";
+        let txt = txt.replace(
+            "JOINT b { OFFSET 0 1 0",
+            "JOINT b { OFFSET 0 1 0 CHANNELS 0",
+        );
+        let b = Bvh::parse(Path::new("x"), &txt).unwrap();
+        let p = b.world_positions(0)[1];
+        // Rx(90) y -> z ; Rz(90) z -> z.
+        assert!(
+            (Vector3::from(p) - Vector3::new(0.0, 0.0, 1.0)).norm() < 1e-9,
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn truncated_and_corrupt_files_fail_clearly() {
+        let cut = &TWO_LINK[..TWO_LINK.len() - 8];
+        let e = Bvh::parse(Path::new("a.bvh"), cut).unwrap_err().to_string();
+        assert!(e.contains("truncated") && e.contains("a.bvh"), "{e}");
+        for n in (0..TWO_LINK.len()).step_by(7) {
+            let _ = Bvh::parse(Path::new("a.bvh"), &TWO_LINK[..n]);
+        }
+        let bad = TWO_LINK.replace(
+            "Zrotation Xrotation Yrotation\n\t\tEnd",
+            "Zrotation Qrotation Yrotation\n\t\tEnd",
+        );
+        assert!(Bvh::parse(Path::new("a"), &bad)
+            .unwrap_err()
+            .to_string()
+            .contains("Qrotation"));
+        let nan = TWO_LINK.replace("-90 0 0\n", "nan 0 0\n");
+        assert!(Bvh::parse(Path::new("a"), &nan).is_err());
+    }
+}

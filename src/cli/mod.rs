@@ -1,0 +1,64 @@
+//! Sub-commands of the `voxkin` tool and the argument parsers they share.
+
+pub mod synth;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
+
+/// A boxed error with a human-readable message.
+pub type CliError = Box<dyn std::error::Error + Send + Sync>;
+
+/// Parses `x0,y0,z0,x1,y1,z1` (mm) into a min and max corner.
+pub fn parse_bounds(s: &str) -> Result<([f64; 3], [f64; 3]), String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|p| {
+            p.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("'{p}' is not a number"))
+        })
+        .collect::<Result<_, _>>()?;
+    if v.len() != 6 {
+        return Err(format!(
+            "bounds need 6 numbers x0,y0,z0,x1,y1,z1, got {}",
+            v.len()
+        ));
+    }
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err("bounds must be finite".into());
+    }
+    let (lo, hi) = ([v[0], v[1], v[2]], [v[3], v[4], v[5]]);
+    if (0..3).any(|a| lo[a] >= hi[a]) {
+        return Err(format!(
+            "bounds need min < max on every axis, got min {lo:?} max {hi:?}"
+        ));
+    }
+    Ok((lo, hi))
+}
+
+/// Parses a strictly positive, finite length in mm.
+pub fn parse_positive_mm(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number"))?;
+    if !(v.is_finite() && v > 0.0) {
+        return Err(format!("must be finite and > 0, got {s}"));
+    }
+    Ok(v)
+}
+
+/// A progress bar on stderr when it is a terminal and `quiet` is off.
+pub fn progress(len: u64, quiet: bool, what: &str) -> ProgressBar {
+    if quiet || !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} ({eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_message(what.to_string());
+    pb
+}

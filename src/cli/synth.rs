@@ -1,0 +1,144 @@
+//! `voxkin synth`: synthetic volume sequences with ground truth.
+
+use super::{parse_bounds, parse_positive_mm, progress, CliError};
+use clap::{Args, ValueEnum};
+use rayon::prelude::*;
+use std::path::PathBuf;
+use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
+use voxkin::synth::noise::NoiseSpec;
+use voxkin::synth::presets::{self, PRESET_NAMES};
+use voxkin::synth::{GroundTruth, Subject, TruthFrame, Up};
+use voxkin::volume::PointVolume;
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum UpArg {
+    Y,
+    Z,
+}
+
+#[derive(Args)]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "bvh"])))]
+pub struct SynthArgs {
+    /// Preset subject: human_waving, human_jumping_jacks, hexapod_walker, chain5, tripod_tail.
+    #[arg(long, value_name = "NAME")]
+    preset: Option<String>,
+    /// Drive a capsule human with this BVH motion file instead of a preset.
+    #[arg(long, value_name = "FILE")]
+    bvh: Option<PathBuf>,
+    /// Length unit of the BVH file: auto (from the subject's height), mm, cm, m, inch, cmu.
+    #[arg(long, value_name = "UNIT", default_value = "auto", value_parser = BvhUnits::parse)]
+    bvh_units: BvhUnits,
+    /// Voxel edge length in mm.
+    #[arg(long, value_name = "MM", value_parser = parse_positive_mm)]
+    voxel_size: f64,
+    /// Number of frames to write [default: 60 for presets, all of a BVH].
+    #[arg(long, value_name = "N")]
+    frames: Option<usize>,
+    /// First source frame to use.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    start: usize,
+    /// Use every N-th source frame (the frame rate drops by N).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    step: usize,
+    /// Carving artefacts: "none", "default" (flip=0.05,ghosts=2,holes=3) or key=value pairs
+    /// flip=P, ghosts=N, ghost_radius=VOXELS, holes=N, hole_radius=VOXELS, seed=S.
+    #[arg(long, value_name = "SPEC", default_value = "none", value_parser = NoiseSpec::parse)]
+    noise: NoiseSpec,
+    /// World up axis of the written volumes.
+    #[arg(long, value_enum, default_value = "y")]
+    up: UpArg,
+    /// Keep only voxels inside x0,y0,z0,x1,y1,z1 (mm), like a capture volume.
+    #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", allow_hyphen_values = true, value_parser = parse_bounds)]
+    bounds: Option<([f64; 3], [f64; 3])>,
+    /// Output directory (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn crop(v: &PointVolume, lo: [f64; 3], hi: [f64; 3]) -> PointVolume {
+    let keep: Vec<bool> = v
+        .voxels()
+        .iter()
+        .map(|&x| {
+            let c = v.centre_of(x);
+            (0..3).all(|a| c[a] >= lo[a] && c[a] <= hi[a])
+        })
+        .collect();
+    v.select(&keep)
+}
+
+pub fn run(args: SynthArgs) -> Result<(), CliError> {
+    let up = match args.up {
+        UpArg::Y => Up::Y,
+        UpArg::Z => Up::Z,
+    };
+    let subject: Subject = match (&args.preset, &args.bvh) {
+        (Some(name), _) => {
+            if !PRESET_NAMES.contains(&name.as_str()) {
+                return Err(format!(
+                    "unknown preset '{name}'; known presets: {}",
+                    PRESET_NAMES.join(", ")
+                )
+                .into());
+            }
+            let n = args.start
+                + args.step * (args.frames.unwrap_or(presets::DEFAULT_FRAMES).max(1) - 1)
+                + 1;
+            presets::preset(name, n)?
+        }
+        (None, Some(path)) => {
+            let bvh = voxkin::bvh::Bvh::read(path)?;
+            let name = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            subject_from_bvh(&bvh, &name, args.bvh_units)?.0
+        }
+        (None, None) => unreachable!("clap requires --preset or --bvh"),
+    };
+    if args.frames == Some(0) {
+        return Err("--frames must be >= 1".into());
+    }
+    let subject = subject
+        .resample(args.start, args.step, args.frames)?
+        .with_up(up);
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| format!("{}: cannot create directory: {e}", args.out.display()))?;
+    let n = subject.frame_count();
+    let width = n.to_string().len().max(4);
+    let pb = progress(n as u64, args.quiet, "synth");
+    let frames: Vec<TruthFrame> = (0..n)
+        .into_par_iter()
+        .map(|t| -> Result<TruthFrame, CliError> {
+            let clean = subject.scan(t, args.voxel_size)?;
+            let mut vol = args.noise.apply(&clean, t as u64);
+            if let Some((lo, hi)) = args.bounds {
+                vol = crop(&vol, lo, hi);
+            }
+            let file = format!("frame_{t:0width$}.ply");
+            voxkin::ply::write_volume(&args.out.join(&file), &vol)?;
+            pb.inc(1);
+            let clearance = subject.clearance(t);
+            Ok(TruthFrame {
+                file,
+                joints: subject.joint_positions(t),
+                clearance_mm: clearance.is_finite().then_some(clearance),
+                limbs_apart: clearance > 2.0 * args.voxel_size,
+                voxel_count: vol.len(),
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    pb.finish_and_clear();
+    let mut truth = GroundTruth::new(&subject, args.voxel_size, up);
+    truth.frames = frames;
+    let json = serde_json::to_vec_pretty(&truth)?;
+    let path = args.out.join("truth.json");
+    voxkin::fsutil::write_atomic(&path, &json).map_err(|e| format!("{}: {e}", path.display()))?;
+    if !args.quiet {
+        eprintln!("wrote {n} frames and truth.json to {}", args.out.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,360 @@
+//! The neighbourhood graph over the occupied voxels of a volume.
+//!
+//! Two occupied voxels are adjacent when their lattice offset is in the
+//! chosen stencil: 6-connectivity (faces, offset length 1), 18 (faces and
+//! edges, up to sqrt 2) or 26 (faces, edges and corners, up to sqrt 3). The
+//! edge length is the Euclidean distance between the voxel centres,
+//! `voxel_size * sqrt(class)` with `class = |offset|^2` in {1, 2, 3}; the
+//! graph stores `class` so shortest-path code can use three exact weights.
+//!
+//! The paper's epsilon-ball neighbourhood of radius about sqrt(2) voxels is
+//! 18-connectivity.
+//!
+//! Storage is compressed sparse rows: the neighbours of voxel `u` are
+//! `targets[offsets[u]..offsets[u + 1]]`.
+
+use crate::volume::PointVolume;
+use std::collections::HashMap;
+
+/// Which lattice offsets count as neighbours.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+pub enum Connectivity {
+    /// Face neighbours only (6).
+    Six,
+    /// Face and edge neighbours (18): the epsilon ball of radius sqrt(2) voxels.
+    Eighteen,
+    /// Face, edge and corner neighbours (26).
+    TwentySix,
+}
+
+impl Connectivity {
+    /// Largest squared offset length admitted.
+    pub fn max_class(self) -> i32 {
+        match self {
+            Connectivity::Six => 1,
+            Connectivity::Eighteen => 2,
+            Connectivity::TwentySix => 3,
+        }
+    }
+
+    /// The lattice offsets of the stencil with their squared length.
+    pub fn stencil(self) -> Vec<([i32; 3], u8)> {
+        let mut out = Vec::new();
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let c = dx * dx + dy * dy + dz * dz;
+                    if c > 0 && c <= self.max_class() {
+                        out.push(([dx, dy, dz], c as u8));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Parses `6`, `18` or `26`.
+    pub fn from_count(n: u32) -> Option<Self> {
+        match n {
+            6 => Some(Self::Six),
+            18 => Some(Self::Eighteen),
+            26 => Some(Self::TwentySix),
+            _ => None,
+        }
+    }
+}
+
+/// Lookup from lattice index to voxel number: a dense array over the bounding
+/// box when it is small enough, a hash map otherwise.
+pub(crate) enum VoxelLookup {
+    Dense {
+        lo: [i32; 3],
+        dims: [usize; 3],
+        slots: Vec<u32>,
+    },
+    Sparse(HashMap<[i32; 3], u32>),
+}
+
+/// Bounding boxes above this many cells use the hash map.
+const DENSE_LOOKUP_LIMIT: usize = 64 << 20;
+
+impl VoxelLookup {
+    pub(crate) fn new(volume: &PointVolume) -> Self {
+        let Some((lo, hi)) = volume.index_bounds() else {
+            return VoxelLookup::Sparse(HashMap::new());
+        };
+        // Pad by one on every side so stencil look-ups need no bounds test.
+        let lo = [lo[0] - 1, lo[1] - 1, lo[2] - 1];
+        let dims: [usize; 3] = std::array::from_fn(|a| (hi[a] as i64 - lo[a] as i64 + 2) as usize);
+        let cells = dims.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d));
+        match cells {
+            Some(cells) if cells <= DENSE_LOOKUP_LIMIT => {
+                let mut slots = vec![u32::MAX; cells];
+                for (n, v) in volume.voxels().iter().enumerate() {
+                    let l = Self::dense_index(lo, dims, *v);
+                    slots[l] = n as u32;
+                }
+                VoxelLookup::Dense { lo, dims, slots }
+            }
+            _ => VoxelLookup::Sparse(
+                volume
+                    .voxels()
+                    .iter()
+                    .enumerate()
+                    .map(|(n, v)| (*v, n as u32))
+                    .collect(),
+            ),
+        }
+    }
+
+    #[inline]
+    fn dense_index(lo: [i32; 3], dims: [usize; 3], v: [i32; 3]) -> usize {
+        let x = (v[0] - lo[0]) as usize;
+        let y = (v[1] - lo[1]) as usize;
+        let z = (v[2] - lo[2]) as usize;
+        x + dims[0] * (y + dims[1] * z)
+    }
+
+    /// Voxel number at lattice index `v`, if occupied.
+    #[inline]
+    pub(crate) fn get(&self, v: [i32; 3]) -> Option<u32> {
+        match self {
+            VoxelLookup::Dense { lo, dims, slots } => {
+                for a in 0..3 {
+                    if v[a] < lo[a] || (v[a] - lo[a]) as usize >= dims[a] {
+                        return None;
+                    }
+                }
+                let s = slots[Self::dense_index(*lo, *dims, v)];
+                (s != u32::MAX).then_some(s)
+            }
+            VoxelLookup::Sparse(map) => map.get(&v).copied(),
+        }
+    }
+}
+
+/// The neighbourhood graph of a volume (compressed sparse rows).
+#[derive(Debug, Clone)]
+pub struct VoxelGraph {
+    connectivity: Connectivity,
+    voxel_size: f64,
+    offsets: Vec<u32>,
+    targets: Vec<u32>,
+    classes: Vec<u8>,
+}
+
+impl VoxelGraph {
+    /// Builds the graph of `volume` under `connectivity`.
+    ///
+    /// Complexity: O(N * s) for N voxels and a stencil of s offsets.
+    pub fn new(volume: &PointVolume, connectivity: Connectivity) -> Self {
+        let lookup = VoxelLookup::new(volume);
+        let stencil = connectivity.stencil();
+        let n = volume.len();
+        let mut offsets = Vec::with_capacity(n + 1);
+        let mut targets = Vec::with_capacity(n * stencil.len() / 2);
+        let mut classes = Vec::with_capacity(n * stencil.len() / 2);
+        offsets.push(0u32);
+        for v in volume.voxels() {
+            for (d, c) in &stencil {
+                if let Some(t) = lookup.get([v[0] + d[0], v[1] + d[1], v[2] + d[2]]) {
+                    targets.push(t);
+                    classes.push(*c);
+                }
+            }
+            offsets.push(targets.len() as u32);
+        }
+        Self {
+            connectivity,
+            voxel_size: volume.voxel_size(),
+            offsets,
+            targets,
+            classes,
+        }
+    }
+
+    /// Number of vertices (voxels).
+    pub fn len(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    /// True when the graph has no vertex.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Number of directed edges (each undirected edge counts twice).
+    pub fn directed_edge_count(&self) -> usize {
+        self.targets.len()
+    }
+
+    /// The stencil this graph was built with.
+    pub fn connectivity(&self) -> Connectivity {
+        self.connectivity
+    }
+
+    /// Voxel edge length of the underlying volume (mm).
+    pub fn voxel_size(&self) -> f64 {
+        self.voxel_size
+    }
+
+    /// Neighbours of `u` with the squared lattice length of each edge.
+    #[inline]
+    pub fn neighbours(&self, u: usize) -> impl Iterator<Item = (usize, u8)> + '_ {
+        let (a, b) = (self.offsets[u] as usize, self.offsets[u + 1] as usize);
+        self.targets[a..b]
+            .iter()
+            .zip(&self.classes[a..b])
+            .map(|(&t, &c)| (t as usize, c))
+    }
+
+    /// Raw CSR arrays `(offsets, targets, classes)`.
+    pub fn csr(&self) -> (&[u32], &[u32], &[u8]) {
+        (&self.offsets, &self.targets, &self.classes)
+    }
+
+    /// Length (mm) of an edge of squared lattice length `class`.
+    pub fn edge_length(&self, class: u8) -> f64 {
+        self.voxel_size * (class as f64).sqrt()
+    }
+
+    /// Connected components: a label per voxel (0-based, ordered by first
+    /// voxel) and the size of each component.
+    ///
+    /// Complexity: O(N + E).
+    pub fn components(&self) -> (Vec<u32>, Vec<usize>) {
+        let n = self.len();
+        let mut label = vec![u32::MAX; n];
+        let mut sizes = Vec::new();
+        let mut stack = Vec::new();
+        for s in 0..n {
+            if label[s] != u32::MAX {
+                continue;
+            }
+            let id = sizes.len() as u32;
+            label[s] = id;
+            stack.push(s);
+            let mut size = 0usize;
+            while let Some(u) = stack.pop() {
+                size += 1;
+                for (t, _) in self.neighbours(u) {
+                    if label[t] == u32::MAX {
+                        label[t] = id;
+                        stack.push(t);
+                    }
+                }
+            }
+            sizes.push(size);
+        }
+        (label, sizes)
+    }
+}
+
+/// The largest connected component of `volume` under `connectivity` and the
+/// number of voxels left out (in other components). Ties go to the component
+/// whose first voxel comes first.
+pub fn largest_component(volume: &PointVolume, connectivity: Connectivity) -> (PointVolume, usize) {
+    if volume.is_empty() {
+        return (volume.clone(), 0);
+    }
+    let graph = VoxelGraph::new(volume, connectivity);
+    let (label, sizes) = graph.components();
+    let best = sizes
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
+        .map(|(i, _)| i as u32)
+        .unwrap_or(0);
+    let keep: Vec<bool> = label.iter().map(|&l| l == best).collect();
+    let kept = volume.select(&keep);
+    let dropped = volume.len() - kept.len();
+    (kept, dropped)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cube(n: i32) -> PointVolume {
+        let mut v = Vec::new();
+        for z in 0..n {
+            for y in 0..n {
+                for x in 0..n {
+                    v.push([x, y, z]);
+                }
+            }
+        }
+        PointVolume::from_indices([0.0; 3], 10.0, v).unwrap()
+    }
+
+    #[test]
+    fn stencil_sizes() {
+        assert_eq!(Connectivity::Six.stencil().len(), 6);
+        assert_eq!(Connectivity::Eighteen.stencil().len(), 18);
+        assert_eq!(Connectivity::TwentySix.stencil().len(), 26);
+    }
+
+    #[test]
+    fn cube_edge_counts_are_exact() {
+        // In an n^3 cube: face edges 3 n^2 (n-1); edge-diagonals 6 n (n-1)^2;
+        // body diagonals 4 (n-1)^3. Each counted twice as directed edges.
+        let n = 4usize;
+        let face = 3 * n * n * (n - 1);
+        let diag = 6 * n * (n - 1) * (n - 1);
+        let body = 4 * (n - 1).pow(3);
+        let v = cube(n as i32);
+        assert_eq!(
+            VoxelGraph::new(&v, Connectivity::Six).directed_edge_count(),
+            2 * face
+        );
+        assert_eq!(
+            VoxelGraph::new(&v, Connectivity::Eighteen).directed_edge_count(),
+            2 * (face + diag)
+        );
+        let g = VoxelGraph::new(&v, Connectivity::TwentySix);
+        assert_eq!(g.directed_edge_count(), 2 * (face + diag + body));
+        // Edge lengths are Euclidean.
+        assert!((g.edge_length(3) - 10.0 * 3f64.sqrt()).abs() < 1e-12);
+        // Symmetric adjacency.
+        for u in 0..g.len() {
+            for (t, c) in g.neighbours(u) {
+                assert!(g.neighbours(t).any(|(b, cb)| b == u && cb == c));
+            }
+        }
+    }
+
+    #[test]
+    fn components_depend_on_connectivity() {
+        // Two voxels touching only at a corner, plus a separate bar of three.
+        let v = PointVolume::from_indices(
+            [0.0; 3],
+            1.0,
+            vec![[0, 0, 0], [1, 1, 1], [5, 0, 0], [6, 0, 0], [7, 0, 0]],
+        )
+        .unwrap();
+        let (_, s6) = VoxelGraph::new(&v, Connectivity::Six).components();
+        let (_, s26) = VoxelGraph::new(&v, Connectivity::TwentySix).components();
+        assert_eq!(s6.len(), 3);
+        assert_eq!(s26.len(), 2);
+        let (big, dropped) = largest_component(&v, Connectivity::TwentySix);
+        assert_eq!(big.len(), 3);
+        assert_eq!(dropped, 2);
+        assert!(big.find([6, 0, 0]).is_some());
+    }
+
+    #[test]
+    fn sparse_lookup_matches_dense() {
+        // Two voxels far apart force the hash-map lookup.
+        let v = PointVolume::from_indices(
+            [0.0; 3],
+            1.0,
+            vec![[0, 0, 0], [1, 0, 0], [100000, 100000, 100000]],
+        )
+        .unwrap();
+        let lk = VoxelLookup::new(&v);
+        assert!(matches!(lk, VoxelLookup::Sparse(_)));
+        let g = VoxelGraph::new(&v, Connectivity::Six);
+        assert_eq!(g.directed_edge_count(), 2);
+        assert_eq!(lk.get([100000, 100000, 100000]), Some(2));
+    }
+}

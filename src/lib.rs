@@ -1,0 +1,23 @@
+//! # voxkin: model-free markerless motion capture from volume sequences
+//!
+//! An implementation of Chu, Jenkins and Mataric, *Markerless Kinematic Model
+//! and Motion Capture from Volume Sequences* (CVPR 2003). The modules follow
+//! the paper's pipeline:
+//!
+//! | stage | modules |
+//! |---|---|
+//! | volumes (section 2) | [`grid`], [`volume`], [`graph`], [`ply`], [`frames`] |
+//! | synthetic subjects (section 2) | [`synth`], [`bvh`] |
+//!
+//! Units: millimetres, right-handed world, Y up unless stated.
+
+#![warn(missing_docs)]
+
+pub mod bvh;
+pub mod frames;
+pub mod fsutil;
+pub mod graph;
+pub mod grid;
+pub mod ply;
+pub mod synth;
+pub mod volume;

@@ -1,0 +1,36 @@
+//! The `voxkin` command-line tool.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+mod cli;
+
+/// Model-free markerless motion capture from volume sequences.
+///
+/// Lengths are millimetres; the world is Y-up unless `--up z` is given.
+#[derive(Parser)]
+#[command(name = "voxkin", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Writes a synthetic volume sequence (one PLY per frame) and truth.json.
+    Synth(cli::synth::SynthArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Synth(args) => cli::synth::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("voxkin: error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,394 @@
+//! Preset subjects with designed kinematics and joint-angle trajectories.
+//!
+//! | preset | topology | terminal joints |
+//! |---|---|---|
+//! | `human_waving` | torso, head, two 2-link arms, two 2-link legs; right arm waves | 5 |
+//! | `human_jumping_jacks` | same human doing jumping jacks | 5 |
+//! | `hexapod_walker` | round body, six 2-link legs, tripod gait | 6 |
+//! | `chain5` | a chain of 5 links, base at one end, snake-like bending | 2 |
+//! | `tripod_tail` | a body with three 2-link legs and a 3-link tail | 4 |
+//!
+//! Each joint's local frame is world-aligned in the rest pose (all rotations
+//! identity); a joint's rotation turns every body below it. Bones are
+//! capsules from a joint to each child.
+
+use super::{Body, Shape, Subject, SynthError, TruthJoint};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use std::f64::consts::PI;
+
+/// Names of the presets, for `--help` and errors.
+pub const PRESET_NAMES: &[&str] = &[
+    "human_waving",
+    "human_jumping_jacks",
+    "hexapod_walker",
+    "chain5",
+    "tripod_tail",
+];
+
+/// Default number of frames of a preset (one or two full motion cycles).
+pub const DEFAULT_FRAMES: usize = 60;
+
+/// Frame rate of the presets.
+pub const PRESET_FPS: f64 = 30.0;
+
+/// Builds the preset `name` with `frames` time frames.
+pub fn preset(name: &str, frames: usize) -> Result<Subject, SynthError> {
+    if frames == 0 {
+        return Err(SynthError::BadParameter(
+            "a preset needs at least one frame".into(),
+        ));
+    }
+    match name {
+        "human_waving" => Ok(human(Motion::Waving, frames)),
+        "human_jumping_jacks" => Ok(human(Motion::JumpingJacks, frames)),
+        "hexapod_walker" => Ok(hexapod(frames)),
+        "chain5" => Ok(chain(frames)),
+        "tripod_tail" => Ok(tripod_tail(frames)),
+        _ => Err(SynthError::UnknownPreset(
+            name.into(),
+            PRESET_NAMES.join(", "),
+        )),
+    }
+}
+
+/// A joint tree with rest offsets, bones and per-frame local rotations.
+struct Rig {
+    names: Vec<String>,
+    parents: Vec<Option<usize>>,
+    offsets: Vec<Vector3<f64>>,
+    bodies: Vec<Body>,
+}
+
+impl Rig {
+    fn new(root: &str) -> Self {
+        Rig {
+            names: vec![root.into()],
+            parents: vec![None],
+            offsets: vec![Vector3::zeros()],
+            bodies: Vec::new(),
+        }
+    }
+
+    /// Adds joint `name` at `offset` (mm, parent frame) and a capsule bone of
+    /// `radius` from the parent to it.
+    fn bone(&mut self, name: &str, parent: usize, offset: [f64; 3], radius: f64) -> usize {
+        let j = self.names.len();
+        self.names.push(name.into());
+        self.parents.push(Some(parent));
+        self.offsets.push(Vector3::from(offset));
+        self.bodies.push(Body {
+            frame: parent,
+            a: [0.0; 3],
+            b: offset,
+            radius,
+            shape: Shape::Capsule,
+            joints: vec![parent, j],
+        });
+        j
+    }
+
+    fn blob(&mut self, joint: usize, a: [f64; 3], b: [f64; 3], radius: f64) {
+        self.bodies.push(Body {
+            frame: joint,
+            a,
+            b,
+            radius,
+            shape: Shape::Capsule,
+            joints: vec![joint],
+        });
+    }
+
+    /// Forward kinematics for every frame: `pose(t)` gives the root
+    /// translation and the local rotation of every joint.
+    fn animate(
+        self,
+        name: &str,
+        frames: usize,
+        pose: impl Fn(f64) -> (Vector3<f64>, Vec<UnitQuaternion<f64>>),
+    ) -> Subject {
+        let n = self.names.len();
+        let poses = (0..frames)
+            .map(|f| {
+                let (root, rot) = pose(f as f64 / PRESET_FPS);
+                assert_eq!(rot.len(), n);
+                let mut world: Vec<Isometry3<f64>> = Vec::with_capacity(n);
+                for j in 0..n {
+                    let x = match self.parents[j] {
+                        None => Isometry3::from_parts(Translation3::from(root), rot[j]),
+                        Some(p) => {
+                            world[p]
+                                * Isometry3::from_parts(Translation3::from(self.offsets[j]), rot[j])
+                        }
+                    };
+                    world.push(x);
+                }
+                world
+            })
+            .collect();
+        let joints = (0..n)
+            .map(|j| TruthJoint {
+                name: self.names[j].clone(),
+                parent: self.parents[j],
+                frame: j,
+                local: [0.0; 3],
+            })
+            .collect();
+        Subject {
+            name: name.into(),
+            fps: PRESET_FPS,
+            joints,
+            bodies: self.bodies,
+            poses,
+        }
+    }
+}
+
+fn rot(axis: Vector3<f64>, deg: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(axis), deg.to_radians())
+}
+
+fn rz(deg: f64) -> UnitQuaternion<f64> {
+    rot(Vector3::z(), deg)
+}
+fn rx(deg: f64) -> UnitQuaternion<f64> {
+    rot(Vector3::x(), deg)
+}
+fn ry(deg: f64) -> UnitQuaternion<f64> {
+    rot(Vector3::y(), deg)
+}
+
+enum Motion {
+    Waving,
+    JumpingJacks,
+}
+
+/// Joint indices of the preset human, in tree order.
+pub mod human_joints {
+    /// Pelvis (root).
+    pub const PELVIS: usize = 0;
+    /// Base of the neck.
+    pub const NECK: usize = 1;
+    /// Top of the head (terminal).
+    pub const HEAD_TOP: usize = 2;
+}
+
+fn human(motion: Motion, frames: usize) -> Subject {
+    // A 1.75 m subject, pelvis 950 mm above the floor, facing +Z.
+    let mut r = Rig::new("pelvis");
+    let neck = r.bone("neck", 0, [0.0, 480.0, 0.0], 125.0);
+    let _head = r.bone("head_top", neck, [0.0, 240.0, 0.0], 85.0);
+    let arm = |r: &mut Rig, side: f64, tag: &str| {
+        let sh = r.bone(
+            &format!("{tag}_shoulder"),
+            neck,
+            [side * 185.0, -40.0, 0.0],
+            50.0,
+        );
+        let el = r.bone(&format!("{tag}_elbow"), sh, [0.0, -290.0, 0.0], 42.0);
+        r.bone(&format!("{tag}_hand"), el, [0.0, -280.0, 0.0], 36.0);
+        (sh, el)
+    };
+    let (lsh, lel) = arm(&mut r, 1.0, "l");
+    let (rsh, rel) = arm(&mut r, -1.0, "r");
+    let leg = |r: &mut Rig, side: f64, tag: &str| {
+        let hip = r.bone(&format!("{tag}_hip"), 0, [side * 100.0, -60.0, 0.0], 80.0);
+        let knee = r.bone(&format!("{tag}_knee"), hip, [0.0, -440.0, 0.0], 62.0);
+        r.bone(&format!("{tag}_foot"), knee, [0.0, -420.0, 0.0], 46.0);
+        (hip, knee)
+    };
+    let (lhip, lknee) = leg(&mut r, 1.0, "l");
+    let (rhip, rknee) = leg(&mut r, -1.0, "r");
+    let n = r.names.len();
+    match motion {
+        Motion::Waving => r.animate("human_waving", frames, move |t| {
+            let w = 2.0 * PI * 1.2 * t; // 1.2 Hz wave
+            let mut q = vec![UnitQuaternion::identity(); n];
+            q[0] = ry(15.0 * (0.5 * w).sin()) * rz(3.0 * (0.5 * w).sin());
+            q[neck] = rx(5.0 * (0.5 * w).cos());
+            q[lsh] = rz(38.0 + 6.0 * (0.5 * w).sin()) * rx(-10.0);
+            q[lel] = rx(-25.0);
+            q[rsh] = rz(-125.0);
+            q[rel] = rz(-35.0 * w.sin() - 15.0) * rx(-20.0);
+            q[lhip] = rz(9.0);
+            q[rhip] = rz(-9.0);
+            q[lknee] = rx(8.0);
+            q[rknee] = rx(8.0 + 6.0 * (0.5 * w).sin().max(0.0));
+            (Vector3::new(0.0, 950.0, 0.0), q)
+        }),
+        Motion::JumpingJacks => r.animate("human_jumping_jacks", frames, move |t| {
+            let w = 2.0 * PI * 1.0 * t;
+            let phase = 0.5 - 0.5 * w.cos(); // 0 closed .. 1 open
+            let mut q = vec![UnitQuaternion::identity(); n];
+            let arm = 32.0 + 128.0 * phase;
+            let legs = 8.0 + 20.0 * phase;
+            q[lsh] = rz(arm);
+            q[rsh] = rz(-arm);
+            q[lel] = rz(10.0 * phase);
+            q[rel] = rz(-10.0 * phase);
+            q[lhip] = rz(legs);
+            q[rhip] = rz(-legs);
+            q[lknee] = rx(10.0 * (1.0 - phase));
+            q[rknee] = rx(10.0 * (1.0 - phase));
+            let hop = 60.0 * (2.0 * w).sin().abs() - 30.0 * (1.0 - phase);
+            (Vector3::new(0.0, 950.0 + hop, 0.0), q)
+        }),
+    }
+}
+
+fn hexapod(frames: usize) -> Subject {
+    let mut r = Rig::new("thorax");
+    r.blob(0, [0.0, 0.0, -20.0], [0.0, 0.0, 20.0], 120.0);
+    let mut legs = Vec::new();
+    for (i, &phi) in [-60.0f64, 0.0, 60.0].iter().enumerate() {
+        for (side, tag) in [(1.0, "l"), (-1.0, "r")] {
+            // Hip on the body's rim, leg pointing outward at angle phi.
+            let dir = Vector3::new(side * phi.to_radians().cos(), 0.0, phi.to_radians().sin());
+            let hip = r.bone(&format!("{tag}{i}_hip"), 0, (dir * 100.0).into(), 25.0);
+            let out = dir * 230.0 + Vector3::new(0.0, 70.0, 0.0);
+            let knee = r.bone(&format!("{tag}{i}_knee"), hip, out.into(), 25.0);
+            let down = dir * 110.0 + Vector3::new(0.0, -330.0, 0.0);
+            r.bone(&format!("{tag}{i}_foot"), knee, down.into(), 20.0);
+            legs.push((hip, knee, side, (i + usize::from(side < 0.0)) % 2));
+        }
+    }
+    let n = r.names.len();
+    r.animate("hexapod_walker", frames, move |t| {
+        let w = 2.0 * PI * 0.8 * t;
+        let mut q = vec![UnitQuaternion::identity(); n];
+        q[0] = ry(5.0 * w.sin());
+        for &(hip, knee, side, tripod) in &legs {
+            let ph = if tripod == 0 { w } else { w + PI };
+            // Swing about the vertical, lift in the leg's vertical plane.
+            q[hip] =
+                ry(16.0 * ph.sin()) * rot(Vector3::new(0.0, 0.0, side), 12.0 * ph.cos().max(0.0));
+            q[knee] = rot(Vector3::new(0.0, 0.0, side), -10.0 * ph.cos().max(0.0));
+        }
+        (Vector3::new(120.0 * t, 340.0, 0.0), q)
+    })
+}
+
+fn chain(frames: usize) -> Subject {
+    let mut r = Rig::new("base");
+    let mut prev = 0;
+    let mut links = vec![0];
+    for i in 1..=5 {
+        let name = if i == 5 {
+            "tip".to_string()
+        } else {
+            format!("link{i}")
+        };
+        prev = r.bone(&name, prev, [210.0, 0.0, 0.0], 40.0);
+        if i < 5 {
+            links.push(prev);
+        }
+    }
+    let n = r.names.len();
+    r.animate("chain5", frames, move |t| {
+        let w = 2.0 * PI * 0.7 * t;
+        let mut q = vec![UnitQuaternion::identity(); n];
+        for (k, &j) in links.iter().enumerate() {
+            let ph = w - 1.1 * k as f64;
+            q[j] = rz(32.0 * ph.sin())
+                * ry(if k == 0 {
+                    20.0 * (0.5 * w).cos()
+                } else {
+                    12.0 * ph.cos()
+                });
+        }
+        (Vector3::new(0.0, 300.0, 0.0), q)
+    })
+}
+
+fn tripod_tail(frames: usize) -> Subject {
+    let mut r = Rig::new("body");
+    r.blob(0, [0.0, 0.0, -30.0], [0.0, 0.0, 30.0], 110.0);
+    let mut legs = Vec::new();
+    for (i, &phi) in [90.0f64, 210.0, 330.0].iter().enumerate() {
+        let dir = Vector3::new(phi.to_radians().cos(), 0.0, phi.to_radians().sin());
+        let hip = r.bone(&format!("leg{i}_hip"), 0, (dir * 90.0).into(), 28.0);
+        let knee = r.bone(
+            &format!("leg{i}_knee"),
+            hip,
+            (dir * 240.0 + Vector3::new(0.0, 60.0, 0.0)).into(),
+            28.0,
+        );
+        r.bone(
+            &format!("leg{i}_foot"),
+            knee,
+            (dir * 90.0 + Vector3::new(0.0, -320.0, 0.0)).into(),
+            22.0,
+        );
+        legs.push((hip, knee, dir));
+    }
+    // Tail upward and backward between the rear legs.
+    let t1 = r.bone("tail1", 0, [0.0, 110.0, 0.0], 30.0);
+    let t2 = r.bone("tail2", t1, [0.0, 180.0, 0.0], 26.0);
+    let _t3 = r.bone("tail_tip", t2, [0.0, 170.0, 0.0], 22.0);
+    let n = r.names.len();
+    r.animate("tripod_tail", frames, move |t| {
+        let w = 2.0 * PI * 0.6 * t;
+        let mut q = vec![UnitQuaternion::identity(); n];
+        for (k, &(hip, knee, dir)) in legs.iter().enumerate() {
+            let ph = w + 2.0 * PI * k as f64 / 3.0;
+            let side = Vector3::new(-dir.z, 0.0, dir.x);
+            q[hip] = ry(12.0 * ph.sin()) * rot(side, 10.0 * ph.cos());
+            q[knee] = rot(side, -15.0 * ph.cos().max(0.0));
+        }
+        q[t1] = rz(25.0 * w.sin()) * rx(-20.0);
+        q[t2] = rz(35.0 * (w - 0.8).sin());
+        (Vector3::new(0.0, 330.0, 0.0), q)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_have_their_designed_trees() {
+        let expect = [
+            ("human_waving", 5, 15),
+            ("human_jumping_jacks", 5, 15),
+            ("hexapod_walker", 6, 19),
+            ("chain5", 2, 6),
+            ("tripod_tail", 4, 13),
+        ];
+        for (name, leaves, joints) in expect {
+            let s = preset(name, 10).unwrap();
+            assert_eq!(s.leaves().len(), leaves, "{name}");
+            assert_eq!(s.joints.len(), joints, "{name}");
+            assert_eq!(s.frame_count(), 10);
+            for (i, j) in s.joints.iter().enumerate() {
+                if let Some(p) = j.parent {
+                    assert!(p < i, "{name}: parents come first");
+                }
+            }
+        }
+        let h = preset("human_waving", 1).unwrap();
+        let names: Vec<_> = h
+            .leaves()
+            .iter()
+            .map(|&l| h.joints[l].name.clone())
+            .collect();
+        assert_eq!(names, ["head_top", "l_hand", "r_hand", "l_foot", "r_foot"]);
+        assert!(preset("nope", 3).is_err());
+    }
+
+    #[test]
+    fn preset_link_lengths_are_constant() {
+        for name in PRESET_NAMES {
+            let s = preset(name, 40).unwrap();
+            let p0 = s.joint_positions(0);
+            for t in 1..40 {
+                let p = s.joint_positions(t);
+                for (i, j) in s.joints.iter().enumerate() {
+                    if let Some(par) = j.parent {
+                        let l0 = (Vector3::from(p0[i]) - Vector3::from(p0[par])).norm();
+                        let l = (Vector3::from(p[i]) - Vector3::from(p[par])).norm();
+                        assert!((l - l0).abs() < 1e-9, "{name} joint {i}");
+                    }
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,305 @@
+//! Point volumes: the occupied voxels of one frame.
+//!
+//! A [`PointVolume`] stores integer lattice coordinates of occupied voxels on
+//! a cubic lattice with a world `origin` (minimum corner of lattice cell
+//! `(0, 0, 0)`, mm) and a `voxel_size` (mm). Voxel centres are
+//! `origin + (index + 0.5) * voxel_size`. Voxels are kept sorted (z, then y,
+//! then x) and unique, so two volumes with the same voxels compare equal.
+
+use crate::grid::VoxelGrid;
+use thiserror::Error;
+
+/// Errors raised while building a volume.
+#[derive(Debug, Error, PartialEq)]
+pub enum VolumeError {
+    /// The voxel size was zero, negative or not finite.
+    #[error("voxel_size must be finite and > 0, got {0}")]
+    BadVoxelSize(f64),
+    /// A point had a NaN or infinite coordinate.
+    #[error("point {index} has a non-finite coordinate {point:?}")]
+    NonFinitePoint {
+        /// Index of the point in the input.
+        index: usize,
+        /// Its coordinates.
+        point: [f64; 3],
+    },
+    /// A dense occupancy buffer did not match its grid.
+    #[error("occupancy buffer has {got} cells but the grid has {expected}")]
+    WrongBufferSize {
+        /// Cells in the grid.
+        expected: usize,
+        /// Cells supplied.
+        got: usize,
+    },
+    /// Points spread over more lattice cells than an `i32` index can hold.
+    #[error("points span {extent:.0} voxels on one axis, more than the lattice index range")]
+    ExtentTooLarge {
+        /// Extent in voxels.
+        extent: f64,
+    },
+}
+
+/// The occupied voxels of one frame on a cubic lattice.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointVolume {
+    origin: [f64; 3],
+    voxel_size: f64,
+    voxels: Vec<[i32; 3]>,
+}
+
+fn sort_key(v: &[i32; 3]) -> (i32, i32, i32) {
+    (v[2], v[1], v[0])
+}
+
+impl PointVolume {
+    /// A volume from lattice indices; duplicates are merged and the order is
+    /// normalised.
+    pub fn from_indices(
+        origin: [f64; 3],
+        voxel_size: f64,
+        mut voxels: Vec<[i32; 3]>,
+    ) -> Result<Self, VolumeError> {
+        if !(voxel_size.is_finite() && voxel_size > 0.0) {
+            return Err(VolumeError::BadVoxelSize(voxel_size));
+        }
+        if let Some(bad) = origin.iter().position(|v| !v.is_finite()) {
+            let _ = bad;
+            return Err(VolumeError::NonFinitePoint {
+                index: 0,
+                point: origin,
+            });
+        }
+        voxels.sort_unstable_by_key(sort_key);
+        voxels.dedup();
+        Ok(Self {
+            origin,
+            voxel_size,
+            voxels,
+        })
+    }
+
+    /// A volume from a dense occupancy buffer over `grid` (x fastest, one byte
+    /// a cell, non-zero = occupied).
+    pub fn from_dense(grid: &VoxelGrid, occupancy: &[u8]) -> Result<Self, VolumeError> {
+        if occupancy.len() != grid.len() {
+            return Err(VolumeError::WrongBufferSize {
+                expected: grid.len(),
+                got: occupancy.len(),
+            });
+        }
+        let voxels = occupancy
+            .iter()
+            .enumerate()
+            .filter(|(_, &o)| o != 0)
+            .map(|(l, _)| {
+                let [i, j, k] = grid.unlinear(l);
+                [i as i32, j as i32, k as i32]
+            })
+            .collect();
+        // Linear order is already (z, y, x) sorted and unique.
+        Ok(Self {
+            origin: grid.origin(),
+            voxel_size: grid.voxel_size(),
+            voxels,
+        })
+    }
+
+    /// A volume from world points (mm), each snapped to the voxel of the
+    /// lattice `origin + n * voxel_size` that contains it; duplicates merge.
+    ///
+    /// With `origin = None` the lattice is placed so that the first point is
+    /// a voxel centre, which makes voxel-centre point clouds (as written by
+    /// [`crate::ply`]) round-trip exactly.
+    pub fn from_world_points(
+        points: &[[f64; 3]],
+        voxel_size: f64,
+        origin: Option<[f64; 3]>,
+    ) -> Result<Self, VolumeError> {
+        if !(voxel_size.is_finite() && voxel_size > 0.0) {
+            return Err(VolumeError::BadVoxelSize(voxel_size));
+        }
+        for (index, p) in points.iter().enumerate() {
+            if p.iter().any(|v| !v.is_finite()) {
+                return Err(VolumeError::NonFinitePoint { index, point: *p });
+            }
+        }
+        let Some(first) = points.first() else {
+            let origin = origin.unwrap_or([0.0; 3]);
+            return Self::from_indices(origin, voxel_size, Vec::new());
+        };
+        let mut min = *first;
+        for p in points {
+            for a in 0..3 {
+                min[a] = min[a].min(p[a]);
+            }
+        }
+        let origin = origin.unwrap_or_else(|| {
+            // Lattice phase from the first point, shifted so indices start near 0.
+            std::array::from_fn(|a| {
+                let phase = first[a] - 0.5 * voxel_size;
+                phase - ((phase - min[a]) / voxel_size).ceil() * voxel_size
+            })
+        });
+        let mut voxels = Vec::with_capacity(points.len());
+        for p in points {
+            let mut idx = [0i32; 3];
+            for a in 0..3 {
+                let f = ((p[a] - origin[a]) / voxel_size).floor();
+                // Points on a voxel centre may sit a hair below an integer + 0.5;
+                // floor of the exact centre offset is what we want.
+                if !(f > i32::MIN as f64 && f < i32::MAX as f64) {
+                    return Err(VolumeError::ExtentTooLarge { extent: f.abs() });
+                }
+                idx[a] = f as i32;
+            }
+            voxels.push(idx);
+        }
+        Self::from_indices(origin, voxel_size, voxels)
+    }
+
+    /// Number of occupied voxels.
+    pub fn len(&self) -> usize {
+        self.voxels.len()
+    }
+
+    /// True when no voxel is occupied.
+    pub fn is_empty(&self) -> bool {
+        self.voxels.is_empty()
+    }
+
+    /// Edge length of a voxel (mm).
+    pub fn voxel_size(&self) -> f64 {
+        self.voxel_size
+    }
+
+    /// World position (mm) of the minimum corner of lattice cell `(0, 0, 0)`.
+    pub fn origin(&self) -> [f64; 3] {
+        self.origin
+    }
+
+    /// Occupied lattice indices, sorted (z, y, x) and unique.
+    pub fn voxels(&self) -> &[[i32; 3]] {
+        &self.voxels
+    }
+
+    /// World centre (mm) of lattice index `v`.
+    pub fn centre_of(&self, v: [i32; 3]) -> [f64; 3] {
+        std::array::from_fn(|a| self.origin[a] + (v[a] as f64 + 0.5) * self.voxel_size)
+    }
+
+    /// World centres (mm) of all occupied voxels, in voxel order.
+    pub fn centres(&self) -> Vec<[f64; 3]> {
+        self.voxels.iter().map(|&v| self.centre_of(v)).collect()
+    }
+
+    /// Occupied volume in mm^3.
+    pub fn occupied_volume(&self) -> f64 {
+        self.len() as f64 * self.voxel_size.powi(3)
+    }
+
+    /// Inclusive lattice bounding box `(min, max)`, or `None` when empty.
+    pub fn index_bounds(&self) -> Option<([i32; 3], [i32; 3])> {
+        let first = *self.voxels.first()?;
+        let (mut lo, mut hi) = (first, first);
+        for v in &self.voxels {
+            for a in 0..3 {
+                lo[a] = lo[a].min(v[a]);
+                hi[a] = hi[a].max(v[a]);
+            }
+        }
+        Some((lo, hi))
+    }
+
+    /// Mean of the voxel centres (mm), or `None` when empty.
+    pub fn centroid(&self) -> Option<[f64; 3]> {
+        if self.is_empty() {
+            return None;
+        }
+        let mut s = [0.0f64; 3];
+        for v in &self.voxels {
+            for a in 0..3 {
+                s[a] += v[a] as f64;
+            }
+        }
+        let n = self.len() as f64;
+        Some(std::array::from_fn(|a| {
+            self.origin[a] + (s[a] / n + 0.5) * self.voxel_size
+        }))
+    }
+
+    /// The sub-volume of the voxels whose `keep` flag is set (same lattice).
+    pub fn select(&self, keep: &[bool]) -> PointVolume {
+        assert_eq!(keep.len(), self.len(), "select mask must match the volume");
+        let voxels = self
+            .voxels
+            .iter()
+            .zip(keep)
+            .filter(|(_, &k)| k)
+            .map(|(v, _)| *v)
+            .collect();
+        PointVolume {
+            origin: self.origin,
+            voxel_size: self.voxel_size,
+            voxels,
+        }
+    }
+
+    /// Index of voxel `v` in [`PointVolume::voxels`], if occupied (binary search).
+    pub fn find(&self, v: [i32; 3]) -> Option<usize> {
+        self.voxels
+            .binary_search_by_key(&sort_key(&v), sort_key)
+            .ok()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn world_points_snap_and_merge() {
+        let pts = [
+            [10.0, 10.0, 10.0],
+            [12.0, 9.0, 11.0], // same voxel as the first
+            [30.0, 10.0, 10.0],
+            [10.0, -10.0, 10.0],
+        ];
+        let v = PointVolume::from_world_points(&pts, 20.0, None).unwrap();
+        assert_eq!(v.len(), 3);
+        let c = v.centres();
+        assert!(c.contains(&[10.0, 10.0, 10.0]));
+        assert!(c.contains(&[30.0, 10.0, 10.0]));
+        assert!(c.contains(&[10.0, -10.0, 10.0]));
+    }
+
+    #[test]
+    fn dense_and_points_agree() {
+        let g = VoxelGrid::new([-50.0, 0.0, 0.0], 10.0, [4, 3, 2]).unwrap();
+        let mut occ = vec![0u8; g.len()];
+        for l in [0usize, 5, 7, 23] {
+            occ[l] = 1;
+        }
+        let a = PointVolume::from_dense(&g, &occ).unwrap();
+        let centres = a.centres();
+        let b = PointVolume::from_world_points(&centres, 10.0, Some(g.origin())).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a.len(), 4);
+        assert!(PointVolume::from_dense(&g, &occ[1..]).is_err());
+    }
+
+    #[test]
+    fn bad_points_are_named() {
+        let e = PointVolume::from_world_points(&[[0.0; 3], [f64::NAN, 0.0, 0.0]], 1.0, None)
+            .unwrap_err();
+        assert!(e.to_string().contains("point 1"), "{e}");
+        assert!(PointVolume::from_world_points(&[[0.0; 3]], 0.0, None).is_err());
+    }
+
+    #[test]
+    fn centroid_and_find() {
+        let v = PointVolume::from_indices([0.0; 3], 2.0, vec![[0, 0, 0], [2, 0, 0]]).unwrap();
+        assert_eq!(v.centroid(), Some([3.0, 1.0, 1.0]));
+        assert_eq!(v.find([2, 0, 0]), Some(1));
+        assert_eq!(v.find([1, 0, 0]), None);
+    }
+}

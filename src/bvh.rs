@@ -187,7 +187,7 @@ impl Bvh {
                 {
                     t.next("CHANNELS")?;
                     let n = t.number(&format!("channel count of joint '{name}'"))?;
-                    if !(n >= 0.0 && n <= 6.0 && n.fract() == 0.0) {
+                    if !((0.0..=6.0).contains(&n) && n.fract() == 0.0) {
                         return Err(t.err(format!(
                             "joint '{name}' declares {n} channels; 0 to 6 allowed"
                         )));

@@ -17,7 +17,7 @@ pub enum UpArg {
 }
 
 #[derive(Args)]
-#[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "bvh"])))]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "bvh"])), allow_negative_numbers = true)]
 pub struct SynthArgs {
     /// Preset subject: human_waving, human_jumping_jacks, hexapod_walker, chain5, tripod_tail.
     #[arg(long, value_name = "NAME")]
@@ -121,11 +121,13 @@ pub fn run(args: SynthArgs) -> Result<(), CliError> {
             let file = format!("frame_{t:0width$}.ply");
             voxkin::ply::write_volume(&args.out.join(&file), &vol)?;
             pb.inc(1);
-            let clearance = subject.clearance(t);
+            let closest = subject.closest_pair(t);
+            let clearance = closest.map_or(f64::INFINITY, |c| c.0);
             Ok(TruthFrame {
                 file,
                 joints: subject.joint_positions(t),
-                clearance_mm: clearance.is_finite().then_some(clearance),
+                clearance_mm: closest.map(|c| c.0),
+                closest_bodies: closest.map(|c| [subject.body_name(c.1), subject.body_name(c.2)]),
                 limbs_apart: clearance > 2.0 * args.voxel_size,
                 voxel_count: vol.len(),
             })

@@ -281,12 +281,22 @@ pub fn subject_from_bvh(
                 .collect()
         })
         .collect();
+    let rest = rest_bvh
+        .iter()
+        .map(|p| {
+            Isometry3::from_parts(
+                Translation3::from(Vector3::from(*p) * mm),
+                Default::default(),
+            )
+        })
+        .collect();
     let subject = Subject {
         name: name.into(),
         fps: 1.0 / bvh.frame_time,
         joints,
         bodies,
         poses,
+        rest,
     };
     Ok((
         subject,

@@ -130,6 +130,10 @@ pub struct Subject {
     pub bodies: Vec<Body>,
     /// World transform of every moving frame, per time frame (mm).
     pub poses: Vec<Vec<Isometry3<f64>>>,
+    /// World transform of every moving frame in the rest pose (all joint
+    /// rotations zero). Bodies that touch in the rest pose are anatomically
+    /// joined and never count as self-contact.
+    pub rest: Vec<Isometry3<f64>>,
 }
 
 impl Subject {
@@ -182,33 +186,69 @@ impl Subject {
         )
     }
 
-    /// Smallest surface clearance (mm) in time frame `t` between bodies that
-    /// are not neighbours in the kinematic tree (their joint sets are more
-    /// than one tree edge apart). Negative when they overlap; `+inf` when no
+    /// Smallest surface clearance (mm) in time frame `t` over the pairs of
+    /// [`Subject::contact_pairs`]. Negative when they overlap; `+inf` when no
     /// such pair exists. A frame whose clearance exceeds two voxels has its
     /// limbs standing apart.
     pub fn clearance(&self, t: usize) -> f64 {
-        let dist = self.tree_distances();
+        self.closest_pair(t).map_or(f64::INFINITY, |c| c.0)
+    }
+
+    /// The clearance of [`Subject::clearance`] with the two bodies that give
+    /// it, or `None` when no pair of bodies is compared.
+    pub fn closest_pair(&self, t: usize) -> Option<(f64, usize, usize)> {
         let segs: Vec<_> = (0..self.bodies.len())
             .map(|b| self.body_segment(t, b))
             .collect();
-        let mut best = f64::INFINITY;
+        let mut best: Option<(f64, usize, usize)> = None;
+        for (i, k) in self.contact_pairs() {
+            let d =
+                segment_distance(segs[i], segs[k]) - self.bodies[i].radius - self.bodies[k].radius;
+            if best.is_none_or(|b| d < b.0) {
+                best = Some((d, i, k));
+            }
+        }
+        best
+    }
+
+    /// The body pairs whose contact is self-contact: their joint sets are at
+    /// least two tree edges apart and they are not joined in the rest pose
+    /// (axis distance above [`JOINED_AT_REST`] times the summed radii).
+    pub fn contact_pairs(&self) -> Vec<(usize, usize)> {
+        let dist = self.tree_distances();
+        let rest_seg = |b: usize| {
+            let body = &self.bodies[b];
+            let x = self.rest[body.frame];
+            (
+                (x * Point3::from(body.a)).coords,
+                (x * Point3::from(body.b)).coords,
+            )
+        };
+        let mut out = Vec::new();
         for i in 0..self.bodies.len() {
             for k in i + 1..self.bodies.len() {
                 let near = self.bodies[i]
                     .joints
                     .iter()
                     .any(|&a| self.bodies[k].joints.iter().any(|&b| dist[a][b] <= 1));
-                if near {
-                    continue;
+                let joined_at_rest = segment_distance(rest_seg(i), rest_seg(k))
+                    <= JOINED_AT_REST * (self.bodies[i].radius + self.bodies[k].radius);
+                if !near && !joined_at_rest {
+                    out.push((i, k));
                 }
-                let d = segment_distance(segs[i], segs[k])
-                    - self.bodies[i].radius
-                    - self.bodies[k].radius;
-                best = best.min(d);
             }
         }
-        best
+        out
+    }
+
+    /// A readable name of body `b`: the joints it spans, joined by `-`.
+    pub fn body_name(&self, b: usize) -> String {
+        self.bodies[b]
+            .joints
+            .iter()
+            .map(|&j| self.joints[j].name.as_str())
+            .collect::<Vec<_>>()
+            .join("-")
     }
 
     fn tree_distances(&self) -> Vec<Vec<usize>> {
@@ -338,6 +378,9 @@ impl Subject {
     /// Rotates the whole subject so that its Y-up world becomes `up`.
     pub fn with_up(mut self, up: Up) -> Self {
         let r = Isometry3::from_parts(nalgebra::Translation3::identity(), up.from_y_up());
+        for x in &mut self.rest {
+            *x = r * *x;
+        }
         for pose in &mut self.poses {
             for x in pose.iter_mut() {
                 *x = r * *x;
@@ -369,6 +412,10 @@ impl Subject {
         Ok(self)
     }
 }
+
+/// Bodies whose axes come within this multiple of their summed radii in the
+/// rest pose are treated as one anatomical junction.
+pub const JOINED_AT_REST: f64 = 1.25;
 
 /// Distance between segments `(p1, q1)` and `(p2, q2)`.
 pub fn segment_distance(s1: (Vector3<f64>, Vector3<f64>), s2: (Vector3<f64>, Vector3<f64>)) -> f64 {
@@ -450,6 +497,8 @@ pub struct TruthFrame {
     /// [`Subject::clearance`]; `null` when no pair of bodies is far enough
     /// apart in the tree to be compared.
     pub clearance_mm: Option<f64>,
+    /// The two bodies that give `clearance_mm`.
+    pub closest_bodies: Option<[String; 2]>,
     /// True when `clearance_mm` exceeds two voxels.
     pub limbs_apart: bool,
     /// Occupied voxels in the written volume.
@@ -498,6 +547,7 @@ mod tests {
                 joints: vec![0],
             }],
             poses: vec![vec![Isometry3::identity()]],
+            rest: vec![Isometry3::identity()],
         }
     }
 

@@ -147,7 +147,7 @@ impl NoiseSpec {
             for &v in &surface {
                 for d in FACES {
                     let w = add(v, d);
-                    if !volume.find(w).is_some() {
+                    if volume.find(w).is_none() {
                         outside.push(w);
                     }
                 }

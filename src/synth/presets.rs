@@ -9,7 +9,8 @@
 //! | `tripod_tail` | a body with three 2-link legs and a 3-link tail | 4 |
 //!
 //! Each joint's local frame is world-aligned in the rest pose (all rotations
-//! identity); a joint's rotation turns every body below it. Bones are
+//! identity; the human stands in a T-pose, arms along +-X, facing +Z); a
+//! joint's rotation turns every body below it. Bones are
 //! capsules from a joint to each child.
 
 use super::{Body, Shape, Subject, SynthError, TruthJoint};
@@ -107,17 +108,25 @@ impl Rig {
         pose: impl Fn(f64) -> (Vector3<f64>, Vec<UnitQuaternion<f64>>),
     ) -> Subject {
         let n = self.names.len();
+        let mut rest: Vec<Isometry3<f64>> = Vec::with_capacity(n);
+        for j in 0..n {
+            let x = match self.parents[j] {
+                None => Isometry3::identity(),
+                Some(p) => rest[p] * Translation3::from(self.offsets[j]),
+            };
+            rest.push(x);
+        }
         let poses = (0..frames)
             .map(|f| {
                 let (root, rot) = pose(f as f64 / PRESET_FPS);
                 assert_eq!(rot.len(), n);
                 let mut world: Vec<Isometry3<f64>> = Vec::with_capacity(n);
-                for j in 0..n {
+                for (j, r) in rot.iter().enumerate() {
                     let x = match self.parents[j] {
-                        None => Isometry3::from_parts(Translation3::from(root), rot[j]),
+                        None => Isometry3::from_parts(Translation3::from(root), *r),
                         Some(p) => {
                             world[p]
-                                * Isometry3::from_parts(Translation3::from(self.offsets[j]), rot[j])
+                                * Isometry3::from_parts(Translation3::from(self.offsets[j]), *r)
                         }
                     };
                     world.push(x);
@@ -139,6 +148,7 @@ impl Rig {
             joints,
             bodies: self.bodies,
             poses,
+            rest,
         }
     }
 }
@@ -184,8 +194,8 @@ fn human(motion: Motion, frames: usize) -> Subject {
             [side * 185.0, -40.0, 0.0],
             50.0,
         );
-        let el = r.bone(&format!("{tag}_elbow"), sh, [0.0, -290.0, 0.0], 42.0);
-        r.bone(&format!("{tag}_hand"), el, [0.0, -280.0, 0.0], 36.0);
+        let el = r.bone(&format!("{tag}_elbow"), sh, [side * 290.0, 0.0, 0.0], 42.0);
+        r.bone(&format!("{tag}_hand"), el, [side * 280.0, 0.0, 0.0], 36.0);
         (sh, el)
     };
     let (lsh, lel) = arm(&mut r, 1.0, "l");
@@ -205,10 +215,10 @@ fn human(motion: Motion, frames: usize) -> Subject {
             let mut q = vec![UnitQuaternion::identity(); n];
             q[0] = ry(15.0 * (0.5 * w).sin()) * rz(3.0 * (0.5 * w).sin());
             q[neck] = rx(5.0 * (0.5 * w).cos());
-            q[lsh] = rz(38.0 + 6.0 * (0.5 * w).sin()) * rx(-10.0);
-            q[lel] = rx(-25.0);
-            q[rsh] = rz(-125.0);
-            q[rel] = rz(-35.0 * w.sin() - 15.0) * rx(-20.0);
+            q[lsh] = rz(38.0 + 6.0 * (0.5 * w).sin() - 90.0) * rx(-10.0);
+            q[lel] = ry(25.0);
+            q[rsh] = rz(-125.0 + 90.0);
+            q[rel] = rz(-35.0 * w.sin() - 15.0) * ry(20.0);
             q[lhip] = rz(9.0);
             q[rhip] = rz(-9.0);
             q[lknee] = rx(8.0);
@@ -221,8 +231,8 @@ fn human(motion: Motion, frames: usize) -> Subject {
             let mut q = vec![UnitQuaternion::identity(); n];
             let arm = 32.0 + 128.0 * phase;
             let legs = 8.0 + 20.0 * phase;
-            q[lsh] = rz(arm);
-            q[rsh] = rz(-arm);
+            q[lsh] = rz(arm - 90.0);
+            q[rsh] = rz(90.0 - arm);
             q[lel] = rz(10.0 * phase);
             q[rel] = rz(-10.0 * phase);
             q[lhip] = rz(legs);

@@ -1,0 +1,263 @@
+//! The `voxkin` command line: exit codes, error lines, negative numbers,
+//! atomic outputs.
+
+use std::path::Path;
+use std::process::Command;
+
+fn voxkin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_voxkin"))
+}
+
+fn run(args: &[&str]) -> (bool, String, String) {
+    let out = voxkin().args(args).output().unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn synth_writes_frames_and_truth() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("seq");
+    let (ok, _, err) = run(&[
+        "synth",
+        "--preset",
+        "hexapod_walker",
+        "--voxel-size",
+        "20",
+        "--frames",
+        "4",
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    let truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("truth.json")).unwrap()).unwrap();
+    assert_eq!(truth["frames"].as_array().unwrap().len(), 4);
+    assert_eq!(truth["leaves"].as_array().unwrap().len(), 6);
+    assert_eq!(truth["units"], "mm");
+    let plys = voxkin::frames::list_frames(&out).unwrap();
+    assert_eq!(plys.len(), 4);
+    for (p, f) in plys.iter().zip(truth["frames"].as_array().unwrap()) {
+        let v = voxkin::ply::read_volume(p, None).unwrap();
+        assert_eq!(v.len() as u64, f["voxel_count"].as_u64().unwrap());
+        assert_eq!(
+            p.file_name().unwrap().to_str().unwrap(),
+            f["file"].as_str().unwrap()
+        );
+    }
+    // No temporary files are left behind.
+    assert!(std::fs::read_dir(&out).unwrap().all(|e| !e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .starts_with('.')));
+}
+
+#[test]
+fn negative_bounds_parse_with_and_without_equals() {
+    let d = tempfile::tempdir().unwrap();
+    for (k, form) in [
+        vec!["--bounds", "-1000,0,-1000,1000,1200,1000"],
+        vec!["--bounds=-1000,0,-1000,1000,1200,1000"],
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let out = d.path().join(format!("b{k}"));
+        let mut args = vec![
+            "synth",
+            "--preset",
+            "human_waving",
+            "--voxel-size",
+            "40",
+            "--frames",
+            "1",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend(form);
+        let (ok, _, err) = run(&args);
+        assert!(ok, "{err}");
+        // The crop at y = 1200 mm removes the upper body.
+        let v = voxkin::ply::read_volume(&out.join("frame_0000.ply"), None).unwrap();
+        assert!(v.centres().iter().all(|c| c[1] <= 1200.0));
+        assert!(!v.is_empty());
+    }
+}
+
+#[test]
+fn up_z_puts_the_head_on_top_in_z() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("z");
+    let (ok, _, err) = run(&[
+        "synth",
+        "--preset",
+        "human_waving",
+        "--voxel-size",
+        "40",
+        "--frames",
+        "1",
+        "--up",
+        "z",
+        "--quiet",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let truth: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("truth.json")).unwrap()).unwrap();
+    let j = &truth["frames"][0]["joints"];
+    // head_top (2) above the feet (11, 14) along z.
+    assert!(j[2][2].as_f64().unwrap() > j[11][2].as_f64().unwrap() + 1500.0);
+    assert_eq!(truth["up"], "z");
+}
+
+#[test]
+fn bad_input_gives_one_clear_line_and_failure() {
+    let d = tempfile::tempdir().unwrap();
+    let o = d.path().join("x");
+    let o = o.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec![
+                "synth",
+                "--preset",
+                "octopus",
+                "--voxel-size",
+                "20",
+                "--out",
+                o,
+            ],
+            "unknown preset 'octopus'",
+        ),
+        (
+            vec![
+                "synth",
+                "--preset",
+                "chain5",
+                "--voxel-size",
+                "-3",
+                "--out",
+                o,
+            ],
+            "must be finite and > 0",
+        ),
+        (
+            vec![
+                "synth",
+                "--preset",
+                "chain5",
+                "--voxel-size",
+                "20",
+                "--bounds",
+                "0,0,0,1,1",
+                "--out",
+                o,
+            ],
+            "6 numbers",
+        ),
+        (
+            vec![
+                "synth",
+                "--preset",
+                "chain5",
+                "--voxel-size",
+                "20",
+                "--bounds",
+                "5,0,0,1,1,1",
+                "--out",
+                o,
+            ],
+            "min < max",
+        ),
+        (
+            vec![
+                "synth",
+                "--preset",
+                "chain5",
+                "--voxel-size",
+                "20",
+                "--noise",
+                "flip=7",
+                "--out",
+                o,
+            ],
+            "between 0 and 1",
+        ),
+        (
+            vec![
+                "synth",
+                "--bvh",
+                "/nonexistent/file.bvh",
+                "--voxel-size",
+                "20",
+                "--out",
+                o,
+            ],
+            "/nonexistent/file.bvh",
+        ),
+        (
+            vec![
+                "synth",
+                "--preset",
+                "chain5",
+                "--voxel-size",
+                "20",
+                "--frames",
+                "0",
+                "--out",
+                o,
+            ],
+            "--frames",
+        ),
+    ];
+    for (args, needle) in cases {
+        let (ok, _, err) = run(&args);
+        assert!(!ok, "{args:?} should fail");
+        assert!(
+            err.contains(needle),
+            "{args:?}: stderr {err:?} lacks {needle:?}"
+        );
+    }
+    // A BVH that is not one.
+    let bad = d.path().join("bad.bvh");
+    std::fs::write(&bad, "HIERARCHY\nROOT a\n{\nOFFSET 0 0\n").unwrap();
+    let (ok, _, err) = run(&[
+        "synth",
+        "--bvh",
+        bad.to_str().unwrap(),
+        "--voxel-size",
+        "20",
+        "--out",
+        o,
+    ]);
+    assert!(!ok);
+    assert!(
+        err.starts_with("voxkin: error: ")
+            && err.contains("bad.bvh")
+            && err.trim().lines().count() == 1,
+        "{err}"
+    );
+    assert!(!Path::new(o).join("truth.json").exists());
+}
+
+#[test]
+fn help_documents_units_and_defaults() {
+    let (ok, out, _) = run(&["synth", "--help"]);
+    assert!(ok);
+    for needle in [
+        "--voxel-size <MM>",
+        "in mm",
+        "[default: none]",
+        "--up",
+        "--bounds",
+        "--noise",
+    ] {
+        assert!(out.contains(needle), "help lacks {needle}:\n{out}");
+    }
+}

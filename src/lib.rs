@@ -14,8 +14,10 @@
 #![warn(missing_docs)]
 
 pub mod bvh;
+pub mod embedding;
 pub mod frames;
 pub mod fsutil;
+pub mod geodesic;
 pub mod graph;
 pub mod grid;
 pub mod ply;

@@ -8,6 +8,7 @@
 //! |---|---|
 //! | volumes (section 2) | [`grid`], [`volume`], [`graph`], [`ply`], [`frames`] |
 //! | synthetic subjects (section 2) | [`synth`], [`bvh`] |
+//! | per-frame NSS (sections 3, 3.1, 4) | [`geodesic`], [`embedding`], [`shells`], [`skeleton`], [`model`], [`solver`] |
 //!
 //! Units: millimetres, right-handed world, Y up unless stated.
 
@@ -20,6 +21,10 @@ pub mod fsutil;
 pub mod geodesic;
 pub mod graph;
 pub mod grid;
+pub mod model;
 pub mod ply;
+pub mod shells;
+pub mod skeleton;
+pub mod solver;
 pub mod synth;
 pub mod volume;

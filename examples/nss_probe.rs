@@ -1,0 +1,65 @@
+//! Solves preset frames and prints leaf counts and timings (development aid).
+use voxkin::solver::NssParams;
+use voxkin::synth::presets::preset;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let name = args.get(1).map(String::as_str).unwrap_or("human_waving");
+    let vs: f64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20.0);
+    let frames: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(60);
+    let s = preset(name, frames).unwrap();
+    let noise = if std::env::var("VK_NOISE").is_ok() {
+        voxkin::synth::noise::NoiseSpec::default()
+    } else {
+        voxkin::synth::noise::NoiseSpec::none()
+    };
+    let solver = NssParams::default().validate().unwrap();
+    let want = s.leaves().len();
+    let mut ok = 0;
+    for t in 0..frames {
+        let v = noise.apply(&s.scan(t, vs).unwrap(), t as u64);
+        let sol = solver.solve(&v).unwrap();
+        let leaves = sol.skeleton.leaves().len();
+        if leaves == want {
+            ok += 1;
+        }
+        let tm = sol.timings;
+        if leaves != want && std::env::var("VK_DESC").is_ok() {
+            describe(&sol);
+        }
+        if t < 1 || leaves != want {
+            println!(
+                "{name} t={t} voxels={} leaves={leaves} want={want} nodes={} joints={} loops={} ms: graph {:.2} iso {:.2} shells {:.2} skel {:.2}",
+                v.len(), sol.skeleton.nodes.len(), sol.model.joints.len(), sol.loops,
+                tm.graph * 1e3, tm.isomap * 1e3, tm.shells * 1e3, tm.skeleton * 1e3
+            );
+        }
+    }
+    println!("{name} @ {vs} mm: {ok}/{frames} frames with {want} leaves");
+}
+
+#[allow(dead_code)]
+pub fn describe(sol: &voxkin::solver::FrameSolution) {
+    let sk = &sol.skeleton;
+    for path in sk.leaf_branches() {
+        let top = *path.last().unwrap();
+        let j = sk.nodes[top].parent.unwrap();
+        let leaf = &sk.nodes[path[0]];
+        let d: f64 = (0..3)
+            .map(|a| (leaf.position[a] - sk.nodes[j].position[a]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        println!(
+            "   leaf shell {} junction {} (shell {}, kind {:?}) nodes {} extent {:.0} mm voxels {}",
+            leaf.shell,
+            j,
+            sk.nodes[j].shell,
+            sk.nodes[j].kind,
+            path.len(),
+            d,
+            path.iter()
+                .map(|&n| sk.nodes[n].voxels.len())
+                .sum::<usize>()
+        );
+    }
+}

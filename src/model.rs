@@ -1,0 +1,256 @@
+//! The frame kinematic model (paper section 4, first pass).
+//!
+//! Every branch of the refined skeleton curve, from an indicator node (root
+//! or branching) to the next (branching or leaf), is a link; root and
+//! branching nodes are joints. A branch is cut into further links where its
+//! volume stops being straight: starting at the branch's first node, skeleton
+//! points are included one by one; for the line from the first to the last
+//! included point, the perpendicular displacements `d_i` of the included
+//! nodes' voxels are measured, and the inclusion stops when their
+//! normalised asymmetry (skewness of the cross-section about the line)
+//!
+//! ```text
+//! skew = |mean(d_i)| / sqrt(mean(|d_i|^2))
+//! ```
+//!
+//! exceeds the threshold: a joint is placed at the last point that passed,
+//! and the search restarts from there. For a straight cylinder the
+//! displacements are symmetric about the axis and `skew` is near 0; a bend
+//! moves the voxels of the far link to one side of the chord.
+
+use crate::skeleton::{NodeKind, SkeletonCurve};
+use serde::{Deserialize, Serialize};
+
+/// Role of a model joint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JointKind {
+    /// The root joint.
+    Root,
+    /// Where branches separate.
+    Branching,
+    /// A joint cut inside a branch by the straightness test.
+    Segment,
+    /// A branch's terminal point (an end effector, not a rotating joint).
+    Leaf,
+}
+
+/// One joint of a frame model.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ModelJoint {
+    /// World position (mm).
+    pub position: [f64; 3],
+    /// Parent joint; `None` for the root.
+    pub parent: Option<usize>,
+    /// Role.
+    pub kind: JointKind,
+    /// Branch this joint ends or lies on (`None` for the root).
+    pub branch: Option<usize>,
+}
+
+/// One branch of a frame model: a path between indicator nodes.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ModelBranch {
+    /// Joint the branch starts at (root or branching).
+    pub start_joint: usize,
+    /// Joint the branch ends at (branching or leaf).
+    pub end_joint: usize,
+    /// Parent branch (`None` for branches leaving the root).
+    pub parent_branch: Option<usize>,
+    /// Skeleton-curve points along the branch (mm), start to end.
+    pub points: Vec<[f64; 3]>,
+    /// Polyline length (mm).
+    pub length: f64,
+    /// Positions of the segment joints cut inside the branch, as fractions
+    /// of `length` from the start, increasing.
+    pub cuts: Vec<f64>,
+    /// The segment joints, in order from the start.
+    pub segment_joints: Vec<usize>,
+}
+
+/// A kinematic model and posture for one frame.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
+pub struct FrameModel {
+    /// Joints; 0 is the root, parents precede children.
+    pub joints: Vec<ModelJoint>,
+    /// Branches in depth-first order.
+    pub branches: Vec<ModelBranch>,
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+
+/// Normalised asymmetry of `points` about the line through `a` and `b`.
+pub fn line_skewness(points: impl Iterator<Item = [f64; 3]>, a: [f64; 3], b: [f64; 3]) -> f64 {
+    let ab = sub(b, a);
+    let l = norm(ab);
+    if l <= 0.0 {
+        return 0.0;
+    }
+    let u = ab.map(|x| x / l);
+    let mut mean = [0.0; 3];
+    let mut sq = 0.0;
+    let mut n = 0usize;
+    for p in points {
+        let d = sub(p, a);
+        let t = dot(d, u);
+        let perp = [d[0] - t * u[0], d[1] - t * u[1], d[2] - t * u[2]];
+        for k in 0..3 {
+            mean[k] += perp[k];
+        }
+        sq += dot(perp, perp);
+        n += 1;
+    }
+    if n == 0 || sq <= 0.0 {
+        return 0.0;
+    }
+    let m = mean.map(|x| x / n as f64);
+    norm(m) / (sq / n as f64).sqrt()
+}
+
+impl FrameModel {
+    /// Derives the frame model from a refined skeleton curve; `centres` are
+    /// the Euclidean voxel centres the nodes' voxel lists index.
+    pub fn from_skeleton(
+        skeleton: &SkeletonCurve,
+        centres: &[[f64; 3]],
+        skew_threshold: f64,
+    ) -> Self {
+        let mut model = FrameModel::default();
+        if skeleton.nodes.is_empty() {
+            return model;
+        }
+        let ch = skeleton.children();
+        model.joints.push(ModelJoint {
+            position: skeleton.nodes[0].position,
+            parent: None,
+            kind: JointKind::Root,
+            branch: None,
+        });
+        // (indicator node, its joint, the branch that ended there)
+        let mut stack: Vec<(usize, usize, Option<usize>)> = vec![(0, 0, None)];
+        while let Some((node, joint, parent_branch)) = stack.pop() {
+            for &first in ch[node].iter().rev() {
+                let mut path = vec![node, first];
+                let mut c = first;
+                while ch[c].len() == 1 {
+                    c = ch[c][0];
+                    path.push(c);
+                }
+                let points: Vec<[f64; 3]> =
+                    path.iter().map(|&i| skeleton.nodes[i].position).collect();
+                let cum: Vec<f64> = std::iter::once(0.0)
+                    .chain(points.windows(2).scan(0.0, |s, w| {
+                        *s += norm(sub(w[1], w[0]));
+                        Some(*s)
+                    }))
+                    .collect();
+                let length = *cum.last().unwrap();
+                // Straightness cuts.
+                let mut cut_idx = Vec::new();
+                let mut a = 0usize;
+                let mut b = a + 2;
+                while b < path.len() {
+                    let vox = path[a + 1..=b].iter().flat_map(|&i| {
+                        skeleton.nodes[i]
+                            .voxels
+                            .iter()
+                            .map(|&v| centres[v as usize])
+                    });
+                    if line_skewness(vox, points[a], points[b]) > skew_threshold {
+                        cut_idx.push(b - 1);
+                        a = b - 1;
+                        b = a + 2;
+                    } else {
+                        b += 1;
+                    }
+                }
+                let branch_id = model.branches.len();
+                let mut prev = joint;
+                let mut segment_joints = Vec::new();
+                for &k in &cut_idx {
+                    model.joints.push(ModelJoint {
+                        position: points[k],
+                        parent: Some(prev),
+                        kind: JointKind::Segment,
+                        branch: Some(branch_id),
+                    });
+                    prev = model.joints.len() - 1;
+                    segment_joints.push(prev);
+                }
+                let end = *path.last().unwrap();
+                let kind = if skeleton.nodes[end].kind == NodeKind::Leaf {
+                    JointKind::Leaf
+                } else {
+                    JointKind::Branching
+                };
+                model.joints.push(ModelJoint {
+                    position: points[points.len() - 1],
+                    parent: Some(prev),
+                    kind,
+                    branch: Some(branch_id),
+                });
+                let end_joint = model.joints.len() - 1;
+                model.branches.push(ModelBranch {
+                    start_joint: joint,
+                    end_joint,
+                    parent_branch,
+                    cuts: cut_idx
+                        .iter()
+                        .map(|&k| if length > 0.0 { cum[k] / length } else { 0.0 })
+                        .collect(),
+                    points,
+                    length,
+                    segment_joints,
+                });
+                if kind == JointKind::Branching {
+                    stack.push((end, end_joint, Some(branch_id)));
+                }
+            }
+        }
+        model
+    }
+
+    /// Number of leaf joints.
+    pub fn leaf_count(&self) -> usize {
+        self.joints
+            .iter()
+            .filter(|j| j.kind == JointKind::Leaf)
+            .count()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn skewness_of_straight_and_bent_clouds() {
+        // A straight ring of points about the x axis: symmetric.
+        let ring: Vec<[f64; 3]> = (0..360)
+            .map(|i| {
+                let t = (i as f64).to_radians();
+                [i as f64, 10.0 * t.cos(), 10.0 * t.sin()]
+            })
+            .collect();
+        assert!(line_skewness(ring.iter().copied(), [0.0; 3], [359.0, 0.0, 0.0]) < 0.05);
+        // An L: half the points are 50 mm off the chord on one side.
+        let l: Vec<[f64; 3]> = (0..100)
+            .map(|i| {
+                if i < 50 {
+                    [i as f64, 0.0, 0.0]
+                } else {
+                    [50.0, (i - 50) as f64, 0.0]
+                }
+            })
+            .collect();
+        assert!(line_skewness(l.iter().copied(), [0.0; 3], [50.0, 49.0, 0.0]) > 0.5);
+    }
+}

@@ -1,0 +1,267 @@
+//! The per-frame NSS solver: volume in, skeleton curve and frame kinematic
+//! model out (paper sections 3, 3.1 and the first pass of section 4).
+//!
+//! Pipeline per frame: neighbourhood graph -> (largest component) ->
+//! landmark Isomap -> spherical shells and cluster tree -> Shepard
+//! skeleton curve -> refinement -> frame model.
+//!
+//! [`NssParams`] holds every parameter with a documented default; it is
+//! checked once by [`NssParams::validate`] into an [`NssSolver`], which then
+//! never re-checks. A solver is immutable and `Sync`: share one across
+//! threads, or solve frames in parallel with [`NssSolver::solve_many`].
+
+use crate::embedding::{self, EmbeddingError};
+use crate::graph::{Connectivity, VoxelGraph};
+use crate::model::FrameModel;
+use crate::shells::{shell_tree, ClusterMethod};
+use crate::skeleton::SkeletonCurve;
+use crate::volume::PointVolume;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+use thiserror::Error;
+
+/// Errors of the per-frame solver.
+#[derive(Debug, Error, PartialEq)]
+pub enum SolveError {
+    /// A parameter broke its rule.
+    #[error("invalid solver parameter: {0}")]
+    BadParameter(String),
+    /// The volume has no voxels.
+    #[error("the volume is empty")]
+    EmptyVolume,
+    /// Too few voxels for a 3-D embedding.
+    #[error("the volume has {0} voxels; at least 4 connected voxels are needed")]
+    TooFewVoxels(usize),
+    /// The volume is in several pieces and the policy says fail.
+    #[error("the volume has {components} connected components ({dropped} voxels outside the largest); set components=largest to solve the largest")]
+    Disconnected {
+        /// Number of components.
+        components: usize,
+        /// Voxels outside the largest.
+        dropped: usize,
+    },
+    /// The embedding failed.
+    #[error(transparent)]
+    Embedding(#[from] EmbeddingError),
+}
+
+/// Which Isomap to run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum IsomapMethod {
+    /// All-pairs Isomap (O(N^2) memory; small volumes and tests).
+    Exact,
+    /// Landmark Isomap with this many landmarks (default 32).
+    Landmark(usize),
+}
+
+/// What to do with a volume in several pieces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ComponentPolicy {
+    /// Solve the largest component and report the rest (default).
+    Largest,
+    /// Fail with [`SolveError::Disconnected`].
+    Fail,
+}
+
+/// Parameters of the per-frame solver. `Default` gives the values that work
+/// on every preset without tuning.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NssParams {
+    /// Neighbourhood of the Isomap graph; default 18 (the paper's epsilon
+    /// ball of about sqrt 2 voxels).
+    pub connectivity: Connectivity,
+    /// Isomap variant; default `Landmark(32)`.
+    pub isomap: IsomapMethod,
+    /// Number of concentric shells; default 25 (the paper's).
+    pub shells: usize,
+    /// Shells are never thinner than this many voxels (fewer shells are used
+    /// on small subjects); default 2.
+    pub min_shell_width_voxels: f64,
+    /// Clustering inside a shell; default voxel components.
+    pub cluster: ClusterMethod,
+    /// Leaf branches spanning fewer shells are noise; default 3.
+    pub min_branch_shells: usize,
+    /// Straightness threshold of the link-cutting test; default 0.35.
+    pub skew_threshold: f64,
+    /// Volumes in several pieces; default `Largest`.
+    pub components: ComponentPolicy,
+}
+
+impl Default for NssParams {
+    fn default() -> Self {
+        NssParams {
+            connectivity: Connectivity::Eighteen,
+            isomap: IsomapMethod::Landmark(32),
+            shells: 25,
+            min_shell_width_voxels: 2.0,
+            cluster: ClusterMethod::VoxelComponents,
+            min_branch_shells: 3,
+            skew_threshold: 0.35,
+            components: ComponentPolicy::Largest,
+        }
+    }
+}
+
+impl NssParams {
+    /// Checks every rule once and returns a solver.
+    pub fn validate(self) -> Result<NssSolver, SolveError> {
+        let bad = |m: String| Err(SolveError::BadParameter(m));
+        if !(2..=1000).contains(&self.shells) {
+            return bad(format!("shells must be in 2..=1000, got {}", self.shells));
+        }
+        if let IsomapMethod::Landmark(l) = self.isomap {
+            if !(4..=4096).contains(&l) {
+                return bad(format!("landmarks must be in 4..=4096, got {l}"));
+            }
+        }
+        if !(self.min_shell_width_voxels.is_finite() && self.min_shell_width_voxels > 0.0) {
+            return bad(format!(
+                "min_shell_width_voxels must be finite and > 0, got {}",
+                self.min_shell_width_voxels
+            ));
+        }
+        if let ClusterMethod::SweepAndPrune { gap_voxels } = self.cluster {
+            if !(gap_voxels.is_finite() && gap_voxels > 0.0) {
+                return bad(format!(
+                    "sweep-and-prune gap must be finite and > 0 voxels, got {gap_voxels}"
+                ));
+            }
+        }
+        if self.min_branch_shells >= self.shells {
+            return bad(format!(
+                "min_branch_shells must be below shells ({}), got {}",
+                self.shells, self.min_branch_shells
+            ));
+        }
+        if !(self.skew_threshold.is_finite() && self.skew_threshold > 0.0) {
+            return bad(format!(
+                "skew_threshold must be finite and > 0, got {}",
+                self.skew_threshold
+            ));
+        }
+        Ok(NssSolver { params: self })
+    }
+}
+
+/// A validated per-frame solver.
+#[derive(Debug, Clone)]
+pub struct NssSolver {
+    params: NssParams,
+}
+
+/// Wall-clock time of each stage of one frame (seconds).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct StageTimings {
+    /// Graph and components.
+    pub graph: f64,
+    /// Isomap.
+    pub isomap: f64,
+    /// Shells, clusters and tree.
+    pub shells: f64,
+    /// Skeleton curve, refinement and frame model.
+    pub skeleton: f64,
+}
+
+/// Everything the solver returns for one frame.
+#[derive(Debug, Clone)]
+pub struct FrameSolution {
+    /// The solved voxels (the largest component), in the input's lattice.
+    pub volume: PointVolume,
+    /// Voxels dropped as outside the largest component.
+    pub dropped_voxels: usize,
+    /// Intrinsic-space coordinates of every solved voxel.
+    pub intrinsic: Vec<[f64; 3]>,
+    /// The refined skeleton curve.
+    pub skeleton: SkeletonCurve,
+    /// The frame kinematic model.
+    pub model: FrameModel,
+    /// Loops detected in the shell tree (genus > 0; the paper assumes 0).
+    pub loops: usize,
+    /// Stage timings.
+    pub timings: StageTimings,
+}
+
+impl NssSolver {
+    /// The validated parameters.
+    pub fn params(&self) -> &NssParams {
+        &self.params
+    }
+
+    /// Solves one frame.
+    pub fn solve(&self, volume: &PointVolume) -> Result<FrameSolution, SolveError> {
+        let p = &self.params;
+        if volume.is_empty() {
+            return Err(SolveError::EmptyVolume);
+        }
+        let t0 = Instant::now();
+        let mut graph = VoxelGraph::new(volume, p.connectivity);
+        let (labels, sizes) = graph.components();
+        let mut solved = volume.clone();
+        let mut dropped = 0;
+        if sizes.len() > 1 {
+            let best = sizes
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
+                .unwrap()
+                .0 as u32;
+            dropped = volume.len() - sizes[best as usize];
+            if p.components == ComponentPolicy::Fail {
+                return Err(SolveError::Disconnected {
+                    components: sizes.len(),
+                    dropped,
+                });
+            }
+            let keep: Vec<bool> = labels.iter().map(|&l| l == best).collect();
+            solved = volume.select(&keep);
+            graph = VoxelGraph::new(&solved, p.connectivity);
+        }
+        if solved.len() < 4 {
+            return Err(SolveError::TooFewVoxels(solved.len()));
+        }
+        let centres = solved.centres();
+        let t1 = Instant::now();
+        let emb = match p.isomap {
+            IsomapMethod::Exact => embedding::exact_isomap(&graph)?,
+            IsomapMethod::Landmark(l) => {
+                let lm = embedding::farthest_point_landmarks(&centres, l);
+                embedding::landmark_isomap(&graph, &lm)?
+            }
+        };
+        let t2 = Instant::now();
+        let tree = shell_tree(
+            &graph,
+            &emb.coords,
+            p.shells,
+            p.min_shell_width_voxels,
+            p.cluster,
+        );
+        let t3 = Instant::now();
+        let mut skeleton =
+            SkeletonCurve::from_shell_tree(&tree, &emb.coords, &centres, solved.voxel_size());
+        skeleton.refine(p.min_branch_shells);
+        let model = FrameModel::from_skeleton(&skeleton, &centres, p.skew_threshold);
+        let t4 = Instant::now();
+        Ok(FrameSolution {
+            volume: solved,
+            dropped_voxels: dropped,
+            intrinsic: emb.coords,
+            skeleton,
+            model,
+            loops: tree.loops,
+            timings: StageTimings {
+                graph: (t1 - t0).as_secs_f64(),
+                isomap: (t2 - t1).as_secs_f64(),
+                shells: (t3 - t2).as_secs_f64(),
+                skeleton: (t4 - t3).as_secs_f64(),
+            },
+        })
+    }
+
+    /// Solves frames in parallel on the current rayon pool (install a pool
+    /// of the wanted size to bound the threads).
+    pub fn solve_many(&self, volumes: &[PointVolume]) -> Vec<Result<FrameSolution, SolveError>> {
+        volumes.par_iter().map(|v| self.solve(v)).collect()
+    }
+}

@@ -261,3 +261,57 @@ fn help_documents_units_and_defaults() {
         assert!(out.contains(needle), "help lacks {needle}:\n{out}");
     }
 }
+
+#[test]
+fn skeleton_solves_a_synthetic_sequence() {
+    let d = tempfile::tempdir().unwrap();
+    let seq = d.path().join("seq");
+    let (ok, _, err) = run(&[
+        "synth",
+        "--preset",
+        "tripod_tail",
+        "--voxel-size",
+        "20",
+        "--frames",
+        "5",
+        "--out",
+        seq.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    let out = d.path().join("skel.json");
+    let (ok, _, err) = run(&[
+        "skeleton",
+        seq.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let frames = j["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 5);
+    assert!(
+        frames.iter().all(|f| f["leaves"] == 4),
+        "tripod_tail has 4 terminals"
+    );
+    // Bad input: an empty directory, a bad parameter.
+    let empty = d.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let (ok, _, err) = run(&[
+        "skeleton",
+        empty.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("no .ply files"), "{err}");
+    let (ok, _, err) = run(&[
+        "skeleton",
+        seq.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--shells",
+        "1",
+    ]);
+    assert!(!ok && err.contains("shells must be"), "{err}");
+}

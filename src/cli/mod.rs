@@ -1,5 +1,6 @@
 //! Sub-commands of the `voxkin` tool and the argument parsers they share.
 
+pub mod skeleton;
 pub mod synth;
 
 use indicatif::{ProgressBar, ProgressStyle};

@@ -93,6 +93,20 @@ fn mds_top3(d2: &Mat<f64>) -> Result<([f64; 3], Mat<f64>), EmbeddingError> {
     Ok((lambdas, vecs))
 }
 
+/// Geodesic distances from each of `sources`, one row per source, computed
+/// in parallel on the current rayon pool with per-thread buffers.
+fn sweeps_from(graph: &VoxelGraph, sources: &[usize]) -> Vec<Vec<f32>> {
+    let n = graph.len();
+    sources
+        .par_iter()
+        .map_init(SweepBuffers::default, |buf, &s| {
+            let mut d = vec![0.0; n];
+            sweep(graph, s, &mut d, buf);
+            d
+        })
+        .collect()
+}
+
 /// Exact Isomap over every voxel: all-pairs geodesics, then classical MDS.
 ///
 /// Complexity: O(N (N + E)) time and O(N^2) memory; refused above
@@ -105,14 +119,8 @@ pub fn exact_isomap(graph: &VoxelGraph) -> Result<Embedding, EmbeddingError> {
     if n > EXACT_LIMIT {
         return Err(EmbeddingError::TooLargeForExact(n, EXACT_LIMIT));
     }
-    let rows: Vec<Vec<f32>> = (0..n)
-        .into_par_iter()
-        .map_init(SweepBuffers::default, |buf, s| {
-            let mut d = vec![0.0; n];
-            sweep(graph, s, &mut d, buf);
-            d
-        })
-        .collect();
+    let all: Vec<usize> = (0..n).collect();
+    let rows = sweeps_from(graph, &all);
     if let Some(bad) = rows[0].iter().position(|d| !d.is_finite()) {
         return Err(EmbeddingError::Disconnected(bad));
     }
@@ -181,14 +189,7 @@ pub fn landmark_isomap(
     if l < 4 {
         return Err(EmbeddingError::TooFewPoints(l));
     }
-    let rows: Vec<Vec<f32>> = landmarks
-        .par_iter()
-        .map_init(SweepBuffers::default, |buf, &s| {
-            let mut d = vec![0.0; n];
-            sweep(graph, s, &mut d, buf);
-            d
-        })
-        .collect();
+    let rows = sweeps_from(graph, landmarks);
     if let Some(bad) = rows[0].iter().position(|d| !d.is_finite()) {
         return Err(EmbeddingError::Disconnected(bad));
     }

@@ -13,7 +13,21 @@ fn main() {
     } else {
         voxkin::synth::noise::NoiseSpec::none()
     };
-    let solver = NssParams::default().validate().unwrap();
+    let isomap = match std::env::var("VK_L").ok().and_then(|v| v.parse().ok()) {
+        Some(l) => voxkin::solver::IsomapMethod::Landmark(l),
+        None => voxkin::solver::IsomapMethod::Auto,
+    };
+    let min_branch_shells = std::env::var("VK_PRUNE")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
+    let solver = NssParams {
+        isomap,
+        min_branch_shells,
+        ..NssParams::default()
+    }
+    .validate()
+    .unwrap();
     let want = s.leaves().len();
     let mut ok = 0;
     for t in 0..frames {
@@ -29,8 +43,8 @@ fn main() {
         }
         if t < 1 || leaves != want {
             println!(
-                "{name} t={t} voxels={} leaves={leaves} want={want} nodes={} joints={} loops={} ms: graph {:.2} iso {:.2} shells {:.2} skel {:.2}",
-                v.len(), sol.skeleton.nodes.len(), sol.model.joints.len(), sol.loops,
+                "{name} t={t} dropped={} voxels={} leaves={leaves} want={want} nodes={} joints={} loops={} ms: graph {:.2} iso {:.2} shells {:.2} skel {:.2}",
+                sol.dropped_voxels, v.len(), sol.skeleton.nodes.len(), sol.model.joints.len(), sol.loops,
                 tm.graph * 1e3, tm.isomap * 1e3, tm.shells * 1e3, tm.skeleton * 1e3
             );
         }

@@ -8,16 +8,21 @@
 //! at the front of one of the three queues. Popping the smallest front and
 //! skipping stale entries gives exact shortest paths in `O(N + E)`.
 
-use crate::graph::VoxelGraph;
+use crate::graph::{VoxelGraph, PACKED_TARGET_BITS};
 
 /// Reusable buffers for repeated sweeps over one graph.
 #[derive(Debug, Default)]
 pub struct SweepBuffers {
-    queues: [Vec<(f32, u32)>; 3],
+    /// One FIFO per edge class 1..=8 (index = class - 1).
+    queues: [Vec<(f32, u32)>; 8],
 }
 
 /// Exact single-source shortest-path distances (mm) from `source`, written
 /// into `dist` (length `graph.len()`); unreachable vertices get `f32::INFINITY`.
+///
+/// One FIFO queue per edge class present (three for the plain stencils,
+/// more when gap bridges add longer edges); each stays sorted, so the
+/// smallest tentative distance is at one of their fronts.
 ///
 /// Complexity: O(N + E) time, O(N) extra memory in `buf`.
 pub fn sweep(graph: &VoxelGraph, source: usize, dist: &mut [f32], buf: &mut SweepBuffers) {
@@ -27,14 +32,15 @@ pub fn sweep(graph: &VoxelGraph, source: usize, dist: &mut [f32], buf: &mut Swee
         "distance buffer must match the graph"
     );
     dist.fill(f32::INFINITY);
-    let w: [f32; 4] = [
-        0.0,
-        graph.edge_length(1) as f32,
-        graph.edge_length(2) as f32,
-        graph.edge_length(3) as f32,
-    ];
-    let (offsets, targets, classes) = graph.csr();
-    let mut heads = [0usize; 3];
+    let mut w = [0.0f32; 9];
+    for (c, wc) in w.iter_mut().enumerate().skip(1) {
+        *wc = graph.edge_length(c as u8) as f32;
+    }
+    let classes = graph.max_class() as usize;
+    let (offsets, _, _) = graph.csr();
+    let packed = graph.packed_edges();
+    const MASK: u32 = (1 << PACKED_TARGET_BITS) - 1;
+    let mut heads = [0usize; 8];
     for q in buf.queues.iter_mut() {
         q.clear();
     }
@@ -44,10 +50,9 @@ pub fn sweep(graph: &VoxelGraph, source: usize, dist: &mut [f32], buf: &mut Swee
         let (d, u) = cur;
         if d <= dist[u as usize] {
             let u = u as usize;
-            let (a, b) = (offsets[u] as usize, offsets[u + 1] as usize);
-            for e in a..b {
-                let t = targets[e] as usize;
-                let c = classes[e] as usize;
+            for &e in &packed[offsets[u] as usize..offsets[u + 1] as usize] {
+                let t = (e & MASK) as usize;
+                let c = (e >> PACKED_TARGET_BITS) as usize;
                 let nd = d + w[c];
                 if nd < dist[t] {
                     dist[t] = nd;
@@ -55,12 +60,12 @@ pub fn sweep(graph: &VoxelGraph, source: usize, dist: &mut [f32], buf: &mut Swee
                 }
             }
         }
-        // Smallest front of the three queues.
+        // Smallest front among the queues.
         let mut best = usize::MAX;
         let mut best_d = f32::INFINITY;
-        for (k, q) in buf.queues.iter().enumerate() {
-            if let Some(&(qd, _)) = q.get(heads[k]) {
-                if qd < best_d || best == usize::MAX {
+        for (k, (q, &h)) in buf.queues.iter().zip(&heads).take(classes).enumerate() {
+            if let Some(&(qd, _)) = q.get(h) {
+                if best == usize::MAX || qd < best_d {
                     best_d = qd;
                     best = k;
                 }

@@ -141,7 +141,14 @@ pub struct VoxelGraph {
     offsets: Vec<u32>,
     targets: Vec<u32>,
     classes: Vec<u8>,
+    /// `target | class << 28` per edge: one load per edge in the sweeps.
+    packed: Vec<u32>,
+    /// Largest edge class present (3 for plain stencils, up to 8 with bridges).
+    max_class: u8,
 }
+
+/// Bits of a packed edge holding the target.
+pub const PACKED_TARGET_BITS: u32 = 28;
 
 impl VoxelGraph {
     /// Builds the graph of `volume` under `connectivity`.
@@ -164,13 +171,79 @@ impl VoxelGraph {
             }
             offsets.push(targets.len() as u32);
         }
+        Self::from_parts(connectivity, volume.voxel_size(), offsets, targets, classes)
+    }
+
+    fn from_parts(
+        connectivity: Connectivity,
+        voxel_size: f64,
+        offsets: Vec<u32>,
+        targets: Vec<u32>,
+        classes: Vec<u8>,
+    ) -> Self {
+        assert!(
+            offsets.len() < (1 << PACKED_TARGET_BITS),
+            "volume too large for packed edges"
+        );
+        let packed = targets
+            .iter()
+            .zip(&classes)
+            .map(|(&t, &c)| t | (c as u32) << PACKED_TARGET_BITS)
+            .collect();
+        let max_class = classes.iter().copied().max().unwrap_or(1);
         Self {
             connectivity,
-            voxel_size: volume.voxel_size(),
+            voxel_size,
             offsets,
             targets,
             classes,
+            packed,
+            max_class,
         }
+    }
+
+    /// Edges packed as `target | class << 28`, indexed like the CSR targets.
+    pub fn packed_edges(&self) -> &[u32] {
+        &self.packed
+    }
+
+    /// Largest squared lattice length of any edge.
+    pub fn max_class(&self) -> u8 {
+        self.max_class
+    }
+
+    /// A copy of the graph with extra undirected edges `(u, v, class)`
+    /// (class = squared lattice length, at most 8).
+    pub fn with_extra_edges(&self, extra: &[(u32, u32, u8)]) -> Self {
+        let n = self.len();
+        let mut add: Vec<Vec<(u32, u8)>> = vec![Vec::new(); n];
+        for &(u, v, c) in extra {
+            assert!((1..=8).contains(&c), "edge class must be 1..=8");
+            add[u as usize].push((v, c));
+            add[v as usize].push((u, c));
+        }
+        let mut offsets = Vec::with_capacity(n + 1);
+        let mut targets = Vec::with_capacity(self.targets.len() + 2 * extra.len());
+        let mut classes = Vec::with_capacity(targets.capacity());
+        offsets.push(0u32);
+        for (u, extra_u) in add.iter().enumerate() {
+            for (t, c) in self.neighbours(u) {
+                targets.push(t as u32);
+                classes.push(c);
+            }
+            for &(t, c) in extra_u {
+                targets.push(t);
+                classes.push(c);
+            }
+            offsets.push(targets.len() as u32);
+        }
+        Self::from_parts(
+            self.connectivity,
+            self.voxel_size,
+            offsets,
+            targets,
+            classes,
+        )
     }
 
     /// Number of vertices (voxels).
@@ -248,6 +321,78 @@ impl VoxelGraph {
         }
         (label, sizes)
     }
+}
+
+/// Bridges that reattach pieces of a volume to its largest component across
+/// small gaps: for every other component with a voxel whose lattice offset
+/// to a voxel of the growing main component has squared length at most
+/// `max_gap_class` (e.g. 4 for gaps up to 2 voxel sizes between centres),
+/// the shortest such pair becomes an edge. Repeats while pieces attach, so
+/// chains of pieces reattach too. Returns `(u, v, class)` edges.
+///
+/// Carving drops voxels (missing silhouette pixels), which can cut a thin
+/// limb off the body by one voxel; ghost blobs lie further away and stay
+/// separate.
+pub fn gap_bridges(
+    volume: &PointVolume,
+    graph: &VoxelGraph,
+    max_gap_class: u8,
+) -> Vec<(u32, u32, u8)> {
+    let (labels, sizes) = graph.components();
+    if sizes.len() < 2 || max_gap_class as i32 <= graph.connectivity().max_class() {
+        return Vec::new();
+    }
+    let main = sizes
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
+        .unwrap()
+        .0 as u32;
+    let lookup = VoxelLookup::new(volume);
+    let r = (max_gap_class as f64).sqrt().floor() as i32;
+    let mut offsets = Vec::new();
+    for dz in -r..=r {
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let c = dx * dx + dy * dy + dz * dz;
+                if c > graph.connectivity().max_class() && c <= max_gap_class as i32 {
+                    offsets.push(([dx, dy, dz], c as u8));
+                }
+            }
+        }
+    }
+    let mut attached = vec![false; sizes.len()];
+    attached[main as usize] = true;
+    let mut bridges = Vec::new();
+    loop {
+        // Best bridge per unattached component: (class, u, v).
+        let mut best: Vec<Option<(u8, u32, u32)>> = vec![None; sizes.len()];
+        for (u, v) in volume.voxels().iter().enumerate() {
+            let lu = labels[u] as usize;
+            if attached[lu] {
+                continue;
+            }
+            for (d, c) in &offsets {
+                if let Some(t) = lookup.get([v[0] + d[0], v[1] + d[1], v[2] + d[2]]) {
+                    if attached[labels[t as usize] as usize] && best[lu].is_none_or(|b| *c < b.0) {
+                        best[lu] = Some((*c, u as u32, t));
+                    }
+                }
+            }
+        }
+        let mut any = false;
+        for (comp, b) in best.into_iter().enumerate() {
+            if let Some((c, u, v)) = b {
+                bridges.push((u, v, c));
+                attached[comp] = true;
+                any = true;
+            }
+        }
+        if !any {
+            break;
+        }
+    }
+    bridges
 }
 
 /// The largest connected component of `volume` under `connectivity` and the
@@ -340,6 +485,25 @@ mod tests {
         assert_eq!(big.len(), 3);
         assert_eq!(dropped, 2);
         assert!(big.find([6, 0, 0]).is_some());
+    }
+
+    #[test]
+    fn gap_bridges_reattach_near_pieces_only() {
+        // A bar, a piece one empty voxel away, and a ghost four voxels away.
+        let mut v: Vec<[i32; 3]> = (0..10).map(|x| [x, 0, 0]).collect();
+        v.extend((11..15).map(|x| [x, 0, 0]));
+        v.extend((19..21).map(|x| [x, 0, 0]));
+        let vol = PointVolume::from_indices([0.0; 3], 1.0, v).unwrap();
+        let g = VoxelGraph::new(&vol, Connectivity::Eighteen);
+        let b = gap_bridges(&vol, &g, 4);
+        assert_eq!(b.len(), 1);
+        assert_eq!(b[0].2, 4);
+        let g2 = g.with_extra_edges(&b);
+        let (_, sizes) = g2.components();
+        assert_eq!(sizes.len(), 2, "piece attached, ghost not");
+        assert_eq!(g2.max_class(), 4);
+        let d = crate::geodesic::geodesic_distances(&g2, 0);
+        assert!((d[13] - 14.0).abs() < 1e-5, "{}", d[13]);
     }
 
     #[test]

@@ -19,7 +19,6 @@
 //! merged into the cluster it touches most.
 
 use crate::graph::VoxelGraph;
-use std::collections::HashMap;
 
 /// How voxels of one shell are grouped into clusters.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -165,9 +164,9 @@ pub fn shell_tree(
             if cl.parent.is_some() || cl.shell == min_shell {
                 continue;
             }
-            if let Some((&d, _)) = contacts[c]
+            if let Some(&(d, _)) = contacts[c]
                 .iter()
-                .max_by_key(|(&d, &k)| (k, std::cmp::Reverse(d)))
+                .max_by_key(|&&(d, k)| (k, std::cmp::Reverse(d)))
             {
                 if target[d as usize] == d {
                     target[c] = d;
@@ -223,16 +222,22 @@ fn sweep_and_prune(group: Vec<u32>, y: &[[f64; 3]], gap: f64) -> Vec<Vec<u32>> {
 }
 
 impl ShellTree {
-    /// Contact counts between clusters: `contacts[c][d]` = graph edges joining them.
-    pub fn contacts(&self, graph: &VoxelGraph) -> Vec<HashMap<u32, u32>> {
-        let mut out: Vec<HashMap<u32, u32>> = vec![HashMap::new(); self.clusters.len()];
+    /// Contact counts between clusters: `contacts[c]` lists `(d, edges)` for
+    /// every cluster `d` that graph edges join to `c`. Clusters touch few
+    /// others, so a short list scanned linearly beats a hash map.
+    pub fn contacts(&self, graph: &VoxelGraph) -> Vec<Vec<(u32, u32)>> {
+        let mut out: Vec<Vec<(u32, u32)>> = vec![Vec::new(); self.clusters.len()];
         let (offsets, targets, _) = graph.csr();
         for u in 0..graph.len() {
             let cu = self.cluster_of[u];
             for &t in &targets[offsets[u] as usize..offsets[u + 1] as usize] {
                 let ct = self.cluster_of[t as usize];
                 if ct != cu {
-                    *out[cu as usize].entry(ct).or_insert(0) += 1;
+                    let list = &mut out[cu as usize];
+                    match list.iter_mut().find(|(d, _)| *d == ct) {
+                        Some((_, k)) => *k += 1,
+                        None => list.push((ct, 1)),
+                    }
                 }
             }
         }
@@ -290,14 +295,14 @@ impl ShellTree {
             let shell = self.clusters[c].shell;
             let inner = touching
                 .iter()
-                .filter(|(&d, _)| self.clusters[d as usize].shell < shell)
-                .map(|(&d, &k)| (self.clusters[d as usize].shell, k, d));
+                .filter(|&&(d, _)| self.clusters[d as usize].shell < shell)
+                .map(|&(d, k)| (self.clusters[d as usize].shell, k, d));
             let best = inner.max_by_key(|&(s, k, d)| (s, k, std::cmp::Reverse(d)));
             if let Some((s, _, d)) = best {
                 self.clusters[c].parent = Some(d as usize);
                 let same_shell_parents = touching
-                    .keys()
-                    .filter(|&&d| self.clusters[d as usize].shell == s)
+                    .iter()
+                    .filter(|&&(d, _)| self.clusters[d as usize].shell == s)
                     .count();
                 if s + 1 == shell && same_shell_parents >= 2 {
                     loops += 1;

@@ -11,7 +11,7 @@
 //! threads, or solve frames in parallel with [`NssSolver::solve_many`].
 
 use crate::embedding::{self, EmbeddingError};
-use crate::graph::{Connectivity, VoxelGraph};
+use crate::graph::{gap_bridges, Connectivity, VoxelGraph};
 use crate::model::FrameModel;
 use crate::shells::{shell_tree, ClusterMethod};
 use crate::skeleton::SkeletonCurve;
@@ -51,9 +51,17 @@ pub enum SolveError {
 pub enum IsomapMethod {
     /// All-pairs Isomap (O(N^2) memory; small volumes and tests).
     Exact,
-    /// Landmark Isomap with this many landmarks (default 32).
+    /// Landmark Isomap with this many landmarks.
     Landmark(usize),
+    /// Landmark Isomap with 32 landmarks below [`AUTO_LANDMARK_SWITCH`]
+    /// voxels and 16 above (default). Measured on every preset at 10 and
+    /// 20 mm, clean and noisy, 16 landmarks give the same topology as 32 on
+    /// large volumes at half the sweeps; small volumes need the 32.
+    Auto,
 }
+
+/// Volume size (voxels) at which [`IsomapMethod::Auto`] drops to 16 landmarks.
+pub const AUTO_LANDMARK_SWITCH: usize = 4000;
 
 /// What to do with a volume in several pieces.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -71,7 +79,7 @@ pub struct NssParams {
     /// Neighbourhood of the Isomap graph; default 18 (the paper's epsilon
     /// ball of about sqrt 2 voxels).
     pub connectivity: Connectivity,
-    /// Isomap variant; default `Landmark(32)`.
+    /// Isomap variant; default `Auto` (landmark Isomap, 32 or 16 landmarks).
     pub isomap: IsomapMethod,
     /// Number of concentric shells; default 25 (the paper's).
     pub shells: usize,
@@ -86,19 +94,25 @@ pub struct NssParams {
     pub skew_threshold: f64,
     /// Volumes in several pieces; default `Largest`.
     pub components: ComponentPolicy,
+    /// Pieces whose voxel centres come within this many voxel sizes of the
+    /// main body are reattached by a bridging edge before the largest
+    /// component is taken (carving dropouts can cut a thin limb off by one
+    /// voxel); default 2, 0 disables. Ghosts further away are still dropped.
+    pub bridge_gap_voxels: f64,
 }
 
 impl Default for NssParams {
     fn default() -> Self {
         NssParams {
             connectivity: Connectivity::Eighteen,
-            isomap: IsomapMethod::Landmark(32),
+            isomap: IsomapMethod::Auto,
             shells: 25,
             min_shell_width_voxels: 2.0,
             cluster: ClusterMethod::VoxelComponents,
             min_branch_shells: 3,
             skew_threshold: 0.35,
             components: ComponentPolicy::Largest,
+            bridge_gap_voxels: 2.0,
         }
     }
 }
@@ -127,6 +141,12 @@ impl NssParams {
                     "sweep-and-prune gap must be finite and > 0 voxels, got {gap_voxels}"
                 ));
             }
+        }
+        if !(self.bridge_gap_voxels.is_finite() && (0.0..=2.83).contains(&self.bridge_gap_voxels)) {
+            return bad(format!(
+                "bridge_gap_voxels must be in [0, 2.83], got {}",
+                self.bridge_gap_voxels
+            ));
         }
         if self.min_branch_shells >= self.shells {
             return bad(format!(
@@ -195,7 +215,17 @@ impl NssSolver {
             return Err(SolveError::EmptyVolume);
         }
         let t0 = Instant::now();
-        let mut graph = VoxelGraph::new(volume, p.connectivity);
+        let gap_class = (p.bridge_gap_voxels * p.bridge_gap_voxels + 1e-9).floor() as u8;
+        let bridged = |v: &PointVolume| {
+            let g = VoxelGraph::new(v, p.connectivity);
+            let b = gap_bridges(v, &g, gap_class);
+            if b.is_empty() {
+                g
+            } else {
+                g.with_extra_edges(&b)
+            }
+        };
+        let mut graph = bridged(volume);
         let (labels, sizes) = graph.components();
         let mut solved = volume.clone();
         let mut dropped = 0;
@@ -215,7 +245,7 @@ impl NssSolver {
             }
             let keep: Vec<bool> = labels.iter().map(|&l| l == best).collect();
             solved = volume.select(&keep);
-            graph = VoxelGraph::new(&solved, p.connectivity);
+            graph = bridged(&solved);
         }
         if solved.len() < 4 {
             return Err(SolveError::TooFewVoxels(solved.len()));
@@ -224,7 +254,12 @@ impl NssSolver {
         let t1 = Instant::now();
         let emb = match p.isomap {
             IsomapMethod::Exact => embedding::exact_isomap(&graph)?,
-            IsomapMethod::Landmark(l) => {
+            IsomapMethod::Landmark(_) | IsomapMethod::Auto => {
+                let l = match p.isomap {
+                    IsomapMethod::Landmark(l) => l,
+                    _ if solved.len() < AUTO_LANDMARK_SWITCH => 32,
+                    _ => 16,
+                };
                 let lm = embedding::farthest_point_landmarks(&centres, l);
                 embedding::landmark_isomap(&graph, &lm)?
             }

@@ -24,9 +24,10 @@ pub struct SkeletonArgs {
     /// Number of concentric shells.
     #[arg(long, default_value_t = 25)]
     shells: usize,
-    /// Isomap landmarks (0 = exact Isomap, small volumes only).
-    #[arg(long, default_value_t = 32)]
-    landmarks: usize,
+    /// Isomap landmarks: "auto" (32 below 4000 voxels, 16 above), a count, or "exact"
+    /// (all-pairs Isomap, small volumes only).
+    #[arg(long, default_value = "auto")]
+    landmarks: String,
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -48,15 +49,18 @@ struct FrameOut {
 }
 
 pub fn run(args: SkeletonArgs) -> Result<(), CliError> {
-    let params = NssParams {
-        shells: args.shells,
-        isomap: if args.landmarks == 0 {
-            IsomapMethod::Exact
-        } else {
-            IsomapMethod::Landmark(args.landmarks)
-        },
-        ..NssParams::default()
-    };
+    let params =
+        NssParams {
+            shells: args.shells,
+            isomap: match args.landmarks.as_str() {
+                "auto" => IsomapMethod::Auto,
+                "exact" => IsomapMethod::Exact,
+                n => IsomapMethod::Landmark(n.parse().map_err(|_| {
+                    format!("--landmarks must be auto, exact or a count, got '{n}'")
+                })?),
+            },
+            ..NssParams::default()
+        };
     let solver = params.validate()?;
     let files = list_frames(&args.voldir)?;
     let pool = rayon::ThreadPoolBuilder::new()

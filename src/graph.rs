@@ -162,14 +162,42 @@ impl VoxelGraph {
         let mut targets = Vec::with_capacity(n * stencil.len() / 2);
         let mut classes = Vec::with_capacity(n * stencil.len() / 2);
         offsets.push(0u32);
-        for v in volume.voxels() {
-            for (d, c) in &stencil {
-                if let Some(t) = lookup.get([v[0] + d[0], v[1] + d[1], v[2] + d[2]]) {
-                    targets.push(t);
-                    classes.push(*c);
+        match &lookup {
+            VoxelLookup::Dense { lo, dims, slots } => {
+                // The dense box is padded by one cell, so every stencil
+                // offset of an occupied voxel stays inside it: precompute
+                // the offsets as linear steps.
+                let steps: Vec<(isize, u8)> = stencil
+                    .iter()
+                    .map(|(d, c)| {
+                        let l = d[0] as isize
+                            + dims[0] as isize * (d[1] as isize + dims[1] as isize * d[2] as isize);
+                        (l, *c)
+                    })
+                    .collect();
+                for v in volume.voxels() {
+                    let base = VoxelLookup::dense_index(*lo, *dims, *v) as isize;
+                    for &(step, c) in &steps {
+                        let t = slots[(base + step) as usize];
+                        if t != u32::MAX {
+                            targets.push(t);
+                            classes.push(c);
+                        }
+                    }
+                    offsets.push(targets.len() as u32);
                 }
             }
-            offsets.push(targets.len() as u32);
+            VoxelLookup::Sparse(_) => {
+                for v in volume.voxels() {
+                    for (d, c) in &stencil {
+                        if let Some(t) = lookup.get([v[0] + d[0], v[1] + d[1], v[2] + d[2]]) {
+                            targets.push(t);
+                            classes.push(*c);
+                        }
+                    }
+                    offsets.push(targets.len() as u32);
+                }
+            }
         }
         Self::from_parts(connectivity, volume.voxel_size(), offsets, targets, classes)
     }
@@ -327,6 +355,7 @@ impl VoxelGraph {
 /// small gaps: for every other component with a voxel whose lattice offset
 /// to a voxel of the growing main component has squared length at most
 /// `max_gap_class` (e.g. 4 for gaps up to 2 voxel sizes between centres),
+/// given the graph's [`VoxelGraph::components`],
 /// the shortest such pair becomes an edge. Repeats while pieces attach, so
 /// chains of pieces reattach too. Returns `(u, v, class)` edges.
 ///
@@ -336,9 +365,10 @@ impl VoxelGraph {
 pub fn gap_bridges(
     volume: &PointVolume,
     graph: &VoxelGraph,
+    components: &(Vec<u32>, Vec<usize>),
     max_gap_class: u8,
 ) -> Vec<(u32, u32, u8)> {
-    let (labels, sizes) = graph.components();
+    let (labels, sizes) = components;
     if sizes.len() < 2 || max_gap_class as i32 <= graph.connectivity().max_class() {
         return Vec::new();
     }
@@ -495,7 +525,7 @@ mod tests {
         v.extend((19..21).map(|x| [x, 0, 0]));
         let vol = PointVolume::from_indices([0.0; 3], 1.0, v).unwrap();
         let g = VoxelGraph::new(&vol, Connectivity::Eighteen);
-        let b = gap_bridges(&vol, &g, 4);
+        let b = gap_bridges(&vol, &g, &g.components(), 4);
         assert_eq!(b.len(), 1);
         assert_eq!(b[0].2, 4);
         let g2 = g.with_extra_edges(&b);

@@ -153,11 +153,10 @@ pub fn shell_tree(
         shells,
         loops: 0,
     };
-    tree.rebuild(graph, intrinsic, count as usize);
+    let mut contacts = tree.rebuild(graph, intrinsic, count as usize);
     // Merge local minima of the radius into the cluster they touch most.
     for _ in 0..64 {
         let min_shell = tree.clusters.iter().map(|c| c.shell).min().unwrap_or(0);
-        let contacts = tree.contacts(graph);
         let mut merged = false;
         let mut target: Vec<u32> = (0..tree.clusters.len() as u32).collect();
         for (c, cl) in tree.clusters.iter().enumerate() {
@@ -181,7 +180,7 @@ pub fn shell_tree(
             *v = target[*v as usize];
         }
         let k = tree.clusters.len();
-        tree.rebuild(graph, intrinsic, k);
+        contacts = tree.rebuild(graph, intrinsic, k);
     }
     tree
 }
@@ -245,8 +244,13 @@ impl ShellTree {
     }
 
     /// Renumbers clusters densely (ordered by shell), recomputes their
-    /// members, means and parents.
-    fn rebuild(&mut self, graph: &VoxelGraph, intrinsic: &[[f64; 3]], count: usize) {
+    /// members, means and parents; returns the new contact lists.
+    fn rebuild(
+        &mut self,
+        graph: &VoxelGraph,
+        intrinsic: &[[f64; 3]],
+        count: usize,
+    ) -> Vec<Vec<(u32, u32)>> {
         let mut members: Vec<Vec<u32>> = vec![Vec::new(); count];
         for (i, &c) in self.cluster_of.iter().enumerate() {
             members[c as usize].push(i as u32);
@@ -310,6 +314,7 @@ impl ShellTree {
             }
         }
         self.loops = loops;
+        contacts
     }
 }
 

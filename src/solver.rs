@@ -216,17 +216,23 @@ impl NssSolver {
         }
         let t0 = Instant::now();
         let gap_class = (p.bridge_gap_voxels * p.bridge_gap_voxels + 1e-9).floor() as u8;
+        // Graph, its components, and bridges across small gaps.
         let bridged = |v: &PointVolume| {
             let g = VoxelGraph::new(v, p.connectivity);
-            let b = gap_bridges(v, &g, gap_class);
+            let comps = g.components();
+            if comps.1.len() < 2 {
+                return (g, comps);
+            }
+            let b = gap_bridges(v, &g, &comps, gap_class);
             if b.is_empty() {
-                g
+                (g, comps)
             } else {
-                g.with_extra_edges(&b)
+                let g = g.with_extra_edges(&b);
+                let comps = g.components();
+                (g, comps)
             }
         };
-        let mut graph = bridged(volume);
-        let (labels, sizes) = graph.components();
+        let (mut graph, (labels, sizes)) = bridged(volume);
         let mut solved = volume.clone();
         let mut dropped = 0;
         if sizes.len() > 1 {
@@ -245,7 +251,7 @@ impl NssSolver {
             }
             let keep: Vec<bool> = labels.iter().map(|&l| l == best).collect();
             solved = volume.select(&keep);
-            graph = bridged(&solved);
+            graph = bridged(&solved).0;
         }
         if solved.len() < 4 {
             return Err(SolveError::TooFewVoxels(solved.len()));

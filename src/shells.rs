@@ -182,8 +182,13 @@ pub fn shell_tree(
         let k = tree.clusters.len();
         contacts = tree.rebuild(graph, intrinsic, k);
     }
+    tree.loops = tree.count_loops(&contacts, LOOP_MIN_SHELLS);
     tree
 }
+
+/// Two inner neighbours of a cluster whose tree paths meet at least this
+/// many shells further in (or only at the innermost level) close a loop.
+pub const LOOP_MIN_SHELLS: usize = 3;
 
 /// Recursive sweep-and-prune: split along x, then y, then z wherever sorted
 /// coordinates leave a gap larger than `gap`; repeat until stable.
@@ -243,6 +248,45 @@ impl ShellTree {
         out
     }
 
+    /// Counts loops: clusters touching two clusters of the next inner shell
+    /// whose tree paths join only `min_shells` or more shells further in, or
+    /// never (two roots). Jagged shell boundaries split one limb's band into
+    /// fragments whose paths rejoin at once; a handle in the volume makes
+    /// two branches from the centre meet again.
+    fn count_loops(&self, contacts: &[Vec<(u32, u32)>], min_shells: usize) -> usize {
+        let ancestors = |mut c: usize| {
+            let mut v = vec![c];
+            while let Some(p) = self.clusters[c].parent {
+                v.push(p);
+                c = p;
+            }
+            v
+        };
+        let mut loops = 0;
+        for (c, touching) in contacts.iter().enumerate() {
+            let shell = self.clusters[c].shell;
+            let inner: Vec<usize> = touching
+                .iter()
+                .map(|&(d, _)| d as usize)
+                .filter(|&d| self.clusters[d].shell + 1 == shell)
+                .collect();
+            let closes = inner.iter().enumerate().any(|(i, &a)| {
+                let pa = ancestors(a);
+                inner[i + 1..].iter().any(|&b| {
+                    let pb = ancestors(b);
+                    match pa.iter().find(|x| pb.contains(x)) {
+                        None => true,
+                        Some(&m) => self.clusters[a].shell >= self.clusters[m].shell + min_shells,
+                    }
+                })
+            });
+            if closes {
+                loops += 1;
+            }
+        }
+        loops
+    }
+
     /// Renumbers clusters densely (ordered by shell), recomputes their
     /// members, means and parents; returns the new contact lists.
     fn rebuild(
@@ -294,7 +338,6 @@ impl ShellTree {
             })
             .collect();
         let contacts = self.contacts(graph);
-        let mut loops = 0;
         for (c, touching) in contacts.iter().enumerate() {
             let shell = self.clusters[c].shell;
             let inner = touching
@@ -302,18 +345,10 @@ impl ShellTree {
                 .filter(|&&(d, _)| self.clusters[d as usize].shell < shell)
                 .map(|&(d, k)| (self.clusters[d as usize].shell, k, d));
             let best = inner.max_by_key(|&(s, k, d)| (s, k, std::cmp::Reverse(d)));
-            if let Some((s, _, d)) = best {
+            if let Some((_, _, d)) = best {
                 self.clusters[c].parent = Some(d as usize);
-                let same_shell_parents = touching
-                    .iter()
-                    .filter(|&&(d, _)| self.clusters[d as usize].shell == s)
-                    .count();
-                if s + 1 == shell && same_shell_parents >= 2 {
-                    loops += 1;
-                }
             }
         }
-        self.loops = loops;
         contacts
     }
 }

@@ -77,6 +77,7 @@ fn humans_have_five_leaves_on_the_right_sides_near_the_true_ends() {
             let sk = &sol.skeleton;
             let leaves = sk.leaves();
             assert_eq!(leaves.len(), 5, "{name} frame {t}");
+            assert_eq!(sol.loops, 0, "{name} frame {t}: no loop in a genus-0 body");
             // Each true end within one link radius plus one voxel of a leaf.
             let truth = s.joint_positions(t);
             let mut side_of = Vec::new();
@@ -133,6 +134,10 @@ fn non_human_presets_have_the_true_leaf_count_in_every_frame() {
                     "{name} at {vs} mm frame {t}"
                 );
                 assert_eq!(sol.model.leaf_count(), want);
+                assert_eq!(
+                    sol.loops, 0,
+                    "{name} at {vs} mm frame {t}: genus-0 subject reports no loop"
+                );
             }
         }
     }

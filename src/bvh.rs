@@ -377,6 +377,175 @@ impl Bvh {
     }
 }
 
+/// Writing: a [`crate::motion::Motion`] as BVH.
+///
+/// Layout: one `ROOT root` with `Xposition Yposition Zposition Zrotation
+/// Yrotation Xrotation`, every other joint `Zrotation Yrotation Xrotation`
+/// (intrinsic, `R = Rz * Ry * Rx`, degrees, relative to the parent's frame),
+/// root OFFSET 0 0 0, an End Site of non-zero length on every leaf, joints
+/// in depth-first order, `.` decimals. Lengths are divided by `mm_per_unit`.
+impl Bvh {
+    /// Builds the BVH of `motion` with lengths in units of `mm_per_unit` mm.
+    pub fn from_motion(motion: &crate::motion::Motion, mm_per_unit: f64) -> Bvh {
+        let nj = motion.joints.len();
+        let mut children = vec![Vec::new(); nj];
+        for (j, mj) in motion.joints.iter().enumerate() {
+            if let Some(p) = mj.parent {
+                children[p].push(j);
+            }
+        }
+        // Depth-first order.
+        let mut order = Vec::with_capacity(nj);
+        let mut stack = vec![0usize];
+        while let Some(j) = stack.pop() {
+            order.push(j);
+            for &c in children[j].iter().rev() {
+                stack.push(c);
+            }
+        }
+        let mut index_of = vec![0usize; nj];
+        for (i, &j) in order.iter().enumerate() {
+            index_of[j] = i;
+        }
+        let rot = [Channel::Zrotation, Channel::Yrotation, Channel::Xrotation];
+        let mut joints = Vec::with_capacity(nj);
+        let mut channel_start = 0;
+        for &j in &order {
+            let mj = &motion.joints[j];
+            let channels: Vec<Channel> = if mj.parent.is_none() {
+                vec![
+                    Channel::Xposition,
+                    Channel::Yposition,
+                    Channel::Zposition,
+                    rot[0],
+                    rot[1],
+                    rot[2],
+                ]
+            } else {
+                rot.to_vec()
+            };
+            let offset = if mj.parent.is_none() {
+                [0.0; 3]
+            } else {
+                mj.offset.map(|v| v / mm_per_unit)
+            };
+            let end_site = if children[j].is_empty() {
+                let e = mj.end_site.unwrap_or([0.0, 10.0, 0.0]);
+                let n = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+                // Never zero length: importers drop zero-length End Sites.
+                Some(if n > 1e-6 {
+                    e.map(|v| v / mm_per_unit)
+                } else {
+                    [0.0, 1.0 / mm_per_unit, 0.0]
+                })
+            } else {
+                None
+            };
+            joints.push(BvhJoint {
+                name: mj.name.clone(),
+                parent: mj.parent.map(|p| index_of[p]),
+                offset,
+                channels: channels.clone(),
+                end_site,
+                channel_start,
+            });
+            channel_start += channels.len();
+        }
+        let nt = motion.frame_count();
+        let mut motion_data = Vec::with_capacity(nt * channel_start);
+        let mut prev: Vec<[f64; 3]> = vec![[0.0; 3]; nj];
+        for t in 0..nt {
+            for (i, &j) in order.iter().enumerate() {
+                if motion.joints[j].parent.is_none() {
+                    motion_data.extend(motion.root_positions[t].map(|v| v / mm_per_unit));
+                }
+                let (roll, pitch, yaw) = motion.rotations[t][j].euler_angles();
+                let mut e = [yaw.to_degrees(), pitch.to_degrees(), roll.to_degrees()];
+                if t > 0 {
+                    // Unwrap: stay within 180 degrees of the previous frame.
+                    for (k, v) in e.iter_mut().enumerate() {
+                        while *v - prev[i][k] > 180.0 {
+                            *v -= 360.0;
+                        }
+                        while *v - prev[i][k] < -180.0 {
+                            *v += 360.0;
+                        }
+                    }
+                }
+                prev[i] = e;
+                motion_data.extend(e);
+            }
+        }
+        Bvh {
+            joints,
+            frame_time: 1.0 / motion.fps,
+            motion: motion_data,
+            frame_count: nt,
+        }
+    }
+
+    /// The file text.
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::from("HIERARCHY\n");
+        let n = self.joints.len();
+        let mut children = vec![Vec::new(); n];
+        for (j, joint) in self.joints.iter().enumerate() {
+            if let Some(p) = joint.parent {
+                children[p].push(j);
+            }
+        }
+        fn num(v: f64) -> String {
+            let v = if v.abs() < 5e-7 { 0.0 } else { v };
+            format!("{v:.6}")
+        }
+        fn write_joint(s: &mut String, b: &Bvh, children: &[Vec<usize>], j: usize, depth: usize) {
+            let ind = "\t".repeat(depth);
+            let joint = &b.joints[j];
+            let kw = if joint.parent.is_none() {
+                "ROOT"
+            } else {
+                "JOINT"
+            };
+            let _ = writeln!(s, "{ind}{kw} {}", joint.name);
+            let _ = writeln!(s, "{ind}{{");
+            let o = joint.offset;
+            let _ = writeln!(s, "{ind}\tOFFSET {} {} {}", num(o[0]), num(o[1]), num(o[2]));
+            let names: Vec<&str> = joint.channels.iter().map(|c| c.name()).collect();
+            let _ = writeln!(s, "{ind}\tCHANNELS {} {}", names.len(), names.join(" "));
+            for &c in &children[j] {
+                write_joint(s, b, children, c, depth + 1);
+            }
+            if let Some(e) = joint.end_site {
+                let _ = writeln!(
+                    s,
+                    "{ind}\tEnd Site\n{ind}\t{{\n{ind}\t\tOFFSET {} {} {}\n{ind}\t}}",
+                    num(e[0]),
+                    num(e[1]),
+                    num(e[2])
+                );
+            }
+            let _ = writeln!(s, "{ind}}}");
+        }
+        write_joint(&mut s, self, &children, 0, 0);
+        let _ = writeln!(
+            s,
+            "MOTION\nFrames: {}\nFrame Time: {:.8}",
+            self.frame_count, self.frame_time
+        );
+        let c = self.channel_count();
+        for t in 0..self.frame_count {
+            let row: Vec<String> = self.motion[t * c..(t + 1) * c]
+                .iter()
+                .map(|&v| num(v))
+                .collect();
+            s.push_str(&row.join(" "));
+            s.push('\n');
+        }
+        s
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

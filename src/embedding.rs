@@ -32,7 +32,7 @@ use rayon::prelude::*;
 use thiserror::Error;
 
 /// Errors of the embedding stage.
-#[derive(Debug, Error, PartialEq)]
+#[derive(Debug, Error, PartialEq, Clone)]
 pub enum EmbeddingError {
     /// Fewer points than needed for a 3-D embedding.
     #[error("Isomap needs at least 4 voxels, got {0}")]

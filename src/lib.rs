@@ -9,6 +9,7 @@
 //! | volumes (section 2) | [`grid`], [`volume`], [`graph`], [`ply`], [`frames`] |
 //! | synthetic subjects (section 2) | [`synth`], [`bvh`] |
 //! | per-frame NSS (sections 3, 3.1, 4) | [`geodesic`], [`embedding`], [`shells`], [`skeleton`], [`model`], [`solver`] |
+//! | sequence: model and motion (section 4) | [`normalise`], [`motion`], [`sequence`], BVH writing in [`bvh`] |
 //!
 //! Units: millimetres, right-handed world, Y up unless stated.
 
@@ -22,7 +23,10 @@ pub mod geodesic;
 pub mod graph;
 pub mod grid;
 pub mod model;
+pub mod motion;
+pub mod normalise;
 pub mod ply;
+pub mod sequence;
 pub mod shells;
 pub mod skeleton;
 pub mod solver;

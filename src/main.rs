@@ -19,6 +19,8 @@ struct Cli {
 enum Command {
     /// Writes a synthetic volume sequence (one PLY per frame) and truth.json.
     Synth(cli::synth::SynthArgs),
+    /// Solves a PLY sequence into one kinematic model and its motion (BVH + JSON sidecar).
+    Solve(cli::solve::SolveArgs),
     /// Solves every frame's skeleton curve and frame model (NSS) into a JSON file.
     Skeleton(cli::skeleton::SkeletonArgs),
 }
@@ -43,6 +45,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Synth(args) => cli::synth::run(args),
         Command::Skeleton(args) => cli::skeleton::run(args),
+        Command::Solve(args) => cli::solve::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -115,6 +115,58 @@ pub fn line_skewness(points: impl Iterator<Item = [f64; 3]>, a: [f64; 3], b: [f6
     norm(m) / (sq / n as f64).sqrt()
 }
 
+/// The end of a limb's axis, from its last three skeleton points, the
+/// voxels of the leaf node and of the node before it: the limb's tip (the
+/// farthest voxel along the end direction `d`) moved back by the limb's
+/// radius, estimated from the cross-section before the tip as
+/// `r = sqrt(2 * mean(rho^2))` (a disc of radius `r` has `mean(rho^2) = r^2 / 2`).
+/// The leaf cluster's mean lies between the axis end and the tip; for a
+/// round end (a head) the axis end is where the joint is. Returns the end
+/// and the unit end direction; `None` for degenerate input or when the end
+/// would fall behind the first of the three points.
+pub fn axis_end(
+    last3: &[[f64; 3]],
+    leaf_voxels: &[u32],
+    before_voxels: &[u32],
+    centres: &[[f64; 3]],
+) -> Option<([f64; 3], [f64; 3])> {
+    let p = last3[2];
+    let q = last3[0];
+    let dv = sub(p, q);
+    let l = norm(dv);
+    if l <= 0.0 || leaf_voxels.is_empty() || before_voxels.is_empty() {
+        return None;
+    }
+    let d = dv.map(|x| x / l);
+    let tip = leaf_voxels
+        .iter()
+        .map(|&v| dot(sub(centres[v as usize], p), d))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let b = last3[1];
+    let mean_rho2 = before_voxels
+        .iter()
+        .map(|&v| {
+            let x = sub(centres[v as usize], b);
+            let t = dot(x, d);
+            dot(x, x) - t * t
+        })
+        .sum::<f64>()
+        / before_voxels.len() as f64;
+    let r = (2.0 * mean_rho2).sqrt();
+    let along = tip - r; // from the leaf point p, along d
+    if along <= -l {
+        return None;
+    }
+    Some((
+        [
+            p[0] + along * d[0],
+            p[1] + along * d[1],
+            p[2] + along * d[2],
+        ],
+        d,
+    ))
+}
+
 impl FrameModel {
     /// Derives the frame model from a refined skeleton curve; `centres` are
     /// the Euclidean voxel centres the nodes' voxel lists index.
@@ -144,8 +196,25 @@ impl FrameModel {
                     c = ch[c][0];
                     path.push(c);
                 }
-                let points: Vec<[f64; 3]> =
+                let mut points: Vec<[f64; 3]> =
                     path.iter().map(|&i| skeleton.nodes[i].position).collect();
+                if ch[*path.last().unwrap()].is_empty() && path.len() >= 3 {
+                    let n = path.len();
+                    let leaf = &skeleton.nodes[path[n - 1]].voxels;
+                    let before = &skeleton.nodes[path[n - 2]].voxels;
+                    if let Some((end, d)) = axis_end(&points[n - 3..], leaf, before, centres) {
+                        // Drop skeleton points at or beyond the axis end.
+                        let p = points[n - 1];
+                        let along = dot(sub(end, p), d);
+                        while points.len() > 2 && dot(sub(points[points.len() - 2], p), d) >= along
+                        {
+                            points.pop();
+                            let last = path.pop().unwrap();
+                            *path.last_mut().unwrap() = last;
+                        }
+                        *points.last_mut().unwrap() = end;
+                    }
+                }
                 let cum: Vec<f64> = std::iter::once(0.0)
                     .chain(points.windows(2).scan(0.0, |s, w| {
                         *s += norm(sub(w[1], w[0]));
@@ -224,6 +293,22 @@ impl FrameModel {
             .iter()
             .filter(|j| j.kind == JointKind::Leaf)
             .count()
+    }
+}
+
+impl FrameModel {
+    /// The model with every position mapped by `f` (e.g. a change of world axes).
+    pub fn mapped(&self, f: impl Fn([f64; 3]) -> [f64; 3]) -> FrameModel {
+        let mut m = self.clone();
+        for j in &mut m.joints {
+            j.position = f(j.position);
+        }
+        for b in &mut m.branches {
+            for p in &mut b.points {
+                *p = f(*p);
+            }
+        }
+        m
     }
 }
 

@@ -507,6 +507,29 @@ pub fn read_volume(path: &Path, voxel_size_override: Option<f64>) -> Result<Poin
     })
 }
 
+/// Like [`read_volume`], but a file with no points (a frame whose subject
+/// left the capture volume) is an empty volume instead of an error; its
+/// voxel size must then come from the header or `voxel_size_override`.
+pub fn read_volume_allow_empty(
+    path: &Path,
+    voxel_size_override: Option<f64>,
+) -> Result<PointVolume, PlyError> {
+    let cloud = read_ply(path)?;
+    if !cloud.points.is_empty() {
+        return read_volume(path, voxel_size_override);
+    }
+    let size = cloud.voxel_size.or(voxel_size_override).ok_or_else(|| {
+        format_err(
+            path,
+            "file holds no points and states no voxel size; pass --voxel-size",
+        )
+    })?;
+    PointVolume::from_indices([0.0; 3], size, Vec::new()).map_err(|source| PlyError::Volume {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
 /// Serialises voxel centres as `binary_little_endian` PLY with double x/y/z.
 pub fn encode_volume(volume: &PointVolume) -> Vec<u8> {
     let centres = volume.centres();

@@ -22,7 +22,7 @@ use std::time::Instant;
 use thiserror::Error;
 
 /// Errors of the per-frame solver.
-#[derive(Debug, Error, PartialEq)]
+#[derive(Debug, Error, PartialEq, Clone)]
 pub enum SolveError {
     /// A parameter broke its rule.
     #[error("invalid solver parameter: {0}")]

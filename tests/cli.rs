@@ -315,3 +315,142 @@ fn skeleton_solves_a_synthetic_sequence() {
     ]);
     assert!(!ok && err.contains("shells must be"), "{err}");
 }
+
+fn synth(dir: &Path, preset: &str, frames: &str, extra: &[&str]) {
+    let mut args = vec![
+        "synth",
+        "--preset",
+        preset,
+        "--voxel-size",
+        "20",
+        "--frames",
+        frames,
+        "--quiet",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let (ok, _, err) = run(&args);
+    assert!(ok, "{err}");
+}
+
+#[test]
+fn solve_writes_bvh_and_sidecar() {
+    let d = tempfile::tempdir().unwrap();
+    let seq = d.path().join("seq");
+    synth(&seq, "human_waving", "20", &[]);
+    let bvh = d.path().join("out/motion.bvh");
+    std::fs::create_dir(d.path().join("out")).unwrap();
+    let raw = d.path().join("out/raw.bvh");
+    let (ok, _, err) = run(&[
+        "solve",
+        seq.to_str().unwrap(),
+        "--out",
+        bvh.to_str().unwrap(),
+        "--fps",
+        "30",
+        "--units",
+        "cm",
+        "--raw-out",
+        raw.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    let b = voxkin::bvh::Bvh::read(&bvh).unwrap();
+    assert_eq!(b.frame_count, 20);
+    assert!((b.frame_time - 1.0 / 30.0).abs() < 1e-8);
+    assert!(voxkin::bvh::Bvh::read(&raw).unwrap().frame_count == 20);
+    let side: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(bvh.with_extension("json")).unwrap()).unwrap();
+    assert_eq!(side["frames"].as_array().unwrap().len(), 20);
+    assert_eq!(side["bvh_units"], "cm");
+    assert_eq!(
+        side["skeleton"]["joints"].as_array().unwrap().len(),
+        b.joints.len()
+    );
+    assert!(side["timings_s"]["pass2_normalise"].as_f64().unwrap() >= 0.0);
+    // cm: the human is about 175 units tall in the BVH.
+    let root_y = b.frame(0)[1];
+    assert!((60.0..120.0).contains(&root_y), "root height {root_y} cm");
+}
+
+#[test]
+fn solve_bad_input_leaves_no_bvh() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("m.bvh");
+    let empty = d.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let (ok, _, err) = run(&[
+        "solve",
+        empty.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("no .ply files"), "{err}");
+    let (ok, _, err) = run(&[
+        "solve",
+        d.path().join("missing").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("cannot read directory"), "{err}");
+    // Frames of two voxel sizes.
+    let seq = d.path().join("mixed");
+    synth(&seq, "chain5", "3", &[]);
+    let v = voxkin::synth::presets::preset("chain5", 1)
+        .unwrap()
+        .scan(0, 10.0)
+        .unwrap();
+    voxkin::ply::write_volume(&seq.join("frame_9999.ply"), &v).unwrap();
+    let (ok, _, err) = run(&[
+        "solve",
+        seq.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("voxel size"), "{err}");
+    let (ok, _, err) = run(&[
+        "solve",
+        d.path().to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--fps",
+        "0",
+    ]);
+    assert!(!ok && err.contains("--fps"), "{err}");
+    assert!(!out.exists(), "no BVH left behind");
+    assert!(std::fs::read_dir(d.path()).unwrap().all(|e| !e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .contains(".partial")));
+}
+
+#[test]
+fn solve_flags_frames_where_the_subject_left_the_volume() {
+    let d = tempfile::tempdir().unwrap();
+    let seq = d.path().join("seq");
+    synth(&seq, "chain5", "12", &[]);
+    // Empty out three frames by hand, as a carver with nobody inside writes.
+    for f in ["frame_0004.ply", "frame_0005.ply", "frame_0006.ply"] {
+        let empty = voxkin::volume::PointVolume::from_indices([0.0; 3], 20.0, vec![]).unwrap();
+        voxkin::ply::write_volume(&seq.join(f), &empty).unwrap();
+    }
+    let out = d.path().join("m.bvh");
+    let (ok, _, err) = run(&[
+        "solve",
+        seq.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    let side: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.with_extension("json")).unwrap()).unwrap();
+    let frames = side["frames"].as_array().unwrap();
+    for (t, f) in frames.iter().enumerate() {
+        let unsolved = f["unsolved"].as_bool().unwrap_or(false);
+        assert_eq!(unsolved, (4..7).contains(&t), "frame {t}: {f}");
+    }
+    assert_eq!(voxkin::bvh::Bvh::read(&out).unwrap().frame_count, 12);
+}

@@ -1,6 +1,7 @@
 //! Sub-commands of the `voxkin` tool and the argument parsers they share.
 
 pub mod skeleton;
+pub mod solve;
 pub mod synth;
 
 use indicatif::{ProgressBar, ProgressStyle};

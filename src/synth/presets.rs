@@ -270,8 +270,8 @@ fn hexapod(frames: usize) -> Subject {
             let ph = if tripod == 0 { w } else { w + PI };
             // Swing about the vertical, lift in the leg's vertical plane.
             q[hip] =
-                ry(16.0 * ph.sin()) * rot(Vector3::new(0.0, 0.0, side), 12.0 * ph.cos().max(0.0));
-            q[knee] = rot(Vector3::new(0.0, 0.0, side), -10.0 * ph.cos().max(0.0));
+                ry(16.0 * ph.sin()) * rot(Vector3::new(0.0, 0.0, side), 14.0 * ph.cos().max(0.0));
+            q[knee] = rot(Vector3::new(0.0, 0.0, side), -22.0 * ph.cos());
         }
         (Vector3::new(120.0 * t, 340.0, 0.0), q)
     })
@@ -341,8 +341,8 @@ fn tripod_tail(frames: usize) -> Subject {
         for (k, &(hip, knee, dir)) in legs.iter().enumerate() {
             let ph = w + 2.0 * PI * k as f64 / 3.0;
             let side = Vector3::new(-dir.z, 0.0, dir.x);
-            q[hip] = ry(12.0 * ph.sin()) * rot(side, 10.0 * ph.cos());
-            q[knee] = rot(side, -15.0 * ph.cos().max(0.0));
+            q[hip] = ry(18.0 * ph.sin()) * rot(side, 10.0 * ph.cos());
+            q[knee] = rot(side, -22.0 * ph.cos());
         }
         q[t1] = rz(25.0 * w.sin()) * rx(-20.0);
         q[t2] = rz(35.0 * (w - 0.8).sin());

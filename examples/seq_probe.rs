@@ -1,0 +1,157 @@
+//! Evaluates the sequence pipeline against synthetic ground truth (development aid).
+use nalgebra::Vector3;
+use voxkin::sequence::{solve_sequence, SequenceParams};
+use voxkin::solver::NssParams;
+use voxkin::synth::presets::preset;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let name = args.get(1).map(String::as_str).unwrap_or("human_waving");
+    let vs: f64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20.0);
+    let n: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(60);
+    let s = preset(name, n).unwrap();
+    let vols: Vec<_> = (0..n).map(|t| s.scan(t, vs).unwrap()).collect();
+    let solver = NssParams::default().validate().unwrap();
+    let params = SequenceParams {
+        fps: s.fps,
+        ..SequenceParams::default()
+    };
+    let sol = solve_sequence(&vols, &solver, &params).unwrap();
+    let m = &sol.motion;
+    println!(
+        "{name}: {} joints, {} tracks, ref frame {}",
+        m.joints.len(),
+        sol.model.tracks.len(),
+        sol.model.reference_frame
+    );
+    for (k, t) in sol.model.tracks.iter().enumerate() {
+        println!(
+            "  track {k}: parent {:?} leaf {} len {:.0} links {:.2} joints {:?} support {} body {}",
+            t.parent,
+            t.is_leaf,
+            t.mean_length,
+            t.mean_links,
+            t.joints
+                .iter()
+                .map(|x| (x * 100.0).round() / 100.0)
+                .collect::<Vec<_>>(),
+            t.support,
+            t.root_body
+        );
+    }
+    if std::env::var("VK_DBG").is_ok() {
+        debug_frame0(&sol, &s.joint_positions(0));
+        debug_points(
+            &sol,
+            &s.joint_positions(0),
+            &s.joints.iter().map(|j| j.name.clone()).collect::<Vec<_>>(),
+        );
+    }
+    // Leaf errors: each true terminal to its nearest End Site, mean over frames.
+    let leaves = s.leaves();
+    let mut errs = vec![0.0; leaves.len()];
+    for t in 0..n {
+        let truth = s.joint_positions(t);
+        let (_, ends) = m.world_positions(t);
+        let ends: Vec<[f64; 3]> = ends.into_iter().flatten().collect();
+        for (i, &l) in leaves.iter().enumerate() {
+            let d = ends
+                .iter()
+                .map(|e| (Vector3::from(*e) - Vector3::from(truth[l])).norm())
+                .fold(f64::INFINITY, f64::min);
+            errs[i] += d / n as f64;
+        }
+    }
+    for (i, &l) in leaves.iter().enumerate() {
+        println!(
+            "  leaf {:>10}: mean error {:.1} mm ({:.2} voxels)",
+            s.joints[l].name,
+            errs[i],
+            errs[i] / vs
+        );
+    }
+    // Moving true joints: variation of local rotation > 20 deg, nearest model joint distance (mean).
+    for (j, tj) in s.joints.iter().enumerate() {
+        let Some(p) = tj.parent else { continue };
+        let _ = p;
+        let rel = |t: usize| {
+            let x = s.poses[t][j].rotation;
+            let par = tj
+                .parent
+                .map(|p| s.poses[t][p].rotation)
+                .unwrap_or_default();
+            par.inverse() * x
+        };
+        let var = (0..n)
+            .map(|t| rel(t).angle_to(&rel(0)).to_degrees())
+            .fold(0.0, f64::max);
+        if var <= 20.0 || s.children()[j].is_empty() {
+            continue;
+        }
+        let mut md = 0.0;
+        for t in 0..n {
+            let truth = s.joint_positions(t);
+            let (pos, _) = m.world_positions(t);
+            md += pos
+                .iter()
+                .map(|q| (Vector3::from(*q) - Vector3::from(truth[j])).norm())
+                .fold(f64::INFINITY, f64::min)
+                / n as f64;
+        }
+        println!(
+            "  moving joint {:>10} (var {:.0} deg): nearest model joint {:.1} mm ({:.2} voxels)",
+            tj.name,
+            var,
+            md,
+            md / vs
+        );
+    }
+}
+#[allow(dead_code)]
+fn debug_frame0(sol: &voxkin::sequence::SequenceSolution, truth: &[[f64; 3]]) {
+    let fm = sol.frame_models[0].as_ref().unwrap();
+    for (i, b) in fm.branches.iter().enumerate() {
+        let e = b.points.last().unwrap();
+        let d = truth
+            .iter()
+            .map(|t| ((t[0] - e[0]).powi(2) + (t[1] - e[1]).powi(2) + (t[2] - e[2]).powi(2)).sqrt())
+            .fold(f64::INFINITY, f64::min);
+        println!(
+            "  frame0 branch {i}: {} points, end {:?}, nearest truth joint {:.1} mm",
+            b.points.len(),
+            e.map(|x| x.round()),
+            d
+        );
+    }
+}
+#[allow(dead_code)]
+pub fn debug_points(
+    sol: &voxkin::sequence::SequenceSolution,
+    truth: &[[f64; 3]],
+    names: &[String],
+) {
+    let fm = sol.frame_models[0].as_ref().unwrap();
+    for (i, b) in fm.branches.iter().enumerate() {
+        let s: Vec<String> = b
+            .points
+            .iter()
+            .take(6)
+            .map(|p| {
+                let (k, d) = truth
+                    .iter()
+                    .enumerate()
+                    .map(|(k, t)| {
+                        (
+                            k,
+                            ((t[0] - p[0]).powi(2) + (t[1] - p[1]).powi(2) + (t[2] - p[2]).powi(2))
+                                .sqrt(),
+                        )
+                    })
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .unwrap();
+                format!("{}:{:.0}", names[k], d)
+            })
+            .collect();
+        println!("  branch {i} first points nearest truth: {}", s.join(" "));
+    }
+}

@@ -1,0 +1,236 @@
+//! `voxkin solve`: PLY sequence in, BVH motion and sidecar JSON out.
+
+use super::{parse_positive_mm, progress, CliError};
+use clap::{Args, ValueEnum};
+use rayon::prelude::*;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use voxkin::bvh::Bvh;
+use voxkin::frames::list_frames;
+use voxkin::model::FrameModel;
+use voxkin::sequence::{model_and_motion, to_y_up, SequenceParams};
+use voxkin::solver::{FrameSolution, NssParams, SolveError};
+use voxkin::synth::Up;
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Units {
+    Mm,
+    Cm,
+    M,
+}
+
+impl Units {
+    fn mm_per_unit(self) -> f64 {
+        match self {
+            Units::Mm => 1.0,
+            Units::Cm => 10.0,
+            Units::M => 1000.0,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum UpArg {
+    Y,
+    Z,
+}
+
+#[derive(Args)]
+#[command(allow_negative_numbers = true)]
+pub struct SolveArgs {
+    /// Directory of PLY frames (natural file-name order).
+    voldir: PathBuf,
+    /// Output BVH file.
+    #[arg(long, value_name = "FILE")]
+    out: PathBuf,
+    /// Frames per second of the sequence (sets Frame Time = 1/fps).
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Sidecar JSON [default: the BVH path with .json].
+    #[arg(long, value_name = "FILE")]
+    report: Option<PathBuf>,
+    /// Length unit of the BVH OFFSETs and root positions.
+    #[arg(long, value_enum, default_value = "mm")]
+    units: Units,
+    /// Up axis of the input world (the BVH is always Y-up).
+    #[arg(long, value_enum, default_value = "y")]
+    up: UpArg,
+    /// Low-pass cut-off in Hz (zero-phase Butterworth, order 4).
+    #[arg(long, value_name = "HZ", default_value_t = 6.0)]
+    cutoff: f64,
+    /// Write the motion unfiltered.
+    #[arg(long)]
+    no_filter: bool,
+    /// Also write the unfiltered motion to this BVH.
+    #[arg(long, value_name = "FILE")]
+    raw_out: Option<PathBuf>,
+    /// Voxel size in mm for files whose header does not state it [default: inferred].
+    #[arg(long, value_name = "MM", value_parser = parse_positive_mm)]
+    voxel_size: Option<f64>,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// No progress bar or summary.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn skeleton_json(sol: &FrameSolution) -> serde_json::Value {
+    json!({
+        "points": sol.skeleton.nodes.iter().map(|n| n.position).collect::<Vec<_>>(),
+        "parents": sol.skeleton.nodes.iter().map(|n| n.parent).collect::<Vec<_>>(),
+        "kinds": sol.skeleton.nodes.iter().map(|n| n.kind).collect::<Vec<_>>(),
+    })
+}
+
+pub fn run(args: SolveArgs) -> Result<(), CliError> {
+    if !(args.fps.is_finite() && args.fps > 0.0) {
+        return Err(format!("--fps must be finite and > 0, got {}", args.fps).into());
+    }
+    if !(args.cutoff.is_finite() && args.cutoff > 0.0) {
+        return Err(format!("--cutoff must be finite and > 0 Hz, got {}", args.cutoff).into());
+    }
+    let up = match args.up {
+        UpArg::Y => Up::Y,
+        UpArg::Z => Up::Z,
+    };
+    let params = SequenceParams {
+        fps: args.fps,
+        cutoff_hz: (!args.no_filter).then_some(args.cutoff),
+        up,
+        ..SequenceParams::default()
+    };
+    let solver = NssParams::default().validate()?;
+    let t_start = Instant::now();
+    let files = list_frames(&args.voldir)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads)
+        .build()?;
+    let pb = progress(files.len() as u64, args.quiet, "solve");
+    // Pass 1, streaming: each worker reads and solves its frame.
+    let first_size = voxkin::ply::read_volume_allow_empty(&files[0], args.voxel_size)?.voxel_size();
+    let results: Vec<Result<FrameSolution, SolveError>> = pool.install(|| {
+        files
+            .par_iter()
+            .map(|f| -> Result<Result<FrameSolution, SolveError>, CliError> {
+                let v = voxkin::ply::read_volume_allow_empty(f, args.voxel_size)?;
+                if (v.voxel_size() - first_size).abs() > 1e-9 * first_size {
+                    return Err(format!(
+                        "{}: voxel size {} mm differs from {} mm of the first frame",
+                        f.display(),
+                        v.voxel_size(),
+                        first_size
+                    )
+                    .into());
+                }
+                let r = solver.solve(&v);
+                pb.inc(1);
+                Ok(r)
+            })
+            .collect::<Result<Vec<_>, CliError>>()
+    })?;
+    pb.finish_and_clear();
+    let t_pass1 = t_start.elapsed().as_secs_f64();
+    if results.iter().all(|r| r.is_err()) {
+        let e = results[0].as_ref().unwrap_err();
+        return Err(format!("no frame could be solved; {}: {e}", files[0].display()).into());
+    }
+    let frame_models: Vec<Option<FrameModel>> = results
+        .iter()
+        .map(|r| r.as_ref().ok().map(|s| s.model.mapped(|p| to_y_up(up, p))))
+        .collect();
+    let (model, raw, motion, t_norm, t_motion) = model_and_motion(&frame_models, &params)?;
+    let t_write0 = Instant::now();
+    let mm = args.units.mm_per_unit();
+    let bvh = Bvh::from_motion(&motion, mm);
+    voxkin::fsutil::write_atomic(&args.out, bvh.to_text().as_bytes())
+        .map_err(|e| format!("{}: {e}", args.out.display()))?;
+    if let Some(raw_path) = &args.raw_out {
+        let text = Bvh::from_motion(&raw, mm).to_text();
+        voxkin::fsutil::write_atomic(raw_path, text.as_bytes())
+            .map_err(|e| format!("{}: {e}", raw_path.display()))?;
+    }
+    let report_path = args
+        .report
+        .clone()
+        .unwrap_or_else(|| args.out.with_extension("json"));
+    let frames_json: Vec<serde_json::Value> = files
+        .iter()
+        .zip(&results)
+        .zip(&motion.quality)
+        .enumerate()
+        .map(|(t, ((f, r), q))| {
+            let name = f.file_name().unwrap().to_string_lossy().into_owned();
+            // The BVH's own forward kinematics, in mm: joints and End Sites by name.
+            let (pos, ends) = motion.world_positions(t);
+            let mut fk = serde_json::Map::new();
+            for (j, mj) in motion.joints.iter().enumerate() {
+                fk.insert(mj.name.clone(), json!(pos[j]));
+                if let Some(e) = ends[j] {
+                    fk.insert(format!("{}_end", mj.name), json!(e));
+                }
+            }
+            let with_fk = |mut v: serde_json::Value| {
+                v["joint_positions_mm"] = serde_json::Value::Object(fk.clone());
+                v
+            };
+            with_fk(match r {
+                Ok(sol) => json!({
+                    "file": name, "voxels": sol.volume.len(), "dropped_voxels": sol.dropped_voxels,
+                    "leaves": sol.skeleton.leaves().len(), "loops": sol.loops,
+                    "skeleton_curve": skeleton_json(sol), "missing_branches": q.missing_tracks,
+                    "interpolated": !q.missing_tracks.is_empty(), "extra_branches": q.extra_branches,
+                    "timings_s": sol.timings,
+                }),
+                Err(e) => json!({"file": name, "error": e.to_string(), "interpolated": true, "unsolved": true}),
+            })
+        })
+        .collect();
+    let report = json!({
+        "units": "mm",
+        "bvh_units": match args.units { Units::Mm => "mm", Units::Cm => "cm", Units::M => "m" },
+        "input_up": match up { Up::Y => "y", Up::Z => "z" },
+        "output_up": "y",
+        "fps": args.fps,
+        "filter": if args.no_filter { json!(null) } else { json!({"type": "butterworth zero-phase", "order": 4, "cutoff_hz": args.cutoff}) },
+        "rotation_channels": "Zrotation Yrotation Xrotation: intrinsic R = Rz*Ry*Rx, degrees, relative to the parent joint frame; rest pose = reference frame posture",
+        "skeleton": {
+            "joints": motion.joints.iter().map(|j| json!({
+                "name": j.name, "parent": j.parent, "offset_mm": j.offset, "end_site_mm": j.end_site,
+                "branch": j.track_link.map(|t| t.0), "link": j.track_link.map(|t| t.1),
+            })).collect::<Vec<_>>(),
+            "branches": model.tracks.iter().enumerate().map(|(k, t)| json!({
+                "id": k, "parent": t.parent, "leaf": t.is_leaf, "length_mm": t.mean_length,
+                "joints_at": t.joints, "seen_in_frames": t.support, "root_body": t.root_body,
+            })).collect::<Vec<_>>(),
+            "reference_frame": model.reference_frame,
+        },
+        "frames": frames_json,
+        "timings_s": {"pass1_per_frame_total": t_pass1, "pass2_normalise": t_norm, "pass3_motion": t_motion, "write": t_write0.elapsed().as_secs_f64()},
+    });
+    let bytes = serde_json::to_vec_pretty(&report)?;
+    voxkin::fsutil::write_atomic(&report_path, &bytes)
+        .map_err(|e| format!("{}: {e}", report_path.display()))?;
+    if !args.quiet {
+        let unsolved = results.iter().filter(|r| r.is_err()).count();
+        let interp = motion
+            .quality
+            .iter()
+            .filter(|q| !q.missing_tracks.is_empty())
+            .count();
+        eprintln!(
+            "{} frames -> {} joints on {} branches ({} frames interpolated, {} unsolved) in {:.2} s; wrote {} and {}",
+            files.len(),
+            motion.joints.len(),
+            model.tracks.len(),
+            interp,
+            unsolved,
+            t_start.elapsed().as_secs_f64(),
+            args.out.display(),
+            report_path.display()
+        );
+    }
+    let _ = Path::new("");
+    Ok(())
+}

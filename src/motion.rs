@@ -1,0 +1,648 @@
+//! Motion (paper section 4, third pass): the common model fitted to every
+//! frame, joint frames, local rotations, low-pass filtering.
+//!
+//! **Skeleton.** The BVH skeleton has a root joint at the skeleton curve's
+//! root and one joint at the start of every link of every track (branch
+//! identity) of the [`CommonModel`]. Tracks of the root body contribute no
+//! joint for their first link: it is rigid with the root. Joint names are
+//! `root` and `b<track>_l<link>`, stable for a given model.
+//!
+//! **Rest pose.** The zero-rotation pose is the posture of the model's
+//! reference frame (the first frame with every track present), translated
+//! so that the root sits at the origin: OFFSETs are that frame's vectors
+//! from parent to child joint, in world axes, with the common model's mean
+//! link lengths.
+//!
+//! **Joint frames** (as the paper states). Each joint's frame has Z along
+//! its link, `Y = Z x X_parent`, `X = Y x Z`; the root's frame is aligned
+//! with the world in the rest pose and turns with the root body (the rigid
+//! links at the root, fitted by least squares, Kabsch). For frame `t`, a
+//! joint's world rotation is `Q_t = F_t F_ref^T` (its frame now against its
+//! frame at rest) and its local rotation, the BVH channel, is
+//! `L_t = Q_t(parent)^T Q_t`, in the parent's frame.
+//!
+//! **Missing branches.** A frame where a track is absent gets that joint's
+//! local rotation interpolated (slerp) from the nearest frames that have
+//! it, and is flagged.
+//!
+//! **Filtering.** Root positions and local rotations (as hemisphere-aligned
+//! quaternion components, renormalised) pass a zero-phase Butterworth
+//! low-pass filter of order 4 (forward-backward, so order 8 in magnitude, no
+//! lag); the raw motion stays available.
+
+use crate::model::FrameModel;
+use crate::normalise::{track_point, CommonModel};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// One joint of the output skeleton.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct MotionJoint {
+    /// Stable ASCII name.
+    pub name: String,
+    /// Parent joint (`None` for the root).
+    pub parent: Option<usize>,
+    /// Rest offset from the parent (mm, world axes of the rest pose).
+    pub offset: [f64; 3],
+    /// End Site offset for joints without children (mm).
+    pub end_site: Option<[f64; 3]>,
+    /// Track (branch identity) and link index; `None` for the root.
+    pub track_link: Option<(usize, usize)>,
+}
+
+/// Quality flags of one frame.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
+pub struct FrameQuality {
+    /// Tracks absent in this frame (their joints were interpolated).
+    pub missing_tracks: Vec<usize>,
+    /// Branches of the frame model that matched no track (ghosts, noise).
+    pub extra_branches: usize,
+    /// The frame could not be solved; everything in it is interpolated.
+    pub unsolved: bool,
+}
+
+/// A skeleton with per-frame root positions and local rotations.
+#[derive(Debug, Clone)]
+pub struct Motion {
+    /// Joints, parents before children; 0 is the root.
+    pub joints: Vec<MotionJoint>,
+    /// Frames per second.
+    pub fps: f64,
+    /// World root position per frame (mm).
+    pub root_positions: Vec<[f64; 3]>,
+    /// Local rotation of every joint per frame (`[frame][joint]`).
+    pub rotations: Vec<Vec<UnitQuaternion<f64>>>,
+    /// Quality flags per frame.
+    pub quality: Vec<FrameQuality>,
+}
+
+fn v3(p: [f64; 3]) -> Vector3<f64> {
+    Vector3::from(p)
+}
+
+/// The paper's joint frame: Z along `z`, `Y = Z x X_parent`, `X = Y x Z`;
+/// falls back to `prev_x` (then any perpendicular) when `z` is parallel to
+/// the parent's X.
+fn joint_frame(
+    z: Vector3<f64>,
+    parent_x: Vector3<f64>,
+    prev_x: Option<Vector3<f64>>,
+) -> Matrix3<f64> {
+    let z = z.normalize();
+    let mut y = z.cross(&parent_x);
+    if y.norm() < 1e-6 {
+        let alt = prev_x.unwrap_or_else(|| {
+            if z.x.abs() < 0.9 {
+                Vector3::x()
+            } else {
+                Vector3::y()
+            }
+        });
+        y = z.cross(&alt);
+        if y.norm() < 1e-6 {
+            y = z.cross(&Vector3::z());
+        }
+    }
+    let y = y.normalize();
+    let x = y.cross(&z);
+    Matrix3::from_columns(&[x, y, z])
+}
+
+/// Rotation `R` minimising `sum |R a_i - b_i|^2`, biased towards `prior`
+/// (which settles the twist when the `a_i` are collinear).
+pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>], prior: &Matrix3<f64>) -> Matrix3<f64> {
+    let mut h = Matrix3::zeros();
+    let mut scale = 0.0;
+    for (p, q) in a.iter().zip(b) {
+        h += q * p.transpose();
+        scale += p.norm() * q.norm();
+    }
+    h += prior * (1e-3 * scale.max(1e-9));
+    let svd = h.svd(true, true);
+    let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
+    let mut d = Matrix3::identity();
+    if (u * vt).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    u * d * vt
+}
+
+/// Where every joint of `model` is observed in each frame.
+struct Observed {
+    /// `[frame][joint]` world position of the joint's start point.
+    start: Vec<Vec<Option<Vector3<f64>>>>,
+    /// `[frame][joint]` world position of the joint's link end.
+    end: Vec<Vec<Option<Vector3<f64>>>>,
+}
+
+/// Fits the common model to every frame (pass 3) without filtering.
+///
+/// `frames[t]` is `None` where the frame could not be solved.
+pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Motion {
+    let nt = frames.len();
+    let tracks = &model.tracks;
+    let r = model.reference_frame;
+    // Point of track `k` at model fraction `u` in frame `t`.
+    let point = |t: usize, k: usize, u: f64| -> Option<Vector3<f64>> {
+        let fm = frames[t].as_ref()?;
+        let b = model.branch_of[t][k]?;
+        let tr = &tracks[k];
+        Some(v3(track_point(
+            &fm.branches[b].points,
+            u,
+            tr.is_leaf,
+            tr.mean_length,
+        )))
+    };
+    let skeleton_root: Vec<Option<Vector3<f64>>> = frames
+        .iter()
+        .map(|f| {
+            f.as_ref()
+                .and_then(|fm| fm.joints.first().map(|j| v3(j.position)))
+        })
+        .collect();
+    // ---- Root: a rigid fit of the root body. Features: the body-fixed end
+    // of the first link of every root-body track (its first joint, or its
+    // branching end). Rotation from the features about their centroid and
+    // their directions from the skeleton root; position = where the fit
+    // carries the reference root (the skeleton root itself slides along the
+    // body as the volume's mean moves).
+    let body_tracks: Vec<usize> = (0..tracks.len()).filter(|&k| tracks[k].root_body).collect();
+    let body_points = |t: usize| -> Vec<Option<Vector3<f64>>> {
+        body_tracks
+            .iter()
+            .map(|&k| point(t, k, tracks[k].joints.first().copied().unwrap_or(1.0)))
+            .collect()
+    };
+    let ref_root = skeleton_root[r].unwrap_or_else(Vector3::zeros);
+    let ref_body = body_points(r);
+    let mut root_rot: Vec<Option<Matrix3<f64>>> = vec![None; nt];
+    let mut root_pos: Vec<Option<Vector3<f64>>> = skeleton_root.clone();
+    let mut prior = Matrix3::identity();
+    for t in 0..nt {
+        if body_tracks.is_empty() {
+            root_rot[t] = Some(Matrix3::identity());
+            continue;
+        }
+        let Some(rp) = skeleton_root[t] else { continue };
+        let cur = body_points(t);
+        let pairs: Vec<(Vector3<f64>, Vector3<f64>)> = ref_body
+            .iter()
+            .zip(&cur)
+            .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+            .collect();
+        if pairs.is_empty() {
+            root_pos[t] = None;
+            continue;
+        }
+        let k = pairs.len() as f64;
+        let ca = pairs.iter().map(|p| p.0).sum::<Vector3<f64>>() / k;
+        let cb = pairs.iter().map(|p| p.1).sum::<Vector3<f64>>() / k;
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        for (x, y) in &pairs {
+            a.push(x - ca);
+            b.push(y - cb);
+            a.push(x - ref_root);
+            b.push(y - rp);
+        }
+        let rot = kabsch(&a, &b, &prior);
+        prior = rot;
+        root_rot[t] = Some(rot);
+        root_pos[t] = Some(cb + rot * (ref_root - ca));
+    }
+    // ---- Skeleton topology.
+    let mut joints = vec![MotionJoint {
+        name: "root".into(),
+        parent: None,
+        offset: [0.0; 3],
+        end_site: None,
+        track_link: None,
+    }];
+    // Joint of the last link of each track (where children attach), or the root.
+    let mut attach: Vec<usize> = vec![0; tracks.len()];
+    // (joint, track, knot start, knot end)
+    let mut links: Vec<(usize, usize, f64, f64)> = Vec::new();
+    for (k, tr) in tracks.iter().enumerate() {
+        let mut knots = vec![0.0];
+        knots.extend(&tr.joints);
+        knots.push(1.0);
+        let mut parent = tr.parent.map_or(0, |p| attach[p]);
+        for i in 0..knots.len() - 1 {
+            if i == 0 && tr.root_body {
+                continue;
+            }
+            let j = joints.len();
+            joints.push(MotionJoint {
+                name: format!("b{k}_l{i}"),
+                parent: Some(parent),
+                offset: [0.0; 3],
+                end_site: None,
+                track_link: Some((k, i)),
+            });
+            links.push((j, k, knots[i], knots[i + 1]));
+            parent = j;
+        }
+        attach[k] = parent;
+    }
+    let nj = joints.len();
+    let mut obs = Observed {
+        start: vec![vec![None; nj]; nt],
+        end: vec![vec![None; nj]; nt],
+    };
+    for t in 0..nt {
+        for &(j, k, a, b) in &links {
+            obs.start[t][j] = point(t, k, a);
+            obs.end[t][j] = point(t, k, b);
+        }
+    }
+    // ---- Rest offsets from the reference frame (falling back to the first
+    // frame that has the joint, carried into the root's rest frame).
+    let to_rest = |t: usize, x: Vector3<f64>| -> Vector3<f64> {
+        match (root_rot[t], root_pos[t]) {
+            (Some(rt), Some(rp)) => ref_root + rt.transpose() * (x - rp),
+            _ => x,
+        }
+    };
+    let first_with = |j: usize| (0..nt).find(|&t| obs.start[t][j].is_some());
+    let rest_of = |j: usize, which: &Vec<Vec<Option<Vector3<f64>>>>| -> Vector3<f64> {
+        if j == 0 {
+            return ref_root;
+        }
+        let t = if which[r][j].is_some() {
+            r
+        } else {
+            first_with(j).unwrap_or(r)
+        };
+        which[t][j].map_or(ref_root, |x| to_rest(t, x))
+    };
+    let rest_start: Vec<Vector3<f64>> = (0..nj).map(|j| rest_of(j, &obs.start)).collect();
+    let rest_end: Vec<Vector3<f64>> = (0..nj).map(|j| rest_of(j, &obs.end)).collect();
+    let mut has_child = vec![false; nj];
+    for j in 1..nj {
+        let p = joints[j].parent.unwrap();
+        has_child[p] = true;
+        joints[j].offset = (rest_start[j] - rest_start[p]).into();
+    }
+    // Link lengths: the mean chord length of each link over the frames that
+    // see it, along the rest direction.
+    for j in 1..nj {
+        let chords: Vec<f64> = (0..nt)
+            .filter_map(|t| Some((obs.end[t][j]? - obs.start[t][j]?).norm()))
+            .collect();
+        let len = if chords.is_empty() {
+            (rest_end[j] - rest_start[j]).norm()
+        } else {
+            chords.iter().sum::<f64>() / chords.len() as f64
+        };
+        let dir = (rest_end[j] - rest_start[j])
+            .try_normalize(1e-9)
+            .unwrap_or_else(Vector3::y);
+        for child in joints.iter_mut().skip(1) {
+            if child.parent == Some(j) {
+                child.offset = (dir * len).into();
+            }
+        }
+        if !has_child[j] {
+            joints[j].end_site = Some((dir * len.max(1.0)).into());
+        }
+    }
+    // ---- Rest frames.
+    let mut f_ref: Vec<Matrix3<f64>> = vec![Matrix3::identity(); nj];
+    for j in 1..nj {
+        let p = joints[j].parent.unwrap();
+        let z = rest_end[j] - rest_start[j];
+        let z = if z.norm() > 1e-9 { z } else { Vector3::y() };
+        f_ref[j] = joint_frame(z, f_ref[p].column(0).into(), None);
+    }
+    // ---- World and local rotations per frame.
+    let mut q: Vec<Vec<Matrix3<f64>>> = vec![vec![Matrix3::identity(); nj]; nt];
+    let mut f_now: Vec<Vec<Matrix3<f64>>> = vec![vec![Matrix3::identity(); nj]; nt];
+    let mut local: Vec<Vec<Option<UnitQuaternion<f64>>>> = vec![vec![None; nj]; nt];
+    for t in 0..nt {
+        local[t][0] = root_rot[t]
+            .map(|m| UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m)));
+    }
+    interpolate_column(&mut local, 0);
+    for t in 0..nt {
+        let r0 = local[t][0].unwrap().to_rotation_matrix().into_inner();
+        q[t][0] = r0;
+        f_now[t][0] = r0;
+    }
+    for j in 1..nj {
+        let p = joints[j].parent.unwrap();
+        let mut prev_x = None;
+        for t in 0..nt {
+            if let (Some(s), Some(e)) = (obs.start[t][j], obs.end[t][j]) {
+                let z = e - s;
+                if z.norm() > 1e-9 {
+                    let f = joint_frame(z, f_now[t][p].column(0).into(), prev_x);
+                    prev_x = Some(f.column(0).into());
+                    let qj = f * f_ref[j].transpose();
+                    let l = q[t][p].transpose() * qj;
+                    local[t][j] = Some(UnitQuaternion::from_rotation_matrix(
+                        &Rotation3::from_matrix_unchecked(l),
+                    ));
+                }
+            }
+        }
+        interpolate_column(&mut local, j);
+        for t in 0..nt {
+            let l = local[t][j].unwrap().to_rotation_matrix().into_inner();
+            q[t][j] = q[t][p] * l;
+            f_now[t][j] = q[t][j] * f_ref[j];
+        }
+    }
+    // ---- Root positions (interpolated where unsolved).
+    let mut root_positions: Vec<Option<[f64; 3]>> =
+        root_pos.iter().map(|p| p.map(|v| v.into())).collect();
+    interpolate_positions(&mut root_positions);
+    let quality = (0..nt)
+        .map(|t| {
+            let matched = model.branch_of[t].iter().filter(|b| b.is_some()).count();
+            FrameQuality {
+                missing_tracks: (0..tracks.len())
+                    .filter(|&k| model.branch_of[t][k].is_none())
+                    .collect(),
+                extra_branches: frames[t]
+                    .as_ref()
+                    .map_or(0, |f| f.branches.len().saturating_sub(matched)),
+                unsolved: frames[t].is_none(),
+            }
+        })
+        .collect();
+    Motion {
+        joints,
+        fps,
+        root_positions: root_positions
+            .into_iter()
+            .map(|p| p.unwrap_or([0.0; 3]))
+            .collect(),
+        rotations: local
+            .into_iter()
+            .map(|row| row.into_iter().map(|x| x.unwrap()).collect())
+            .collect(),
+        quality,
+    }
+}
+
+/// Fills `None` entries of column `j` by slerp between the nearest known
+/// frames (holding at the ends; identity if the column is empty).
+fn interpolate_column(m: &mut [Vec<Option<UnitQuaternion<f64>>>], j: usize) {
+    let known: Vec<usize> = (0..m.len()).filter(|&t| m[t][j].is_some()).collect();
+    if known.is_empty() {
+        for row in m.iter_mut() {
+            row[j] = Some(UnitQuaternion::identity());
+        }
+        return;
+    }
+    for t in 0..m.len() {
+        if m[t][j].is_some() {
+            continue;
+        }
+        let after = known.iter().position(|&k| k > t);
+        let v = match after {
+            None => m[*known.last().unwrap()][j].unwrap(),
+            Some(0) => m[known[0]][j].unwrap(),
+            Some(i) => {
+                let (a, b) = (known[i - 1], known[i]);
+                let f = (t - a) as f64 / (b - a) as f64;
+                let qa = m[a][j].unwrap();
+                let qb = m[b][j].unwrap();
+                qa.try_slerp(&qb, f, 1e-9).unwrap_or(qa)
+            }
+        };
+        m[t][j] = Some(v);
+    }
+}
+
+fn interpolate_positions(p: &mut [Option<[f64; 3]>]) {
+    let known: Vec<usize> = (0..p.len()).filter(|&t| p[t].is_some()).collect();
+    if known.is_empty() {
+        return;
+    }
+    for t in 0..p.len() {
+        if p[t].is_some() {
+            continue;
+        }
+        let after = known.iter().position(|&k| k > t);
+        p[t] = Some(match after {
+            None => p[*known.last().unwrap()].unwrap(),
+            Some(0) => p[known[0]].unwrap(),
+            Some(i) => {
+                let (a, b) = (known[i - 1], known[i]);
+                let f = (t - a) as f64 / (b - a) as f64;
+                let (pa, pb) = (p[a].unwrap(), p[b].unwrap());
+                std::array::from_fn(|k| pa[k] + f * (pb[k] - pa[k]))
+            }
+        });
+    }
+}
+
+/// A second-order IIR section `y = (b0 x + b1 x1 + b2 x2 - a1 y1 - a2 y2)`.
+#[derive(Debug, Clone, Copy)]
+struct Biquad {
+    b: [f64; 3],
+    a: [f64; 2],
+}
+
+impl Biquad {
+    /// Butterworth low-pass section with quality `q` (bilinear transform
+    /// with pre-warping).
+    fn lowpass(cutoff_hz: f64, fs: f64, q: f64) -> Self {
+        let w0 = 2.0 * std::f64::consts::PI * cutoff_hz / fs;
+        let (s, c) = w0.sin_cos();
+        let alpha = s / (2.0 * q);
+        let a0 = 1.0 + alpha;
+        Biquad {
+            b: [(1.0 - c) / 2.0 / a0, (1.0 - c) / a0, (1.0 - c) / 2.0 / a0],
+            a: [-2.0 * c / a0, (1.0 - alpha) / a0],
+        }
+    }
+
+    fn run(&self, x: &mut [f64]) {
+        // Start in steady state for the first sample (DC gain 1).
+        let (mut x1, mut x2, mut y1, mut y2) = (x[0], x[0], x[0], x[0]);
+        for v in x.iter_mut() {
+            let y =
+                self.b[0] * *v + self.b[1] * x1 + self.b[2] * x2 - self.a[0] * y1 - self.a[1] * y2;
+            x2 = x1;
+            x1 = *v;
+            y2 = y1;
+            y1 = y;
+            *v = y;
+        }
+    }
+}
+
+/// Zero-phase 4th-order Butterworth low-pass (two biquads, run forward and
+/// backward over the signal padded by odd reflection). Signals shorter
+/// than 4 samples, or a cut-off at or above Nyquist, pass unchanged.
+pub fn butterworth_filtfilt(x: &[f64], cutoff_hz: f64, fs: f64) -> Vec<f64> {
+    let n = x.len();
+    if n < 4 || !(cutoff_hz > 0.0 && cutoff_hz < 0.5 * fs) {
+        return x.to_vec();
+    }
+    // Q of the two sections of a 4th-order Butterworth.
+    let sections = [
+        Biquad::lowpass(cutoff_hz, fs, 0.541_196_100_146_197),
+        Biquad::lowpass(cutoff_hz, fs, 1.306_562_964_876_376_5),
+    ];
+    let pad = (3 * 4 * 2).min(n - 1);
+    let mut y = Vec::with_capacity(n + 2 * pad);
+    for i in (1..=pad).rev() {
+        y.push(2.0 * x[0] - x[i]);
+    }
+    y.extend_from_slice(x);
+    for i in 1..=pad {
+        y.push(2.0 * x[n - 1] - x[n - 1 - i]);
+    }
+    for s in &sections {
+        s.run(&mut y);
+    }
+    y.reverse();
+    for s in &sections {
+        s.run(&mut y);
+    }
+    y.reverse();
+    y[pad..pad + n].to_vec()
+}
+
+impl Motion {
+    /// A low-pass filtered copy (cut-off in Hz).
+    pub fn filtered(&self, cutoff_hz: f64) -> Motion {
+        let mut out = self.clone();
+        let nt = self.root_positions.len();
+        for a in 0..3 {
+            let x: Vec<f64> = self.root_positions.iter().map(|p| p[a]).collect();
+            let y = butterworth_filtfilt(&x, cutoff_hz, self.fps);
+            for (p, v) in out.root_positions.iter_mut().zip(&y) {
+                p[a] = *v;
+            }
+        }
+        for j in 0..self.joints.len() {
+            // Hemisphere-align so components vary smoothly.
+            let mut comps: Vec<[f64; 4]> = Vec::with_capacity(nt);
+            let mut prev: Option<[f64; 4]> = None;
+            for t in 0..nt {
+                let c = self.rotations[t][j].coords;
+                let mut v = [c.x, c.y, c.z, c.w];
+                if let Some(p) = prev {
+                    if p.iter().zip(&v).map(|(a, b)| a * b).sum::<f64>() < 0.0 {
+                        v = v.map(|x| -x);
+                    }
+                }
+                prev = Some(v);
+                comps.push(v);
+            }
+            let mut f = [Vec::new(), Vec::new(), Vec::new(), Vec::new()];
+            for (k, fk) in f.iter_mut().enumerate() {
+                let x: Vec<f64> = comps.iter().map(|c| c[k]).collect();
+                *fk = butterworth_filtfilt(&x, cutoff_hz, self.fps);
+            }
+            for (t, row) in out.rotations.iter_mut().enumerate() {
+                let qv = nalgebra::Quaternion::new(f[3][t], f[0][t], f[1][t], f[2][t]);
+                row[j] = UnitQuaternion::new_normalize(qv);
+            }
+        }
+        out
+    }
+
+    /// World positions of every joint (and End Site, appended per joint in
+    /// joint order) in frame `t` by this motion's own forward kinematics.
+    pub fn world_positions(&self, t: usize) -> (Vec<[f64; 3]>, Vec<Option<[f64; 3]>>) {
+        let nj = self.joints.len();
+        let mut rot: Vec<UnitQuaternion<f64>> = Vec::with_capacity(nj);
+        let mut pos: Vec<Vector3<f64>> = Vec::with_capacity(nj);
+        for j in 0..nj {
+            match self.joints[j].parent {
+                None => {
+                    rot.push(self.rotations[t][0]);
+                    pos.push(v3(self.root_positions[t]));
+                }
+                Some(p) => {
+                    pos.push(pos[p] + rot[p] * v3(self.joints[j].offset));
+                    rot.push(rot[p] * self.rotations[t][j]);
+                }
+            }
+        }
+        let ends = (0..nj)
+            .map(|j| {
+                self.joints[j]
+                    .end_site
+                    .map(|e| (pos[j] + rot[j] * v3(e)).into())
+            })
+            .collect();
+        (pos.into_iter().map(Into::into).collect(), ends)
+    }
+
+    /// Number of frames.
+    pub fn frame_count(&self) -> usize {
+        self.root_positions.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn butterworth_passes_slow_and_stops_fast() {
+        let fs = 120.0;
+        let slow: Vec<f64> = (0..600)
+            .map(|i| (2.0 * std::f64::consts::PI * 1.0 * i as f64 / fs).sin())
+            .collect();
+        let fast: Vec<f64> = (0..600)
+            .map(|i| (2.0 * std::f64::consts::PI * 30.0 * i as f64 / fs).sin())
+            .collect();
+        let ys = butterworth_filtfilt(&slow, 6.0, fs);
+        let yf = butterworth_filtfilt(&fast, 6.0, fs);
+        let err = ys
+            .iter()
+            .zip(&slow)
+            .skip(50)
+            .take(500)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 0.01, "1 Hz passes: {err}");
+        let amp = yf
+            .iter()
+            .skip(50)
+            .take(500)
+            .map(|v| v.abs())
+            .fold(0.0, f64::max);
+        assert!(amp < 0.01, "30 Hz is stopped: {amp}");
+        // Zero phase: the filtered slow sine peaks where the input does.
+        let peak_in = (100..220)
+            .max_by(|&a, &b| slow[a].total_cmp(&slow[b]))
+            .unwrap();
+        let peak_out = (100..220).max_by(|&a, &b| ys[a].total_cmp(&ys[b])).unwrap();
+        assert_eq!(peak_in, peak_out);
+        // A constant stays constant.
+        let c = butterworth_filtfilt(&[5.0; 40], 6.0, fs);
+        assert!(c.iter().all(|v| (v - 5.0).abs() < 1e-9));
+    }
+
+    #[test]
+    fn kabsch_recovers_a_rotation_and_joint_frames_are_orthonormal() {
+        let r = Rotation3::from_euler_angles(0.3, -0.7, 1.1).into_inner();
+        let a = vec![
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(0.0, 2.0, 0.0),
+            Vector3::new(0.5, 0.5, 3.0),
+        ];
+        let b: Vec<_> = a.iter().map(|p| r * p).collect();
+        // The prior only nudges (weight 1e-3): a well-posed fit is near exact.
+        let k = kabsch(&a, &b, &Matrix3::identity());
+        assert!((k - r).norm() < 1e-2, "{}", (k - r).norm());
+        assert!((kabsch(&a, &b, &r) - r).norm() < 1e-9);
+        // Collinear features leave the twist to the prior.
+        let line = vec![Vector3::new(0.0, 1.0, 0.0), Vector3::new(0.0, 2.0, 0.0)];
+        let k = kabsch(&line, &line, &r);
+        assert!((k * Vector3::y() - Vector3::y()).norm() < 1e-2);
+        let f = joint_frame(Vector3::new(0.2, 1.0, 0.1), Vector3::x(), None);
+        assert!((f.transpose() * f - Matrix3::identity()).norm() < 1e-12);
+        assert!((f.determinant() - 1.0).abs() < 1e-12);
+        assert!((f.column(2) - Vector3::new(0.2, 1.0, 0.1).normalize()).norm() < 1e-12);
+    }
+}

@@ -1,0 +1,249 @@
+//! Acceptance tests of the sequence passes (normaliser, motion, BVH).
+
+use nalgebra::Vector3;
+use std::path::Path;
+use voxkin::bvh::Bvh;
+use voxkin::sequence::{solve_sequence, SequenceParams, SequenceSolution};
+use voxkin::solver::NssParams;
+use voxkin::synth::presets::preset;
+use voxkin::synth::Subject;
+use voxkin::volume::PointVolume;
+
+const VS: f64 = 20.0;
+
+fn solve(s: &Subject, vols: &[PointVolume]) -> SequenceSolution {
+    let solver = NssParams::default().validate().unwrap();
+    solve_sequence(
+        vols,
+        &solver,
+        &SequenceParams {
+            fps: s.fps,
+            ..SequenceParams::default()
+        },
+    )
+    .unwrap()
+}
+
+fn run(name: &str, frames: usize) -> (Subject, SequenceSolution) {
+    let s = preset(name, frames).unwrap();
+    let vols: Vec<_> = (0..frames).map(|t| s.scan(t, VS).unwrap()).collect();
+    let sol = solve(&s, &vols);
+    (s, sol)
+}
+
+/// Mean over frames of the distance from each true terminal to the nearest
+/// End Site of the BVH's forward kinematics (mm).
+fn leaf_errors(s: &Subject, sol: &SequenceSolution) -> Vec<(String, f64)> {
+    let n = s.frame_count();
+    s.leaves()
+        .into_iter()
+        .map(|l| {
+            let mut e = 0.0;
+            for t in 0..n {
+                let truth = Vector3::from(s.joint_positions(t)[l]);
+                let (_, ends) = sol.motion.world_positions(t);
+                e += ends
+                    .iter()
+                    .flatten()
+                    .map(|p| (Vector3::from(*p) - truth).norm())
+                    .fold(f64::INFINITY, f64::min)
+                    / n as f64;
+            }
+            (s.joints[l].name.clone(), e)
+        })
+        .collect()
+}
+
+/// For true joints whose local rotation varies by more than 20 degrees: the
+/// mean distance to the nearest model joint (mm).
+fn moving_joint_errors(s: &Subject, sol: &SequenceSolution) -> Vec<(String, f64)> {
+    let n = s.frame_count();
+    let children = s.children();
+    let mut out = Vec::new();
+    for (j, tj) in s.joints.iter().enumerate() {
+        if children[j].is_empty() {
+            continue;
+        }
+        let rel = |t: usize| {
+            let par = tj
+                .parent
+                .map(|p| s.poses[t][p].rotation)
+                .unwrap_or_default();
+            par.inverse() * s.poses[t][j].rotation
+        };
+        let var = (0..n)
+            .map(|t| rel(t).angle_to(&rel(0)).to_degrees())
+            .fold(0.0, f64::max);
+        if var <= 20.0 || tj.parent.is_none() {
+            continue;
+        }
+        let mut d = 0.0;
+        for t in 0..n {
+            let truth = Vector3::from(s.joint_positions(t)[j]);
+            let (pos, _) = sol.motion.world_positions(t);
+            d += pos
+                .iter()
+                .map(|p| (Vector3::from(*p) - truth).norm())
+                .fold(f64::INFINITY, f64::min)
+                / n as f64;
+        }
+        out.push((tj.name.clone(), d));
+    }
+    out
+}
+
+#[test]
+fn presets_end_effectors_within_one_and_a_half_voxels() {
+    for name in [
+        "human_waving",
+        "human_jumping_jacks",
+        "chain5",
+        "tripod_tail",
+    ] {
+        let (s, sol) = run(name, 60);
+        for (leaf, e) in leaf_errors(&s, &sol) {
+            assert!(e < 1.5 * VS, "{name} {leaf}: {e:.1} mm");
+        }
+    }
+}
+
+#[test]
+fn moving_joints_get_model_joints_and_chain_counts_are_exact() {
+    let (s, sol) = run("chain5", 60);
+    // True: base, link1..link4 (the tip is an End Site).
+    assert_eq!(
+        sol.motion.joints.len(),
+        5,
+        "no joint at the mid-link root, none missing"
+    );
+    for (j, d) in moving_joint_errors(&s, &sol) {
+        assert!(d < 2.0 * VS, "chain5 {j}: {d:.1} mm");
+    }
+    let (s, sol) = run("human_waving", 60);
+    for (j, d) in moving_joint_errors(&s, &sol) {
+        assert!(d < 2.0 * VS, "human_waving {j}: {d:.1} mm");
+    }
+    // Humans: one joint per limb chain link at most one extra per branch.
+    for t in &sol.model.tracks {
+        assert!(t.joints.len() <= 2, "{t:?}");
+    }
+    let (_, sol) = run("tripod_tail", 60);
+    // True: body, three hips, three knees, tail1, tail2.
+    assert_eq!(sol.motion.joints.len(), 9);
+}
+
+#[test]
+fn bvh_round_trip_through_our_reader() {
+    let (_, sol) = run("human_jumping_jacks", 30);
+    for mm_per_unit in [1.0, 10.0, 1000.0] {
+        let text = Bvh::from_motion(&sol.motion, mm_per_unit).to_text();
+        let back = Bvh::parse(Path::new("rt.bvh"), &text).unwrap();
+        assert_eq!(back.frame_count, 30);
+        assert_eq!(back.joints.len(), sol.motion.joints.len());
+        assert!((back.frame_time - 1.0 / 30.0).abs() < 1e-8);
+        assert_eq!(back.joints[0].offset, [0.0; 3], "root OFFSET 0 0 0");
+        for j in &back.joints {
+            assert_eq!(j.channels.len(), if j.parent.is_none() { 6 } else { 3 });
+            if let Some(e) = j.end_site {
+                assert!(Vector3::from(e).norm() > 0.0, "End Site of non-zero length");
+            }
+            assert!(j.name.is_ascii());
+        }
+        for t in [0, 11, 29] {
+            let (pos, _) = sol.motion.world_positions(t);
+            let fk = back.world_positions(t);
+            for (i, bj) in back.joints.iter().enumerate() {
+                let k = sol
+                    .motion
+                    .joints
+                    .iter()
+                    .position(|m| m.name == bj.name)
+                    .unwrap();
+                let d = (Vector3::from(fk[i]) * mm_per_unit - Vector3::from(pos[k])).norm();
+                assert!(
+                    d < 1e-3 * mm_per_unit.max(1.0) + 1e-3,
+                    "frame {t} {}: {d}",
+                    bj.name
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn filtering_smooths_and_raw_stays_available() {
+    let s = preset("human_waving", 60).unwrap();
+    let spec = voxkin::synth::noise::NoiseSpec::default();
+    let vols: Vec<_> = (0..60)
+        .map(|t| spec.apply(&s.scan(t, VS).unwrap(), t as u64))
+        .collect();
+    let sol = solve(&s, &vols);
+    let rough = |m: &voxkin::motion::Motion| -> f64 {
+        (1..59)
+            .map(|t| {
+                let a = Vector3::from(m.root_positions[t - 1]);
+                let b = Vector3::from(m.root_positions[t]);
+                let c = Vector3::from(m.root_positions[t + 1]);
+                (a - 2.0 * b + c).norm_squared()
+            })
+            .sum()
+    };
+    assert!(
+        rough(&sol.motion) < 0.5 * rough(&sol.raw),
+        "filtered {} raw {}",
+        rough(&sol.motion),
+        rough(&sol.raw)
+    );
+    let off = NssParams::default().validate().unwrap();
+    let unfiltered = solve_sequence(
+        &vols,
+        &off,
+        &SequenceParams {
+            fps: 30.0,
+            cutoff_hz: None,
+            ..SequenceParams::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        unfiltered.motion.root_positions,
+        unfiltered.raw.root_positions
+    );
+}
+
+#[test]
+fn single_frame_and_missing_branches() {
+    // One frame: a model and one posture.
+    let s = preset("human_waving", 1).unwrap();
+    let sol = solve(&s, &[s.scan(0, VS).unwrap()]);
+    assert_eq!(sol.motion.frame_count(), 1);
+    assert!(sol.motion.joints.len() >= 6);
+    // A limb cut away for frames 20..26: its identity resumes afterwards and
+    // the frames in between are flagged and interpolated.
+    let s = preset("human_jumping_jacks", 45).unwrap();
+    let vols: Vec<_> = (0..45)
+        .map(|t| {
+            let v = s.scan(t, VS).unwrap();
+            if (20..26).contains(&t) {
+                // Remove the whole left leg (+x side below 800 mm).
+                let keep: Vec<bool> = v
+                    .centres()
+                    .iter()
+                    .map(|c| !(c[0] > 40.0 && c[1] < 800.0))
+                    .collect();
+                v.select(&keep)
+            } else {
+                v
+            }
+        })
+        .collect();
+    let sol = solve(&s, &vols);
+    let flagged: Vec<usize> = (0..45)
+        .filter(|&t| !sol.motion.quality[t].missing_tracks.is_empty())
+        .collect();
+    assert!(flagged.iter().all(|t| (20..26).contains(t)), "{flagged:?}");
+    assert!(!flagged.is_empty());
+    let k = sol.motion.quality[flagged[0]].missing_tracks[0];
+    assert!(sol.model.branch_of[30][k].is_some(), "the identity resumes");
+    assert!(sol.model.tracks[k].support >= 45 - 6);
+}

@@ -9,7 +9,20 @@ fn main() {
     let name = args.get(1).map(String::as_str).unwrap_or("human_waving");
     let vs: f64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20.0);
     let n: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(60);
-    let s = preset(name, n).unwrap();
+    let s = if name.ends_with(".bvh") {
+        let bvh = voxkin::bvh::Bvh::read(std::path::Path::new(name)).unwrap();
+        let (subj, _) = voxkin::synth::bvh_subject::subject_from_bvh(
+            &bvh,
+            "bvh",
+            voxkin::synth::bvh_subject::BvhUnits::Auto,
+        )
+        .unwrap();
+        let step = (subj.frame_count() / n).max(1);
+        subj.resample(1, step, Some(n)).unwrap()
+    } else {
+        preset(name, n).unwrap()
+    };
+    let n = s.frame_count();
     let vols: Vec<_> = (0..n).map(|t| s.scan(t, vs).unwrap()).collect();
     let solver = NssParams::default().validate().unwrap();
     let params = SequenceParams {

@@ -6,6 +6,7 @@
 //!
 //! | stage | modules |
 //! |---|---|
+//! | calibrated carver (section 2) | [`camera`], [`calibration`], [`carve`], [`segment`] |
 //! | volumes (section 2) | [`grid`], [`volume`], [`graph`], [`ply`], [`frames`] |
 //! | synthetic subjects (section 2) | [`synth`], [`bvh`] |
 //! | per-frame NSS (sections 3, 3.1, 4) | [`geodesic`], [`embedding`], [`shells`], [`skeleton`], [`model`], [`solver`] |
@@ -16,6 +17,9 @@
 #![warn(missing_docs)]
 
 pub mod bvh;
+pub mod calibration;
+pub mod camera;
+pub mod carve;
 pub mod embedding;
 pub mod frames;
 pub mod fsutil;
@@ -26,6 +30,7 @@ pub mod model;
 pub mod motion;
 pub mod normalise;
 pub mod ply;
+pub mod segment;
 pub mod sequence;
 pub mod shells;
 pub mod skeleton;

@@ -19,6 +19,15 @@ struct Cli {
 enum Command {
     /// Writes a synthetic volume sequence (one PLY per frame) and truth.json.
     Synth(cli::synth::SynthArgs),
+    /// Calibration tools.
+    #[command(subcommand)]
+    Calib(cli::carve::CalibCommand),
+    /// Carves silhouette masks from calibrated cameras into a PLY volume sequence.
+    Carve(cli::carve::CarveCmd),
+    /// Carves and solves in one go: masks and calibration in, BVH out.
+    Capture(cli::capture::CaptureCmd),
+    /// Segments foreground masks from images by a median background model.
+    Segment(cli::carve::SegmentCmd),
     /// Solves a PLY sequence into one kinematic model and its motion (BVH + JSON sidecar).
     Solve(cli::solve::SolveArgs),
     /// Solves every frame's skeleton curve and frame model (NSS) into a JSON file.
@@ -46,6 +55,10 @@ fn main() -> ExitCode {
         Command::Synth(args) => cli::synth::run(args),
         Command::Skeleton(args) => cli::skeleton::run(args),
         Command::Solve(args) => cli::solve::run(args),
+        Command::Calib(cmd) => cli::carve::run_calib(cmd),
+        Command::Carve(cmd) => cli::carve::run_carve(cmd),
+        Command::Capture(cmd) => cli::capture::run(cmd),
+        Command::Segment(cmd) => cli::carve::run_segment(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

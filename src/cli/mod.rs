@@ -1,5 +1,7 @@
 //! Sub-commands of the `voxkin` tool and the argument parsers they share.
 
+pub mod capture;
+pub mod carve;
 pub mod skeleton;
 pub mod solve;
 pub mod synth;

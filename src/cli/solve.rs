@@ -21,7 +21,7 @@ pub enum Units {
 }
 
 impl Units {
-    fn mm_per_unit(self) -> f64 {
+    pub fn mm_per_unit(self) -> f64 {
         match self {
             Units::Mm => 1.0,
             Units::Cm => 10.0,

@@ -15,6 +15,7 @@
 pub mod bvh_subject;
 pub mod noise;
 pub mod presets;
+pub mod render;
 
 use crate::volume::PointVolume;
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};

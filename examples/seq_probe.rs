@@ -75,6 +75,46 @@ fn main() {
             errs[i] += d / n as f64;
         }
     }
+    if std::env::var("VK_SPLIT").is_ok() {
+        let (mut ea, mut na, mut ec, mut nc) = (0.0, 0, 0.0, 0);
+        for t in 0..n {
+            let truth = s.joint_positions(t);
+            let (_, ends) = m.world_positions(t);
+            let ends: Vec<[f64; 3]> = ends.into_iter().flatten().collect();
+            let e: f64 = leaves
+                .iter()
+                .map(|&l| {
+                    ends.iter()
+                        .map(|e| (Vector3::from(*e) - Vector3::from(truth[l])).norm())
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .sum::<f64>()
+                / leaves.len() as f64;
+            let nl = sol.frames[t]
+                .as_ref()
+                .map(|f| f.skeleton.leaves().len())
+                .unwrap_or(0);
+            if s.clearance(t) > 2.0 * vs {
+                ea += e;
+                na += 1;
+            } else {
+                ec += e;
+                nc += 1;
+            }
+            if std::env::var("VK_FRAMES").is_ok() {
+                println!(
+                    "    t={t} err {e:.0} apart {} leaves {nl} missing {:?}",
+                    s.clearance(t) > 2.0 * vs,
+                    m.quality[t].missing_tracks
+                );
+            }
+        }
+        println!(
+            "  apart frames {na}: mean leaf error {:.1} mm; contact frames {nc}: {:.1} mm",
+            ea / na.max(1) as f64,
+            ec / nc.max(1) as f64
+        );
+    }
     for (i, &l) in leaves.iter().enumerate() {
         println!(
             "  leaf {:>10}: mean error {:.1} mm ({:.2} voxels)",

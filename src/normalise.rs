@@ -411,6 +411,94 @@ pub fn normalise(
         }
         raw_assign.push(track_of);
     }
+    // ---- 1b. Rejoin broken identities: a limb that moved too far between
+    // two frames starts a new track, so one limb can own several tracks
+    // that never appear in the same frame. Two such tracks with the same
+    // parent and leaf-ness merge when their descriptors at the frames where
+    // one ends and the other begins are alike (same cost as the matching,
+    // against twice the new-track threshold); closest pairs first.
+    let frames_of = |k: usize, assign: &[Vec<Option<usize>>]| -> Vec<(usize, usize)> {
+        assign
+            .iter()
+            .enumerate()
+            .filter_map(|(t, a)| a.iter().position(|x| *x == Some(k)).map(|b| (t, b)))
+            .collect()
+    };
+    loop {
+        let nt = live.len();
+        let voted: Vec<Option<usize>> = parent_votes
+            .iter()
+            .map(|v| {
+                v.iter()
+                    .max_by_key(|(p, n)| (**n, std::cmp::Reverse(p.map_or(0, |x| x + 1))))
+                    .and_then(|(p, _)| *p)
+            })
+            .collect();
+        let seen: Vec<Vec<(usize, usize)>> = (0..nt).map(|k| frames_of(k, &raw_assign)).collect();
+        let mut best: Option<(f64, usize, usize)> = None;
+        for a in 0..nt {
+            for b in a + 1..nt {
+                if seen[a].is_empty()
+                    || seen[b].is_empty()
+                    || voted[a] != voted[b]
+                    || live[a].is_leaf != live[b].is_leaf
+                {
+                    continue;
+                }
+                let ta: std::collections::HashSet<usize> = seen[a].iter().map(|x| x.0).collect();
+                if seen[b].iter().any(|x| ta.contains(&x.0)) {
+                    continue;
+                }
+                // The two observations closest in time.
+                let (mut gap, mut pair) = (usize::MAX, ((0, 0), (0, 0)));
+                for &x in &seen[a] {
+                    for &y in &seen[b] {
+                        let g = x.0.abs_diff(y.0);
+                        if g < gap {
+                            gap = g;
+                            pair = (x, y);
+                        }
+                    }
+                }
+                let ((t1, b1), (t2, b2)) = pair;
+                let d1 = &frames[t1].branches[b1];
+                let d2 = &frames[t2].branches[b2];
+                let (x, y) = (
+                    descriptor(&d1.points, d1.length),
+                    descriptor(&d2.points, d2.length),
+                );
+                let scale = 0.5 * (d1.length + d2.length).max(1e-6);
+                let dp: f64 = (0..3)
+                    .map(|i| (x.start[i] - y.start[i]).powi(2))
+                    .sum::<f64>()
+                    / (scale * scale);
+                let da = (angle(x.dir, y.dir) / 60f64.to_radians()).powi(2);
+                let dl = ((x.length - y.length) / scale).powi(2);
+                let c = dp + da + dl;
+                if c <= 2.0 * params.new_track_cost && best.is_none_or(|bst| c < bst.0) {
+                    best = Some((c, a, b));
+                }
+            }
+        }
+        let Some((_, a, b)) = best else { break };
+        // Merge b into a: frames, votes, children.
+        for row in raw_assign.iter_mut() {
+            for x in row.iter_mut() {
+                if *x == Some(b) {
+                    *x = Some(a);
+                }
+            }
+        }
+        let votes_b = std::mem::take(&mut parent_votes[b]);
+        for (p, n) in votes_b {
+            *parent_votes[a].entry(p).or_insert(0) += n;
+        }
+        for v in parent_votes.iter_mut() {
+            if let Some(n) = v.remove(&Some(b)) {
+                *v.entry(Some(a)).or_insert(0) += n;
+            }
+        }
+    }
     // ---- 2. Keep supported tracks; each track's parent is its most
     // frequent parent, moved up past dropped tracks.
     let nt = live.len();

@@ -8,8 +8,15 @@ fn main() {
     let vs: f64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20.0);
     let frames: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(60);
     let s = preset(name, frames).unwrap();
+    let seed: u64 = std::env::var("VK_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
     let noise = if std::env::var("VK_NOISE").is_ok() {
-        voxkin::synth::noise::NoiseSpec::default()
+        voxkin::synth::noise::NoiseSpec {
+            seed,
+            ..voxkin::synth::noise::NoiseSpec::default()
+        }
     } else {
         voxkin::synth::noise::NoiseSpec::none()
     };

@@ -244,10 +244,11 @@ impl SkeletonCurve {
     }
 
     /// Paper 3.1 step 2: removes noise branches reaching fewer than
-    /// `min_shells` shells beyond their junction's outermost shell, shortest
-    /// first, until none is left. The only branch of a junction is never
+    /// `min_shells` shells beyond their junction's outermost shell, or made
+    /// of fewer than `min_voxels` voxels (a surface speck can reach far in
+    /// intrinsic space), shortest first, until none is left. The only branch of a junction is never
     /// removed; run [`SkeletonCurve::merge_root`] again afterwards.
-    pub fn prune_noise_branches(&mut self, min_shells: usize) {
+    pub fn prune_noise_branches(&mut self, min_shells: usize, min_voxels: usize) {
         loop {
             let ch = self.children();
             let mut candidates: Vec<(usize, Vec<usize>)> = self
@@ -259,7 +260,9 @@ impl SkeletonCurve {
                     let depth = self.nodes[path[0]]
                         .shell
                         .saturating_sub(self.nodes[junction].outer_shell);
-                    (depth < min_shells && ch[junction].len() >= 2).then_some((depth, path))
+                    let voxels: usize = path.iter().map(|&n| self.nodes[n].voxels.len()).sum();
+                    ((depth < min_shells || voxels < min_voxels) && ch[junction].len() >= 2)
+                        .then_some((depth, path))
                 })
                 .collect();
             if candidates.is_empty() {
@@ -293,11 +296,11 @@ impl SkeletonCurve {
 
     /// The whole refinement of paper 3.1: root merge, noise-branch removal
     /// and adjacent-branching merge, repeated until the tree stops changing.
-    pub fn refine(&mut self, min_branch_shells: usize) {
+    pub fn refine(&mut self, min_branch_shells: usize, min_branch_voxels: usize) {
         for _ in 0..16 {
             let before = self.nodes.len();
             self.merge_root();
-            self.prune_noise_branches(min_branch_shells);
+            self.prune_noise_branches(min_branch_shells, min_branch_voxels);
             self.merge_adjacent_branching();
             self.merge_root();
             if self.nodes.len() == before {

@@ -90,14 +90,17 @@ pub struct NssParams {
     pub cluster: ClusterMethod,
     /// Leaf branches spanning fewer shells are noise; default 3.
     pub min_branch_shells: usize,
+    /// Leaf branches of fewer voxels are noise; default 6.
+    pub min_branch_voxels: usize,
     /// Straightness threshold of the link-cutting test; default 0.35.
     pub skew_threshold: f64,
     /// Volumes in several pieces; default `Largest`.
     pub components: ComponentPolicy,
     /// Pieces whose voxel centres come within this many voxel sizes of the
     /// main body are reattached by a bridging edge before the largest
-    /// component is taken (carving dropouts can cut a thin limb off by one
-    /// voxel); default 2, 0 disables. Ghosts further away are still dropped.
+    /// component is taken (carving dropouts can cut a thin limb off);
+    /// default 2.83 (the 5x5x5 neighbourhood: gaps of up to two empty
+    /// voxels), 0 disables. Ghosts further away are still dropped.
     pub bridge_gap_voxels: f64,
 }
 
@@ -110,9 +113,10 @@ impl Default for NssParams {
             min_shell_width_voxels: 2.0,
             cluster: ClusterMethod::VoxelComponents,
             min_branch_shells: 3,
+            min_branch_voxels: 6,
             skew_threshold: 0.35,
             components: ComponentPolicy::Largest,
-            bridge_gap_voxels: 2.0,
+            bridge_gap_voxels: 2.83,
         }
     }
 }
@@ -281,7 +285,7 @@ impl NssSolver {
         let t3 = Instant::now();
         let mut skeleton =
             SkeletonCurve::from_shell_tree(&tree, &emb.coords, &centres, solved.voxel_size());
-        skeleton.refine(p.min_branch_shells);
+        skeleton.refine(p.min_branch_shells, p.min_branch_voxels);
         let model = FrameModel::from_skeleton(&skeleton, &centres, p.skew_threshold);
         let t4 = Instant::now();
         Ok(FrameSolution {

@@ -145,34 +145,40 @@ fn non_human_presets_have_the_true_leaf_count_in_every_frame() {
 
 #[test]
 fn noisy_variants_keep_the_leaf_count() {
-    // Surface flips 5%, two detached ghosts, three holes. Measured rates:
-    // humans and chain5 100%, tripod_tail 92% (see the note), so the
-    // assertion is per subject.
-    for (name, min_rate) in [
-        ("human_waving", 0.95),
-        ("human_jumping_jacks", 0.95),
-        ("chain5", 0.95),
-        ("tripod_tail", 0.85),
+    // Surface flips 5%, two detached ghosts, three holes, four noise seeds
+    // (240 frames a subject). Measured: humans and chain5 240/240,
+    // tripod_tail 239/240, hexapod_walker 229/240 (its legs are 2.5 voxels
+    // thick: holes cut them off; the bridge across gaps of up to 2.83
+    // voxels reattaches most).
+    for name in [
+        "human_waving",
+        "human_jumping_jacks",
+        "chain5",
+        "tripod_tail",
+        "hexapod_walker",
     ] {
         let s = preset(name, 60).unwrap();
         let want = s.leaves().len();
-        let spec = NoiseSpec::default();
-        let ok = (0..60)
-            .filter(|&t| {
+        let mut ok = 0;
+        for seed in 1..=4 {
+            let spec = NoiseSpec {
+                seed,
+                ..NoiseSpec::default()
+            };
+            for t in 0..60 {
                 let v = spec.apply(&s.scan(t, 20.0).unwrap(), t as u64);
                 let sol = solver().solve(&v).unwrap();
+                // Two ghosts of radius 2 voxels (33 voxels each) stay detached.
                 assert!(
-                    sol.dropped_voxels > 0,
-                    "ghosts are dropped with the largest component"
+                    sol.dropped_voxels >= 50,
+                    "{name} seed {seed} frame {t}: ghosts are dropped, got {}",
+                    sol.dropped_voxels
                 );
-                sol.skeleton.leaves().len() == want
-            })
-            .count();
-        let rate = ok as f64 / 60.0;
-        assert!(
-            rate >= min_rate,
-            "{name}: {ok}/60 frames with {want} leaves"
-        );
+                ok += usize::from(sol.skeleton.leaves().len() == want);
+            }
+        }
+        let rate = ok as f64 / 240.0;
+        assert!(rate >= 0.95, "{name}: {ok}/240 frames with {want} leaves");
     }
 }
 

@@ -75,6 +75,30 @@ fn main() {
             errs[i] += d / n as f64;
         }
     }
+    if std::env::var("VK_ASSIGN").is_ok() {
+        for t in 0..n.min(40) {
+            let fm = sol.frame_models[t].as_ref();
+            let nb = fm.map_or(0, |f| f.branches.len());
+            let desc: Vec<String> = fm
+                .map(|f| {
+                    f.branches
+                        .iter()
+                        .map(|b| {
+                            format!(
+                                "{:.0}{}",
+                                b.length,
+                                if b.parent_branch.is_some() { "c" } else { "r" }
+                            )
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
+            println!(
+                "    t={t} branches {nb} {:?} tracks {:?}",
+                desc, sol.model.branch_of[t]
+            );
+        }
+    }
     if std::env::var("VK_SPLIT").is_ok() {
         let (mut ea, mut na, mut ec, mut nc) = (0.0, 0, 0.0, 0);
         for t in 0..n {

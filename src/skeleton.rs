@@ -294,6 +294,28 @@ impl SkeletonCurve {
         }
     }
 
+    /// Merges into the root every branching child that lies within
+    /// `min_shells` shells of the root's outermost shell: a junction that
+    /// close to the centre (the pelvis between the root and the legs) is
+    /// part of the root region, and leaving it as a short branch makes the
+    /// tree flip between frames (legs from the root in one frame, from a
+    /// stub in the next).
+    pub fn merge_root_branching(&mut self, min_shells: usize) {
+        loop {
+            let ch = self.children();
+            let outer = self.nodes[0].outer_shell;
+            let Some(c) = ch[0]
+                .iter()
+                .copied()
+                .find(|&c| ch[c].len() >= 2 && self.nodes[c].shell <= outer + min_shells)
+            else {
+                break;
+            };
+            self.nodes[0].outer_shell = outer.max(self.nodes[c].outer_shell);
+            self.merge_into_parent(&[c], 0);
+        }
+    }
+
     /// The whole refinement of paper 3.1: root merge, noise-branch removal
     /// and adjacent-branching merge, repeated until the tree stops changing.
     pub fn refine(&mut self, min_branch_shells: usize, min_branch_voxels: usize) {
@@ -303,6 +325,7 @@ impl SkeletonCurve {
             self.prune_noise_branches(min_branch_shells, min_branch_voxels);
             self.merge_adjacent_branching();
             self.merge_root();
+            self.merge_root_branching(min_branch_shells);
             if self.nodes.len() == before {
                 break;
             }

@@ -178,7 +178,10 @@ fn noisy_variants_keep_the_leaf_count() {
             }
         }
         let rate = ok as f64 / 240.0;
-        assert!(rate >= 0.95, "{name}: {ok}/240 frames with {want} leaves");
+        assert!(
+            rate >= min_rate,
+            "{name}: {ok}/240 frames with {want} leaves"
+        );
     }
 }
 

@@ -33,15 +33,8 @@ pub struct ShowArgs {
 }
 
 fn parse_point(s: &str) -> Result<[f64; 3], String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|p| {
-            p.trim()
-                .parse::<f64>()
-                .map_err(|_| format!("'{p}' is not a number"))
-        })
-        .collect::<Result<_, _>>()?;
-    if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
+    let v = super::parse_numbers(s)?;
+    if v.len() != 3 {
         return Err(format!("a point needs 3 finite numbers X,Y,Z, got '{s}'"));
     }
     Ok([v[0], v[1], v[2]])

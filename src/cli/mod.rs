@@ -12,8 +12,8 @@ use std::io::IsTerminal;
 /// A boxed error with a human-readable message.
 pub type CliError = Box<dyn std::error::Error + Send + Sync>;
 
-/// Parses `x0,y0,z0,x1,y1,z1` (mm) into a min and max corner.
-pub fn parse_bounds(s: &str) -> Result<([f64; 3], [f64; 3]), String> {
+/// Parses comma-separated finite numbers.
+pub fn parse_numbers(s: &str) -> Result<Vec<f64>, String> {
     let v: Vec<f64> = s
         .split(',')
         .map(|p| {
@@ -22,14 +22,20 @@ pub fn parse_bounds(s: &str) -> Result<([f64; 3], [f64; 3]), String> {
                 .map_err(|_| format!("'{p}' is not a number"))
         })
         .collect::<Result<_, _>>()?;
+    if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+        return Err(format!("{x} is not finite"));
+    }
+    Ok(v)
+}
+
+/// Parses `x0,y0,z0,x1,y1,z1` (mm) into a min and max corner.
+pub fn parse_bounds(s: &str) -> Result<([f64; 3], [f64; 3]), String> {
+    let v = parse_numbers(s)?;
     if v.len() != 6 {
         return Err(format!(
             "bounds need 6 numbers x0,y0,z0,x1,y1,z1, got {}",
             v.len()
         ));
-    }
-    if v.iter().any(|x| !x.is_finite()) {
-        return Err("bounds must be finite".into());
     }
     let (lo, hi) = ([v[0], v[1], v[2]], [v[3], v[4], v[5]]);
     if (0..3).any(|a| lo[a] >= hi[a]) {

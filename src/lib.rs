@@ -21,6 +21,7 @@ pub mod calibration;
 pub mod camera;
 pub mod carve;
 pub mod embedding;
+pub mod ffi;
 pub mod frames;
 pub mod fsutil;
 pub mod geodesic;

@@ -1,0 +1,650 @@
+//! The C ABI: opaque handles over the safe core, plain data in and out.
+//!
+//! Conventions (`include/voxkin.h` is generated from this file by cbindgen):
+//! * Handles are `voxkin_<type>`, created by `voxkin_<type>_new` / `_load` /
+//!   `_read` and released by `voxkin_<type>_free`; `_free(NULL)` is a no-op.
+//!   All handles are Box-owned.
+//! * Every function returns a `voxkin_status`; on failure a readable message
+//!   is kept per thread, copied out by `voxkin_last_error`. Out-parameters
+//!   are written only on success.
+//! * Threads: a handle passed as `const` may be shared by threads at once
+//!   (rig, carver, solver, volume, frame are immutable); a non-const handle
+//!   (sequence) is used by one thread at a time.
+//! * No panic crosses the boundary: each entry point catches it and returns
+//!   `VOXKIN_STATUS_PANIC`.
+//! * Lengths are mm; arrays of points are `xyz` doubles with a stride in
+//!   doubles between consecutive points (>= 3).
+
+#![allow(non_camel_case_types)]
+#![allow(clippy::missing_safety_doc)]
+
+use crate::calibration::{load_rig, Rig};
+use crate::carve::{CarveParams, Carver, MaskView};
+use crate::grid::VoxelGrid;
+use crate::model::FrameModel;
+use crate::sequence::{model_and_motion, SequenceParams};
+use crate::solver::{FrameSolution, IsomapMethod, NssParams, NssSolver};
+use crate::volume::PointVolume;
+use std::cell::RefCell;
+use std::ffi::{c_char, CStr};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+/// Result of every voxkin call. Values are stable and never reused.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum voxkin_status {
+    /// Success.
+    VOXKIN_STATUS_OK = 0,
+    /// A required pointer was NULL.
+    VOXKIN_STATUS_NULL_POINTER = 1,
+    /// An argument broke its rule (see the message).
+    VOXKIN_STATUS_INVALID_ARGUMENT = 2,
+    /// A file could not be read, parsed or written.
+    VOXKIN_STATUS_IO = 3,
+    /// The volume could not be solved.
+    VOXKIN_STATUS_SOLVE = 4,
+    /// An output buffer is too small.
+    VOXKIN_STATUS_BUFFER_TOO_SMALL = 5,
+    /// An internal error (a bug); the handle involved should be freed.
+    VOXKIN_STATUS_PANIC = 6,
+}
+use voxkin_status::*;
+
+thread_local! {
+    static LAST_ERROR: RefCell<String> = const { RefCell::new(String::new()) };
+}
+
+type Failure = (voxkin_status, String);
+
+fn run(f: impl FnOnce() -> Result<(), Failure>) -> voxkin_status {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(Ok(())) => VOXKIN_STATUS_OK,
+        Ok(Err((code, msg))) => {
+            LAST_ERROR.with(|e| *e.borrow_mut() = msg);
+            code
+        }
+        Err(p) => {
+            let msg = p
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown panic".into());
+            LAST_ERROR.with(|e| *e.borrow_mut() = format!("internal error: {msg}"));
+            VOXKIN_STATUS_PANIC
+        }
+    }
+}
+
+fn null(what: &str) -> Failure {
+    (VOXKIN_STATUS_NULL_POINTER, format!("{what} is NULL"))
+}
+
+fn invalid(msg: impl Into<String>) -> Failure {
+    (VOXKIN_STATUS_INVALID_ARGUMENT, msg.into())
+}
+
+unsafe fn path_arg(p: *const c_char, what: &str) -> Result<std::path::PathBuf, Failure> {
+    if p.is_null() {
+        return Err(null(what));
+    }
+    let s = CStr::from_ptr(p)
+        .to_str()
+        .map_err(|_| invalid(format!("{what} is not UTF-8")))?;
+    Ok(std::path::PathBuf::from(s))
+}
+
+unsafe fn put<T>(out: *mut *mut T, value: T) {
+    *out = Box::into_raw(Box::new(value));
+}
+
+/// Copies the calling thread's last error message (NUL-terminated, cut to
+/// fit) into `buf` of `len` bytes, and returns the full message length
+/// (without the NUL). `buf` may be NULL to ask for the length.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_last_error(buf: *mut c_char, len: usize) -> usize {
+    catch_unwind(|| {
+        LAST_ERROR.with(|e| {
+            let msg = e.borrow();
+            let bytes = msg.as_bytes();
+            if !buf.is_null() && len > 0 {
+                let n = bytes.len().min(len - 1);
+                std::ptr::copy_nonoverlapping(bytes.as_ptr(), buf as *mut u8, n);
+                *buf.add(n) = 0;
+            }
+            bytes.len()
+        })
+    })
+    .unwrap_or(0)
+}
+
+/// The library version, e.g. "0.1.0" (static string).
+#[no_mangle]
+pub extern "C" fn voxkin_version() -> *const c_char {
+    concat!(env!("CARGO_PKG_VERSION"), "\0").as_ptr() as *const c_char
+}
+
+// ---------------------------------------------------------------- volumes
+
+/// The occupied voxels of one frame.
+pub struct voxkin_volume {
+    inner: PointVolume,
+}
+
+/// A volume from `count` world points (mm) at `xyz`, `stride` doubles
+/// apart (>= 3), snapped to a lattice of `voxel_size` mm.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_from_points(
+    xyz: *const f64,
+    count: usize,
+    stride: usize,
+    voxel_size: f64,
+    out: *mut *mut voxkin_volume,
+) -> voxkin_status {
+    run(|| {
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        if xyz.is_null() && count > 0 {
+            return Err(null("xyz"));
+        }
+        if stride < 3 {
+            return Err(invalid(format!(
+                "stride must be >= 3 doubles, got {stride}"
+            )));
+        }
+        let total = count
+            .checked_sub(1)
+            .map_or(Some(0), |c| {
+                c.checked_mul(stride).and_then(|v| v.checked_add(3))
+            })
+            .ok_or_else(|| invalid("count * stride overflows"))?;
+        let data = if count == 0 {
+            &[][..]
+        } else {
+            std::slice::from_raw_parts(xyz, total)
+        };
+        let pts: Vec<[f64; 3]> = (0..count)
+            .map(|i| [data[i * stride], data[i * stride + 1], data[i * stride + 2]])
+            .collect();
+        let v = PointVolume::from_world_points(&pts, voxel_size, None)
+            .map_err(|e| invalid(e.to_string()))?;
+        put(out, voxkin_volume { inner: v });
+        Ok(())
+    })
+}
+
+/// Reads a PLY volume; `voxel_size` <= 0 takes it from the header or the
+/// point spacing.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_read_ply(
+    path: *const c_char,
+    voxel_size: f64,
+    out: *mut *mut voxkin_volume,
+) -> voxkin_status {
+    run(|| {
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        let p = path_arg(path, "path")?;
+        let v = crate::ply::read_volume(&p, (voxel_size > 0.0).then_some(voxel_size))
+            .map_err(|e| (VOXKIN_STATUS_IO, e.to_string()))?;
+        put(out, voxkin_volume { inner: v });
+        Ok(())
+    })
+}
+
+/// Number of occupied voxels (0 for NULL).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_len(volume: *const voxkin_volume) -> usize {
+    catch_unwind(|| volume.as_ref().map_or(0, |v| v.inner.len())).unwrap_or(0)
+}
+
+/// Copies the voxel centres (mm) as `x y z` triples into `xyz`, which holds
+/// `capacity` points; `written` receives the number of points.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_centres(
+    volume: *const voxkin_volume,
+    xyz: *mut f64,
+    capacity: usize,
+    written: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        let v = volume.as_ref().ok_or_else(|| null("volume"))?;
+        if xyz.is_null() || written.is_null() {
+            return Err(null("xyz or written"));
+        }
+        if capacity < v.inner.len() {
+            return Err((
+                VOXKIN_STATUS_BUFFER_TOO_SMALL,
+                format!(
+                    "buffer holds {capacity} points, the volume has {}",
+                    v.inner.len()
+                ),
+            ));
+        }
+        let out = std::slice::from_raw_parts_mut(xyz, 3 * v.inner.len());
+        for (o, c) in out.chunks_mut(3).zip(v.inner.centres()) {
+            o.copy_from_slice(&c);
+        }
+        *written = v.inner.len();
+        Ok(())
+    })
+}
+
+/// Frees a volume (NULL is a no-op).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_free(volume: *mut voxkin_volume) {
+    if !volume.is_null() {
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(volume))));
+    }
+}
+
+// ---------------------------------------------------------------- solver
+
+/// The per-frame NSS solver (immutable; shareable across threads).
+pub struct voxkin_solver {
+    params: NssParams,
+    inner: NssSolver,
+}
+
+/// A solver with the documented defaults.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_solver_new(out: *mut *mut voxkin_solver) -> voxkin_status {
+    run(|| {
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        let params = NssParams::default();
+        let inner = params
+            .clone()
+            .validate()
+            .map_err(|e| invalid(e.to_string()))?;
+        put(out, voxkin_solver { params, inner });
+        Ok(())
+    })
+}
+
+/// Sets one option by name: "shells", "landmarks" ("auto", "exact" or a
+/// count), "min_branch_shells", "min_branch_voxels", "skew_threshold",
+/// "bridge_gap_voxels". The solver is unchanged when the value is invalid.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_solver_set_option(
+    solver: *mut voxkin_solver,
+    key: *const c_char,
+    value: *const c_char,
+) -> voxkin_status {
+    run(|| {
+        let s = solver.as_mut().ok_or_else(|| null("solver"))?;
+        if key.is_null() || value.is_null() {
+            return Err(null("key or value"));
+        }
+        let k = CStr::from_ptr(key).to_string_lossy().into_owned();
+        let v = CStr::from_ptr(value).to_string_lossy().into_owned();
+        let mut p = s.params.clone();
+        let num = |v: &str| {
+            v.trim()
+                .parse::<f64>()
+                .map_err(|_| invalid(format!("option {k}: '{v}' is not a number")))
+        };
+        let int = |v: &str| {
+            v.trim()
+                .parse::<usize>()
+                .map_err(|_| invalid(format!("option {k}: '{v}' is not a whole number")))
+        };
+        match k.as_str() {
+            "shells" => p.shells = int(&v)?,
+            "landmarks" => {
+                p.isomap = match v.as_str() {
+                    "auto" => IsomapMethod::Auto,
+                    "exact" => IsomapMethod::Exact,
+                    n => IsomapMethod::Landmark(int(n)?),
+                }
+            }
+            "min_branch_shells" => p.min_branch_shells = int(&v)?,
+            "min_branch_voxels" => p.min_branch_voxels = int(&v)?,
+            "skew_threshold" => p.skew_threshold = num(&v)?,
+            "bridge_gap_voxels" => p.bridge_gap_voxels = num(&v)?,
+            _ => return Err(invalid(format!("unknown option '{k}'"))),
+        }
+        let inner = p.clone().validate().map_err(|e| invalid(e.to_string()))?;
+        s.params = p;
+        s.inner = inner;
+        Ok(())
+    })
+}
+
+/// One solved frame: skeleton curve and frame model.
+pub struct voxkin_frame {
+    inner: FrameSolution,
+}
+
+/// Solves one volume.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_solver_solve(
+    solver: *const voxkin_solver,
+    volume: *const voxkin_volume,
+    out: *mut *mut voxkin_frame,
+) -> voxkin_status {
+    run(|| {
+        let s = solver.as_ref().ok_or_else(|| null("solver"))?;
+        let v = volume.as_ref().ok_or_else(|| null("volume"))?;
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        let f = s
+            .inner
+            .solve(&v.inner)
+            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
+        put(out, voxkin_frame { inner: f });
+        Ok(())
+    })
+}
+
+/// Frees a solver (NULL is a no-op).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_solver_free(solver: *mut voxkin_solver) {
+    if !solver.is_null() {
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(solver))));
+    }
+}
+
+/// Number of leaves of the frame's skeleton curve (0 for NULL).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_frame_leaf_count(frame: *const voxkin_frame) -> usize {
+    catch_unwind(|| {
+        frame
+            .as_ref()
+            .map_or(0, |f| f.inner.skeleton.leaves().len())
+    })
+    .unwrap_or(0)
+}
+
+/// Number of skeleton-curve nodes (0 for NULL).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_frame_node_count(frame: *const voxkin_frame) -> usize {
+    catch_unwind(|| frame.as_ref().map_or(0, |f| f.inner.skeleton.nodes.len())).unwrap_or(0)
+}
+
+/// Copies the skeleton curve: node positions (`x y z`, mm) into `xyz` and
+/// parent indices into `parents` (-1 for the root); both hold `capacity`
+/// nodes.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_frame_nodes(
+    frame: *const voxkin_frame,
+    xyz: *mut f64,
+    parents: *mut i64,
+    capacity: usize,
+) -> voxkin_status {
+    run(|| {
+        let f = frame.as_ref().ok_or_else(|| null("frame"))?;
+        if xyz.is_null() || parents.is_null() {
+            return Err(null("xyz or parents"));
+        }
+        let nodes = &f.inner.skeleton.nodes;
+        if capacity < nodes.len() {
+            return Err((
+                VOXKIN_STATUS_BUFFER_TOO_SMALL,
+                format!(
+                    "buffers hold {capacity} nodes, the curve has {}",
+                    nodes.len()
+                ),
+            ));
+        }
+        let pos = std::slice::from_raw_parts_mut(xyz, 3 * nodes.len());
+        let par = std::slice::from_raw_parts_mut(parents, nodes.len());
+        for (i, n) in nodes.iter().enumerate() {
+            pos[3 * i..3 * i + 3].copy_from_slice(&n.position);
+            par[i] = n.parent.map_or(-1, |p| p as i64);
+        }
+        Ok(())
+    })
+}
+
+/// Frees a frame (NULL is a no-op).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_frame_free(frame: *mut voxkin_frame) {
+    if !frame.is_null() {
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(frame))));
+    }
+}
+
+// ---------------------------------------------------------------- sequence
+
+/// The sequence normaliser and motion (one thread at a time).
+pub struct voxkin_sequence {
+    params: SequenceParams,
+    frames: Vec<Option<FrameModel>>,
+}
+
+/// A sequence at `fps` frames per second, low-pass filtered at `cutoff_hz`
+/// (<= 0 turns filtering off). World Y-up.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_new(
+    fps: f64,
+    cutoff_hz: f64,
+    out: *mut *mut voxkin_sequence,
+) -> voxkin_status {
+    run(|| {
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        if !(fps.is_finite() && fps > 0.0) {
+            return Err(invalid(format!("fps must be finite and > 0, got {fps}")));
+        }
+        if cutoff_hz.is_nan() {
+            return Err(invalid("cutoff_hz is NaN"));
+        }
+        let params = SequenceParams {
+            fps,
+            cutoff_hz: (cutoff_hz > 0.0).then_some(cutoff_hz),
+            ..SequenceParams::default()
+        };
+        put(
+            out,
+            voxkin_sequence {
+                params,
+                frames: Vec::new(),
+            },
+        );
+        Ok(())
+    })
+}
+
+/// Appends a solved frame (copied), or an unsolved one when `frame` is NULL
+/// (it will be interpolated and flagged).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_push(
+    seq: *mut voxkin_sequence,
+    frame: *const voxkin_frame,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
+        s.frames.push(frame.as_ref().map(|f| f.inner.model.clone()));
+        Ok(())
+    })
+}
+
+/// Number of frames pushed (0 for NULL).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_frame_count(seq: *const voxkin_sequence) -> usize {
+    catch_unwind(|| seq.as_ref().map_or(0, |s| s.frames.len())).unwrap_or(0)
+}
+
+/// Runs the normaliser and motion passes and writes the BVH to `path`
+/// atomically, lengths in units of `mm_per_unit` mm (1 mm, 10 cm, 1000 m).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_write_bvh(
+    seq: *const voxkin_sequence,
+    path: *const c_char,
+    mm_per_unit: f64,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        let p = path_arg(path, "path")?;
+        if !(mm_per_unit.is_finite() && mm_per_unit > 0.0) {
+            return Err(invalid(format!(
+                "mm_per_unit must be finite and > 0, got {mm_per_unit}"
+            )));
+        }
+        if s.frames.iter().all(|f| f.is_none()) {
+            return Err((
+                VOXKIN_STATUS_SOLVE,
+                "the sequence has no solved frame".into(),
+            ));
+        }
+        let (_, _, motion, _, _) = model_and_motion(&s.frames, &s.params)
+            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
+        let text = crate::bvh::Bvh::from_motion(&motion, mm_per_unit).to_text();
+        crate::fsutil::write_atomic(&p, text.as_bytes())
+            .map_err(|e| (VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
+        Ok(())
+    })
+}
+
+/// Frees a sequence (NULL is a no-op).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_free(seq: *mut voxkin_sequence) {
+    if !seq.is_null() {
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(seq))));
+    }
+}
+
+// ---------------------------------------------------------------- carver
+
+/// A calibrated rig (immutable; shareable across threads).
+pub struct voxkin_rig {
+    inner: Rig,
+}
+
+/// Loads a calibration (anipose/FreeMoCap/Pose2Sim TOML, EasyMocap YAML,
+/// Middlebury par); `mm_per_unit` <= 0 uses the format's unit.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_rig_load(
+    path: *const c_char,
+    mm_per_unit: f64,
+    out: *mut *mut voxkin_rig,
+) -> voxkin_status {
+    run(|| {
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        let p = path_arg(path, "path")?;
+        let rig = load_rig(&p, (mm_per_unit > 0.0).then_some(mm_per_unit))
+            .map_err(|e| (VOXKIN_STATUS_IO, e.to_string()))?;
+        put(out, voxkin_rig { inner: rig });
+        Ok(())
+    })
+}
+
+/// Number of cameras (0 for NULL).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_rig_camera_count(rig: *const voxkin_rig) -> usize {
+    catch_unwind(|| rig.as_ref().map_or(0, |r| r.inner.cameras.len())).unwrap_or(0)
+}
+
+/// Frees a rig (NULL is a no-op).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_rig_free(rig: *mut voxkin_rig) {
+    if !rig.is_null() {
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(rig))));
+    }
+}
+
+/// A borrowed 8-bit mask: row `y` starts at `data + y * stride`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct voxkin_mask {
+    /// Pixel bytes.
+    pub data: *const u8,
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Bytes between row starts (>= width), e.g. `cv::Mat::step`.
+    pub stride: usize,
+}
+
+/// The carver of one rig and grid (look-up tables built once; immutable).
+pub struct voxkin_carver {
+    inner: Carver,
+}
+
+/// A carver over `bounds` = {x0, y0, z0, x1, y1, z1} (mm) with `voxel_size`
+/// mm voxels; a voxel needs `min_views` silhouette votes (0 = every camera
+/// that sees it); mask values above `threshold` are foreground.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_carver_new(
+    rig: *const voxkin_rig,
+    bounds: *const f64,
+    voxel_size: f64,
+    min_views: u32,
+    threshold: u8,
+    out: *mut *mut voxkin_carver,
+) -> voxkin_status {
+    run(|| {
+        let r = rig.as_ref().ok_or_else(|| null("rig"))?;
+        if bounds.is_null() || out.is_null() {
+            return Err(null("bounds or out"));
+        }
+        let b = std::slice::from_raw_parts(bounds, 6);
+        let grid = VoxelGrid::from_bounds([b[0], b[1], b[2]], [b[3], b[4], b[5]], voxel_size)
+            .map_err(|e| invalid(e.to_string()))?;
+        let params = CarveParams {
+            min_views: (min_views > 0).then_some(min_views as usize),
+            threshold,
+            ..CarveParams::default()
+        };
+        let c = Carver::new(&r.inner.cameras, grid, params).map_err(|e| invalid(e.to_string()))?;
+        put(out, voxkin_carver { inner: c });
+        Ok(())
+    })
+}
+
+/// Carves one frame from `count` masks, one per camera in rig order.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_carver_carve(
+    carver: *const voxkin_carver,
+    masks: *const voxkin_mask,
+    count: usize,
+    out: *mut *mut voxkin_volume,
+) -> voxkin_status {
+    run(|| {
+        let c = carver.as_ref().ok_or_else(|| null("carver"))?;
+        if masks.is_null() || out.is_null() {
+            return Err(null("masks or out"));
+        }
+        let ms = std::slice::from_raw_parts(masks, count);
+        let mut views = Vec::with_capacity(count);
+        for (i, m) in ms.iter().enumerate() {
+            if m.data.is_null() {
+                return Err(null(&format!("masks[{i}].data")));
+            }
+            if m.height == 0 || m.stride < m.width {
+                return Err(invalid(format!(
+                    "masks[{i}]: height must be > 0 and stride >= width"
+                )));
+            }
+            let len = (m.height - 1)
+                .checked_mul(m.stride)
+                .and_then(|v| v.checked_add(m.width))
+                .ok_or_else(|| invalid(format!("masks[{i}]: size overflows")))?;
+            views.push(MaskView {
+                data: std::slice::from_raw_parts(m.data, len),
+                width: m.width,
+                height: m.height,
+                stride: m.stride,
+            });
+        }
+        let v = c.inner.carve(&views).map_err(|e| invalid(e.to_string()))?;
+        put(out, voxkin_volume { inner: v });
+        Ok(())
+    })
+}
+
+/// Frees a carver (NULL is a no-op).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_carver_free(carver: *mut voxkin_carver) {
+    if !carver.is_null() {
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(carver))));
+    }
+}

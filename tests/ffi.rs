@@ -1,0 +1,225 @@
+//! The C ABI called from Rust: status codes, messages, buffers, NULLs.
+
+use std::ffi::CString;
+use std::ptr::{null, null_mut};
+use voxkin::ffi::*;
+use voxkin::synth::presets::preset;
+use voxkin::synth::render::RingRig;
+
+fn last_error() -> String {
+    let mut buf = vec![0u8; 512];
+    let n = unsafe { voxkin_last_error(buf.as_mut_ptr() as *mut _, buf.len()) };
+    String::from_utf8_lossy(&buf[..n.min(511)]).into_owned()
+}
+
+#[test]
+fn null_pointers_and_bad_values_are_reported_not_crashed() {
+    unsafe {
+        assert_eq!(
+            voxkin_solver_new(null_mut()),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        assert!(last_error().contains("out is NULL"));
+        let mut v = null_mut();
+        assert_eq!(
+            voxkin_volume_from_points(null(), 3, 3, 20.0, &mut v),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        let pts = [0.0f64; 9];
+        assert_eq!(
+            voxkin_volume_from_points(pts.as_ptr(), 3, 2, 20.0, &mut v),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("stride"));
+        assert_eq!(
+            voxkin_volume_from_points(pts.as_ptr(), 3, 3, -1.0, &mut v),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(v.is_null(), "out-params are written only on success");
+        assert_eq!(
+            voxkin_solver_solve(null(), null(), null_mut()),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        let missing = CString::new("/nonexistent/x.ply").unwrap();
+        assert_eq!(
+            voxkin_volume_read_ply(missing.as_ptr(), 0.0, &mut v),
+            voxkin_status::VOXKIN_STATUS_IO
+        );
+        assert!(last_error().contains("/nonexistent/x.ply"));
+        let mut s = null_mut();
+        assert_eq!(
+            voxkin_sequence_new(0.0, 6.0, &mut s),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert_eq!(voxkin_volume_len(null()), 0);
+        assert_eq!(voxkin_frame_leaf_count(null()), 0);
+        // _free(NULL) is a no-op.
+        voxkin_volume_free(null_mut());
+        voxkin_solver_free(null_mut());
+        voxkin_frame_free(null_mut());
+        voxkin_sequence_free(null_mut());
+        voxkin_rig_free(null_mut());
+        voxkin_carver_free(null_mut());
+        // Asking for the length only.
+        assert!(voxkin_last_error(null_mut(), 0) > 0);
+        let v = std::ffi::CStr::from_ptr(voxkin_version()).to_str().unwrap();
+        assert_eq!(v, env!("CARGO_PKG_VERSION"));
+    }
+}
+
+#[test]
+fn solve_a_sequence_and_write_a_bvh_through_the_abi() {
+    let s = preset("chain5", 6).unwrap();
+    let d = tempfile::tempdir().unwrap();
+    unsafe {
+        let mut solver = null_mut();
+        assert_eq!(
+            voxkin_solver_new(&mut solver),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let k = CString::new("shells").unwrap();
+        let bad = CString::new("1").unwrap();
+        assert_eq!(
+            voxkin_solver_set_option(solver, k.as_ptr(), bad.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        let unknown = CString::new("wobble").unwrap();
+        assert_eq!(
+            voxkin_solver_set_option(solver, unknown.as_ptr(), bad.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("unknown option 'wobble'"));
+        let mut seq = null_mut();
+        assert_eq!(
+            voxkin_sequence_new(30.0, 6.0, &mut seq),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        for t in 0..6 {
+            // Points with a stride of 4 doubles (x y z w), as interleaved buffers have.
+            let centres = s.scan(t, 20.0).unwrap().centres();
+            let flat: Vec<f64> = centres
+                .iter()
+                .flat_map(|c| [c[0], c[1], c[2], 9.0])
+                .collect();
+            let mut vol = null_mut();
+            assert_eq!(
+                voxkin_volume_from_points(flat.as_ptr(), centres.len(), 4, 20.0, &mut vol),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            assert_eq!(voxkin_volume_len(vol), centres.len());
+            let mut back = vec![0.0; 3 * centres.len()];
+            let mut written = 0;
+            assert_eq!(
+                voxkin_volume_centres(vol, back.as_mut_ptr(), centres.len() - 1, &mut written),
+                voxkin_status::VOXKIN_STATUS_BUFFER_TOO_SMALL
+            );
+            assert_eq!(
+                voxkin_volume_centres(vol, back.as_mut_ptr(), centres.len(), &mut written),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            assert_eq!(written, centres.len());
+            let mut frame = null_mut();
+            assert_eq!(
+                voxkin_solver_solve(solver, vol, &mut frame),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            assert_eq!(voxkin_frame_leaf_count(frame), 2);
+            let n = voxkin_frame_node_count(frame);
+            let mut xyz = vec![0.0; 3 * n];
+            let mut parents = vec![0i64; n];
+            assert_eq!(
+                voxkin_frame_nodes(frame, xyz.as_mut_ptr(), parents.as_mut_ptr(), n),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            assert_eq!(parents[0], -1);
+            assert!(parents[1..].iter().all(|&p| p >= 0 && (p as usize) < n));
+            // Frame 3 pushed as unsolved: interpolated.
+            assert_eq!(
+                voxkin_sequence_push(seq, if t == 3 { null() } else { frame }),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            voxkin_frame_free(frame);
+            voxkin_volume_free(vol);
+        }
+        assert_eq!(voxkin_sequence_frame_count(seq), 6);
+        let path = d.path().join("m.bvh");
+        let cpath = CString::new(path.to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_sequence_write_bvh(seq, cpath.as_ptr(), 10.0),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(voxkin::bvh::Bvh::read(&path).unwrap().frame_count, 6);
+        voxkin_sequence_free(seq);
+        voxkin_solver_free(solver);
+    }
+}
+
+#[test]
+fn carve_through_the_abi_with_padded_masks() {
+    let s = preset("human_waving", 1).unwrap();
+    let cams = RingRig {
+        cameras: 4,
+        width: 320,
+        image_height: 240,
+        focal: 350.0,
+        ..RingRig::default()
+    }
+    .build();
+    let d = tempfile::tempdir().unwrap();
+    let calib = d.path().join("rig.toml");
+    std::fs::write(&calib, voxkin::calibration::to_anipose_toml(&cams)).unwrap();
+    // Masks padded to a 384-byte stride.
+    let masks: Vec<Vec<u8>> = cams
+        .iter()
+        .map(|c| {
+            s.silhouette(0, c)
+                .chunks(320)
+                .flat_map(|r| r.iter().copied().chain(std::iter::repeat_n(0, 64)))
+                .collect()
+        })
+        .collect();
+    unsafe {
+        let mut rig = null_mut();
+        let cpath = CString::new(calib.to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_rig_load(cpath.as_ptr(), 0.0, &mut rig),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(voxkin_rig_camera_count(rig), 4);
+        let bounds = [-1000.0, 0.0, -800.0, 1000.0, 2000.0, 800.0];
+        let mut carver = null_mut();
+        let bad = [1000.0, 0.0, -800.0, -1000.0, 2000.0, 800.0];
+        assert_eq!(
+            voxkin_carver_new(rig, bad.as_ptr(), 25.0, 0, 127, &mut carver),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("min < max"));
+        assert_eq!(
+            voxkin_carver_new(rig, bounds.as_ptr(), 25.0, 0, 127, &mut carver),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let views: Vec<voxkin_mask> = masks
+            .iter()
+            .map(|m| voxkin_mask {
+                data: m.as_ptr(),
+                width: 320,
+                height: 240,
+                stride: 384,
+            })
+            .collect();
+        let mut vol = null_mut();
+        assert_eq!(
+            voxkin_carver_carve(carver, views.as_ptr(), 3, &mut vol),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("3 masks for 4 cameras"));
+        assert_eq!(
+            voxkin_carver_carve(carver, views.as_ptr(), 4, &mut vol),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert!(voxkin_volume_len(vol) > 1000);
+        voxkin_volume_free(vol);
+        voxkin_carver_free(carver);
+        voxkin_rig_free(rig);
+    }
+}

@@ -10,10 +10,15 @@
 //! sees stays empty. A camera whose image does not contain the voxel does
 //! not carve it.
 //!
-//! Coarse-to-fine (optional): cells of 2 x 2 x 2 voxels are carved first at
-//! their centres; only voxels in occupied cells or cells next to one are
-//! tested. This is approximate: a structure thinner than a cell that no
-//! cell centre catches is lost.
+//! Coarse-to-fine (default, exact): per frame, each mask is reduced to a map
+//! of 8 x 8-pixel tiles holding "any foreground". A cell of 2 x 2 x 2 voxels
+//! is skipped when enough cameras see all of it (its projected footprint,
+//! bounded by 27 sampled points plus a 1 px margin, lies inside the image)
+//! and find no foreground tile under that footprint: then none of its
+//! voxels can be occupied. Every other cell's voxels are tested one by one,
+//! so the result equals the exhaustive carve (tested), at about half the
+//! cost on a person in a 2 m cube. The footprint bound assumes mild lens
+//! distortion (edges curving by well under a pixel across a cell).
 //!
 //! Table memory: `4 * cameras * voxels` bytes (e.g. 8 cameras at 20 mm in a
 //! 2 m cube: 32 MB).
@@ -119,7 +124,7 @@ pub struct CarveParams {
     /// A mask pixel is foreground when above this value; default 127
     /// (OpenCV's MOG2 marks shadows 127).
     pub threshold: u8,
-    /// Carve 2x coarser cells first and refine only near them.
+    /// Skip 2x coarser cells that cameras prove empty (exact); default on.
     pub coarse_to_fine: bool,
     /// Largest look-up table memory accepted (bytes); default 4 GiB.
     pub max_table_bytes: u64,
@@ -130,7 +135,7 @@ impl Default for CarveParams {
         CarveParams {
             min_views: None,
             threshold: 127,
-            coarse_to_fine: false,
+            coarse_to_fine: true,
             max_table_bytes: 4 << 30,
         }
     }
@@ -228,12 +233,106 @@ impl Tables {
     }
 }
 
+/// Pixel size of the tiles of the per-frame "any foreground" maps.
+const TILE: usize = 8;
+
+/// Per coarse cell (2 x 2 x 2 voxels) and camera, the tiles its projected
+/// footprint covers, packed `tx0 | ty0 << 16 | tx1 << 32 | ty1 << 48`, or
+/// `u64::MAX` when the camera cannot vouch for the whole cell (a corner
+/// behind the camera, or the footprint not wholly inside the image).
+struct Footprints {
+    grid: VoxelGrid,
+    rects: Vec<u64>,
+}
+
+impl Footprints {
+    fn build(cameras: &[Camera], grid: VoxelGrid) -> Footprints {
+        let n = grid.len();
+        let s = grid.voxel_size();
+        let mut rects = vec![u64::MAX; n * cameras.len()];
+        rects
+            .par_chunks_mut(n)
+            .zip(cameras)
+            .for_each(|(table, cam)| {
+                for (l, slot) in table.iter_mut().enumerate() {
+                    let c = grid.centre(grid.unlinear(l));
+                    let (mut u0, mut v0, mut u1, mut v1) = (
+                        f64::INFINITY,
+                        f64::INFINITY,
+                        f64::NEG_INFINITY,
+                        f64::NEG_INFINITY,
+                    );
+                    let mut ok = true;
+                    // Corners, edge midpoints, face centres and the centre bound
+                    // the projected cell under mild distortion; 1 px margin (0.5
+                    // for the pixel rounding of a voxel centre, 0.5 to spare).
+                    'corners: for dz in [-0.5, 0.0, 0.5] {
+                        for dy in [-0.5, 0.0, 0.5] {
+                            for dx in [-0.5, 0.0, 0.5] {
+                                match cam.project([c[0] + dx * s, c[1] + dy * s, c[2] + dz * s]) {
+                                    Some([u, v]) => {
+                                        u0 = u0.min(u);
+                                        v0 = v0.min(v);
+                                        u1 = u1.max(u);
+                                        v1 = v1.max(v);
+                                    }
+                                    None => {
+                                        ok = false;
+                                        break 'corners;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    let (u0, v0, u1, v1) = (u0 - 1.0, v0 - 1.0, u1 + 1.0, v1 + 1.0);
+                    if !ok
+                        || u0 < 0.0
+                        || v0 < 0.0
+                        || u1 > cam.width as f64 - 1.0
+                        || v1 > cam.height as f64 - 1.0
+                    {
+                        continue;
+                    }
+                    let t = |x: f64| (x as usize / TILE) as u64;
+                    *slot = t(u0) | t(v0) << 16 | t(u1) << 32 | t(v1) << 48;
+                }
+            });
+        Footprints { grid, rects }
+    }
+}
+
+/// Per camera, one byte per `TILE x TILE` tile: any foreground pixel in it.
+fn tile_maps(masks: &[MaskView], thr: u8) -> Vec<(Vec<u8>, usize)> {
+    masks
+        .par_iter()
+        .map(|m| {
+            let tw = m.width.div_ceil(TILE);
+            let th = m.height.div_ceil(TILE);
+            let mut t = vec![0u8; tw * th];
+            for y in 0..m.height {
+                let row = &m.data[y * m.stride..y * m.stride + m.width];
+                let trow = &mut t[(y / TILE) * tw..(y / TILE + 1) * tw];
+                for (tx, chunk) in row.chunks(TILE).enumerate() {
+                    let hit = if thr == 127 && chunk.len() == 8 {
+                        // Above 127 is the high bit: eight pixels at once.
+                        u64::from_ne_bytes(chunk.try_into().unwrap()) & 0x8080_8080_8080_8080 != 0
+                    } else {
+                        chunk.iter().any(|&v| v > thr)
+                    };
+                    trow[tx] |= hit as u8;
+                }
+            }
+            (t, tw)
+        })
+        .collect()
+}
+
 /// A carver for one rig and grid (tables built once). Immutable after
 /// construction and `Sync`: frames may be carved from several threads.
 pub struct Carver {
     cameras: Vec<Camera>,
     fine: Tables,
-    coarse: Option<Tables>,
+    coarse: Option<Footprints>,
     params: CarveParams,
 }
 
@@ -275,7 +374,7 @@ impl Carver {
             let cd = [d[0].div_ceil(2), d[1].div_ceil(2), d[2].div_ceil(2)];
             let cg = VoxelGrid::new(grid.origin(), 2.0 * grid.voxel_size(), cd)
                 .map_err(|e| CarveError::BadParameter(e.to_string()))?;
-            Some(Tables::build(cameras, cg))
+            Some(Footprints::build(cameras, cg))
         } else {
             None
         };
@@ -289,7 +388,7 @@ impl Carver {
 
     /// Bytes held by the look-up tables.
     pub fn table_bytes(&self) -> usize {
-        4 * (self.fine.lut.len() + self.coarse.as_ref().map_or(0, |c| c.lut.len()))
+        4 * self.fine.lut.len() + 8 * self.coarse.as_ref().map_or(0, |c| c.rects.len())
     }
 
     /// The grid carved.
@@ -333,37 +432,53 @@ impl Carver {
                     });
             }
             Some(coarse) => {
+                // A cell is skipped when enough cameras see all of it with
+                // no foreground in its footprint: one suffices by default
+                // (every seeing camera must agree), more than `n - k` with
+                // `min_views = k`. The other cells' voxels are tested one by
+                // one, so the result equals the exhaustive carve.
+                let tiles = tile_maps(masks, thr);
                 let cg = coarse.grid;
-                let [cx, cy, cz] = cg.dims();
-                let mut cocc = vec![0u8; cg.len()];
-                cocc.par_iter_mut()
-                    .enumerate()
-                    .for_each(|(l, o)| *o = coarse.occupied(l, masks, need, thr) as u8);
-                // Cells to refine: occupied or next to an occupied cell.
-                let mut refine = vec![false; cg.len()];
-                for z in 0..cz {
-                    for y in 0..cy {
-                        for x in 0..cx {
-                            if cocc[x + cx * (y + cy * z)] == 0 {
-                                continue;
-                            }
-                            for dz in z.saturating_sub(1)..=(z + 1).min(cz - 1) {
-                                for dy in y.saturating_sub(1)..=(y + 1).min(cy - 1) {
-                                    for dx in x.saturating_sub(1)..=(x + 1).min(cx - 1) {
-                                        refine[dx + cx * (dy + cy * dz)] = true;
-                                    }
-                                }
+                let [cx, cy, _] = cg.dims();
+                let ncam = self.cameras.len();
+                let cn = cg.len();
+                let skip_needed = match need {
+                    None => 1,
+                    Some(k) => ncam - k + 1,
+                };
+                let mut live = vec![false; cn];
+                live.par_iter_mut().enumerate().for_each(|(l, o)| {
+                    let mut rejecting = 0;
+                    for (c, (t, tw)) in tiles.iter().enumerate() {
+                        let r = coarse.rects[c * cn + l];
+                        if r == u64::MAX {
+                            continue;
+                        }
+                        let (x0, y0, x1, y1) = (
+                            (r & 0xFFFF) as usize,
+                            (r >> 16 & 0xFFFF) as usize,
+                            (r >> 32 & 0xFFFF) as usize,
+                            (r >> 48) as usize,
+                        );
+                        let empty = (y0..=y1)
+                            .all(|ty| t[ty * tw + x0..=ty * tw + x1].iter().all(|&b| b == 0));
+                        if empty {
+                            rejecting += 1;
+                            if rejecting >= skip_needed {
+                                return;
                             }
                         }
                     }
-                }
+                    *o = true;
+                });
                 occ.par_chunks_mut(nx * ny)
                     .enumerate()
                     .for_each(|(z, slab)| {
                         let base = z * nx * ny;
                         for y in 0..ny {
+                            let crow = cx * (y / 2 + cy * (z / 2));
                             for x in 0..nx {
-                                if refine[x / 2 + cx * (y / 2 + cy * (z / 2))] {
+                                if live[x / 2 + crow] {
                                     slab[x + nx * y] =
                                         self.fine.occupied(base + x + nx * y, masks, need, thr)
                                             as u8;

@@ -87,15 +87,19 @@ impl PointVolume {
                 got: occupancy.len(),
             });
         }
-        let voxels = occupancy
-            .iter()
-            .enumerate()
-            .filter(|(_, &o)| o != 0)
-            .map(|(l, _)| {
-                let [i, j, k] = grid.unlinear(l);
-                [i as i32, j as i32, k as i32]
-            })
-            .collect();
+        // Skip empty words: most of a carved grid is empty.
+        let mut voxels = Vec::new();
+        for (w, chunk) in occupancy.chunks(8).enumerate() {
+            if chunk.len() == 8 && u64::from_ne_bytes(chunk.try_into().unwrap()) == 0 {
+                continue;
+            }
+            for (k, &o) in chunk.iter().enumerate() {
+                if o != 0 {
+                    let [i, j, kk] = grid.unlinear(w * 8 + k);
+                    voxels.push([i as i32, j as i32, kk as i32]);
+                }
+            }
+        }
         // Linear order is already (z, y, x) sorted and unique.
         Ok(Self {
             origin: grid.origin(),

@@ -163,7 +163,7 @@ fn synthetic_rig_hull_contains_the_body_and_tightens_with_cameras() {
 }
 
 #[test]
-fn coarse_to_fine_matches_on_a_body() {
+fn coarse_to_fine_equals_the_exhaustive_carve() {
     let s = preset("human_jumping_jacks", 1).unwrap();
     let cams = RingRig {
         cameras: 6,
@@ -188,10 +188,17 @@ fn coarse_to_fine_matches_on_a_body() {
         .collect();
     let grid =
         VoxelGrid::from_bounds([-1000.0, 0.0, -800.0], [1000.0, 2000.0, 800.0], 20.0).unwrap();
-    let full = Carver::new(&cams, grid, CarveParams::default())
-        .unwrap()
-        .carve(&views)
-        .unwrap();
+    let full = Carver::new(
+        &cams,
+        grid,
+        CarveParams {
+            coarse_to_fine: false,
+            ..CarveParams::default()
+        },
+    )
+    .unwrap()
+    .carve(&views)
+    .unwrap();
     let fast = Carver::new(
         &cams,
         grid,
@@ -203,13 +210,36 @@ fn coarse_to_fine_matches_on_a_body() {
     .unwrap()
     .carve(&views)
     .unwrap();
-    let lost = full.len() - fast.len();
-    assert!(fast.len() <= full.len());
-    assert!(
-        (lost as f64) < 0.01 * full.len() as f64,
-        "coarse-to-fine lost {lost} of {}",
-        full.len()
-    );
+    assert_eq!(fast, full, "coarse-to-fine is exact");
+    // And with a k-of-n vote.
+    let k4 = CarveParams {
+        min_views: Some(4),
+        ..CarveParams::default()
+    };
+    let full4 = Carver::new(
+        &cams,
+        grid,
+        CarveParams {
+            coarse_to_fine: false,
+            ..k4.clone()
+        },
+    )
+    .unwrap()
+    .carve(&views)
+    .unwrap();
+    let fast4 = Carver::new(
+        &cams,
+        grid,
+        CarveParams {
+            coarse_to_fine: true,
+            ..k4
+        },
+    )
+    .unwrap()
+    .carve(&views)
+    .unwrap();
+    assert_eq!(fast4, full4);
+    assert!(full4.len() > full.len(), "a looser vote keeps more");
 }
 
 #[test]

@@ -127,9 +127,9 @@ pub struct CarveArgs {
     /// Foreground when the mask value is above this (OpenCV MOG2 marks shadows 127).
     #[arg(long, default_value_t = 127)]
     threshold: u8,
-    /// Carve 2x coarser cells first, refine only near them (faster, approximate).
+    /// Test every voxel instead of skipping cells the cameras prove empty (slower, same result).
     #[arg(long)]
-    coarse_to_fine: bool,
+    exhaustive: bool,
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -216,7 +216,7 @@ pub fn carve_all(
     let params = CarveParams {
         min_views: args.min_views,
         threshold: args.threshold,
-        coarse_to_fine: args.coarse_to_fine,
+        coarse_to_fine: !args.exhaustive,
         ..CarveParams::default()
     };
     let pool = rayon::ThreadPoolBuilder::new()

@@ -4,7 +4,7 @@ use super::{parse_positive_mm, progress, CliError};
 use clap::{Args, ValueEnum};
 use rayon::prelude::*;
 use serde_json::json;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 use voxkin::bvh::Bvh;
 use voxkin::frames::list_frames;
@@ -231,6 +231,5 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
             report_path.display()
         );
     }
-    let _ = Path::new("");
     Ok(())
 }

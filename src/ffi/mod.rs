@@ -93,6 +93,14 @@ unsafe fn path_arg(p: *const c_char, what: &str) -> Result<std::path::PathBuf, F
     Ok(std::path::PathBuf::from(s))
 }
 
+/// Drops a Box-owned handle; NULL is a no-op; a panicking destructor is
+/// contained.
+unsafe fn free_box<T>(p: *mut T) {
+    if !p.is_null() {
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(p))));
+    }
+}
+
 unsafe fn put<T>(out: *mut *mut T, value: T) {
     *out = Box::into_raw(Box::new(value));
 }
@@ -234,9 +242,7 @@ pub unsafe extern "C" fn voxkin_volume_centres(
 /// Frees a volume (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_volume_free(volume: *mut voxkin_volume) {
-    if !volume.is_null() {
-        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(volume))));
-    }
+    free_box(volume)
 }
 
 // ---------------------------------------------------------------- solver
@@ -343,9 +349,7 @@ pub unsafe extern "C" fn voxkin_solver_solve(
 /// Frees a solver (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_solver_free(solver: *mut voxkin_solver) {
-    if !solver.is_null() {
-        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(solver))));
-    }
+    free_box(solver)
 }
 
 /// Number of leaves of the frame's skeleton curve (0 for NULL).
@@ -403,9 +407,7 @@ pub unsafe extern "C" fn voxkin_frame_nodes(
 /// Frees a frame (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_frame_free(frame: *mut voxkin_frame) {
-    if !frame.is_null() {
-        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(frame))));
-    }
+    free_box(frame)
 }
 
 // ---------------------------------------------------------------- sequence
@@ -504,9 +506,7 @@ pub unsafe extern "C" fn voxkin_sequence_write_bvh(
 /// Frees a sequence (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_free(seq: *mut voxkin_sequence) {
-    if !seq.is_null() {
-        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(seq))));
-    }
+    free_box(seq)
 }
 
 // ---------------------------------------------------------------- carver
@@ -545,9 +545,7 @@ pub unsafe extern "C" fn voxkin_rig_camera_count(rig: *const voxkin_rig) -> usiz
 /// Frees a rig (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_rig_free(rig: *mut voxkin_rig) {
-    if !rig.is_null() {
-        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(rig))));
-    }
+    free_box(rig)
 }
 
 /// A borrowed 8-bit mask: row `y` starts at `data + y * stride`.
@@ -644,7 +642,5 @@ pub unsafe extern "C" fn voxkin_carver_carve(
 /// Frees a carver (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_carver_free(carver: *mut voxkin_carver) {
-    if !carver.is_null() {
-        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(carver))));
-    }
+    free_box(carver)
 }

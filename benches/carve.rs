@@ -1,6 +1,6 @@
 //! Carving one frame: 8 cameras of 1280x720 masks around a 2 m cube, at
 //! 20 mm (1 million voxels) and 10 mm (8 million), one core, with and
-//! without coarse-to-fine; baseline in the same run: one pass reading every
+//! without coarse-to-fine (and coarse-to-fine on two cores); baseline in the same run: one pass reading every
 //! mask byte.
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -13,6 +13,10 @@ use voxkin::synth::render::RingRig;
 fn bench(c: &mut Criterion) {
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
+        .build()
+        .unwrap();
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
         .build()
         .unwrap();
     let s = preset("human_jumping_jacks", 1).unwrap();
@@ -70,6 +74,11 @@ fn bench(c: &mut Criterion) {
             g.bench_function(name, |b| {
                 b.iter(|| one.install(|| carver.carve(black_box(&views)).unwrap()))
             });
+            if ctf {
+                g.bench_function("coarse_to_fine_2cores", |b| {
+                    b.iter(|| two.install(|| carver.carve(black_box(&views)).unwrap()))
+                });
+            }
         }
         g.bench_function("baseline_read_all_mask_bytes", |b| {
             b.iter(|| {

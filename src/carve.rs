@@ -10,18 +10,21 @@
 //! sees stays empty. A camera whose image does not contain the voxel does
 //! not carve it.
 //!
-//! Coarse-to-fine (default, exact): per frame, each mask is reduced to a map
-//! of 8 x 8-pixel tiles holding "any foreground". A cell of 2 x 2 x 2 voxels
-//! is skipped when enough cameras see all of it (its projected footprint,
-//! bounded by 27 sampled points plus a 1 px margin, lies inside the image)
-//! and find no foreground tile under that footprint: then none of its
-//! voxels can be occupied. Every other cell's voxels are tested one by one,
-//! so the result equals the exhaustive carve (tested), at about half the
-//! cost on a person in a 2 m cube. The footprint bound assumes mild lens
-//! distortion (edges curving by well under a pixel across a cell).
+//! Coarse-to-fine (default, exact): per frame, each mask is reduced to a
+//! summed-area table of 8 x 8-pixel tiles holding "any foreground" (every
+//! mask byte read once). Blocks of 8 x 8 x 8 voxels, then cells of 2 x 2 x 2
+//! inside the surviving blocks, are skipped when enough cameras see all of
+//! them (the projected footprint, bounded by sampled points plus a 1 px
+//! margin, lies inside the image) and find no foreground tile under that
+//! footprint (four table reads): then none of their voxels can be occupied.
+//! Only the voxels of the remaining cells are tested one by one, so the
+//! result equals the exhaustive carve (tested), about 4x faster on a person
+//! in a 2 m cube. The footprint bound assumes mild lens distortion (edges
+//! curving by well under a pixel between samples).
 //!
-//! Table memory: `4 * cameras * voxels` bytes (e.g. 8 cameras at 20 mm in a
-//! 2 m cube: 32 MB).
+//! Table memory: `4 * cameras * voxels` bytes for the voxel look-up tables
+//! (8 cameras at 20 mm in a 2 m cube: 32 MB) plus `cameras * voxels` bytes of
+//! cell footprints with coarse-to-fine (8 MB more).
 
 use crate::camera::Camera;
 use crate::grid::VoxelGrid;
@@ -124,7 +127,7 @@ pub struct CarveParams {
     /// A mask pixel is foreground when above this value; default 127
     /// (OpenCV's MOG2 marks shadows 127).
     pub threshold: u8,
-    /// Skip 2x coarser cells that cameras prove empty (exact); default on.
+    /// Skip blocks and cells that cameras prove empty (exact); default on.
     pub coarse_to_fine: bool,
     /// Largest look-up table memory accepted (bytes); default 4 GiB.
     pub max_table_bytes: u64,
@@ -236,9 +239,14 @@ impl Tables {
 /// Pixel size of the tiles of the per-frame "any foreground" maps.
 const TILE: usize = 8;
 
-/// Per coarse cell (2 x 2 x 2 voxels) and camera, the tiles its projected
+/// Voxels per side of the two cell levels of coarse-to-fine: blocks of
+/// 8 x 8 x 8 voxels, each split into cells of 2 x 2 x 2.
+const BLOCK: usize = 8;
+const CELL: usize = 2;
+
+/// Per cell of a coarse grid and per camera, the tiles its projected
 /// footprint covers, packed `tx0 | ty0 << 16 | tx1 << 32 | ty1 << 48`, or
-/// `u64::MAX` when the camera cannot vouch for the whole cell (a corner
+/// `u64::MAX` when the camera cannot vouch for the whole cell (a sample
 /// behind the camera, or the footprint not wholly inside the image).
 struct Footprints {
     grid: VoxelGrid,
@@ -246,85 +254,159 @@ struct Footprints {
 }
 
 impl Footprints {
-    fn build(cameras: &[Camera], grid: VoxelGrid) -> Footprints {
+    /// Footprints of the cells of `grid`, bounded by `samples^3` points
+    /// spread evenly over each cell (corners included) plus a 1 px margin:
+    /// 0.5 px for the pixel rounding of a voxel centre, 0.5 px to spare for
+    /// projected edges curving between samples under mild distortion.
+    fn build(cameras: &[Camera], grid: VoxelGrid, samples: usize) -> Footprints {
         let n = grid.len();
         let s = grid.voxel_size();
+        let offsets: Vec<f64> = (0..samples)
+            .map(|i| i as f64 / (samples - 1) as f64 - 0.5)
+            .collect();
         let mut rects = vec![u64::MAX; n * cameras.len()];
         rects
             .par_chunks_mut(n)
             .zip(cameras)
             .for_each(|(table, cam)| {
-                for (l, slot) in table.iter_mut().enumerate() {
-                    let c = grid.centre(grid.unlinear(l));
-                    let (mut u0, mut v0, mut u1, mut v1) = (
-                        f64::INFINITY,
-                        f64::INFINITY,
-                        f64::NEG_INFINITY,
-                        f64::NEG_INFINITY,
-                    );
-                    let mut ok = true;
-                    // Corners, edge midpoints, face centres and the centre bound
-                    // the projected cell under mild distortion; 1 px margin (0.5
-                    // for the pixel rounding of a voxel centre, 0.5 to spare).
-                    'corners: for dz in [-0.5, 0.0, 0.5] {
-                        for dy in [-0.5, 0.0, 0.5] {
-                            for dx in [-0.5, 0.0, 0.5] {
-                                match cam.project([c[0] + dx * s, c[1] + dy * s, c[2] + dz * s]) {
-                                    Some([u, v]) => {
-                                        u0 = u0.min(u);
-                                        v0 = v0.min(v);
-                                        u1 = u1.max(u);
-                                        v1 = v1.max(v);
-                                    }
-                                    None => {
-                                        ok = false;
-                                        break 'corners;
-                                    }
-                                }
+                table
+                    .par_chunks_mut(1024)
+                    .enumerate()
+                    .for_each(|(chunk, out)| {
+                        for (i, slot) in out.iter_mut().enumerate() {
+                            let c = grid.centre(grid.unlinear(chunk * 1024 + i));
+                            if let Some(r) = Self::rect(cam, c, s, &offsets) {
+                                *slot = r;
                             }
                         }
-                    }
-                    let (u0, v0, u1, v1) = (u0 - 1.0, v0 - 1.0, u1 + 1.0, v1 + 1.0);
-                    if !ok
-                        || u0 < 0.0
-                        || v0 < 0.0
-                        || u1 > cam.width as f64 - 1.0
-                        || v1 > cam.height as f64 - 1.0
-                    {
-                        continue;
-                    }
-                    let t = |x: f64| (x as usize / TILE) as u64;
-                    *slot = t(u0) | t(v0) << 16 | t(u1) << 32 | t(v1) << 48;
-                }
+                    });
             });
         Footprints { grid, rects }
     }
-}
 
-/// Per camera, one byte per `TILE x TILE` tile: any foreground pixel in it.
-fn tile_maps(masks: &[MaskView], thr: u8) -> Vec<(Vec<u8>, usize)> {
-    masks
-        .par_iter()
-        .map(|m| {
-            let tw = m.width.div_ceil(TILE);
-            let th = m.height.div_ceil(TILE);
-            let mut t = vec![0u8; tw * th];
-            for y in 0..m.height {
-                let row = &m.data[y * m.stride..y * m.stride + m.width];
-                let trow = &mut t[(y / TILE) * tw..(y / TILE + 1) * tw];
-                for (tx, chunk) in row.chunks(TILE).enumerate() {
-                    let hit = if thr == 127 && chunk.len() == 8 {
-                        // Above 127 is the high bit: eight pixels at once.
-                        u64::from_ne_bytes(chunk.try_into().unwrap()) & 0x8080_8080_8080_8080 != 0
-                    } else {
-                        chunk.iter().any(|&v| v > thr)
-                    };
-                    trow[tx] |= hit as u8;
+    fn rect(cam: &Camera, c: [f64; 3], s: f64, offsets: &[f64]) -> Option<u64> {
+        let (mut u0, mut v0, mut u1, mut v1) = (
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        );
+        for &dz in offsets {
+            for &dy in offsets {
+                for &dx in offsets {
+                    let [u, v] = cam.project([c[0] + dx * s, c[1] + dy * s, c[2] + dz * s])?;
+                    u0 = u0.min(u);
+                    v0 = v0.min(v);
+                    u1 = u1.max(u);
+                    v1 = v1.max(v);
                 }
             }
-            (t, tw)
+        }
+        let (u0, v0, u1, v1) = (u0 - 1.0, v0 - 1.0, u1 + 1.0, v1 + 1.0);
+        if u0 < 0.0 || v0 < 0.0 || u1 > cam.width as f64 - 1.0 || v1 > cam.height as f64 - 1.0 {
+            return None;
+        }
+        let t = |x: f64| (x as usize / TILE) as u64;
+        Some(t(u0) | t(v0) << 16 | t(u1) << 32 | t(v1) << 48)
+    }
+
+    /// True when at least `needed` cameras see all of cell `l` and find no
+    /// foreground tile under its footprint.
+    #[inline]
+    fn rejected(&self, l: usize, sats: &[TileSums], needed: usize) -> bool {
+        let n = self.grid.len();
+        let mut rejecting = 0;
+        for (c, sat) in sats.iter().enumerate() {
+            let r = self.rects[c * n + l];
+            if r != u64::MAX && sat.empty(r) {
+                rejecting += 1;
+                if rejecting >= needed {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+}
+
+/// One camera's per-frame summed-area table of foreground tiles: entry
+/// `(x, y)` counts the tiles with a foreground pixel in `[0, x) x [0, y)`,
+/// so whether a footprint rectangle holds any foreground is four reads.
+struct TileSums {
+    stride: usize,
+    sums: Vec<u32>,
+}
+
+impl TileSums {
+    /// Tiles of `TILE x TILE` pixels; a tile is foreground when any pixel is
+    /// above `thr`. Each band of `TILE` rows is first reduced to its
+    /// column-wise maximum (a byte-wise max the compiler vectorises), so
+    /// every mask byte is read once.
+    fn build(m: &MaskView, thr: u8) -> TileSums {
+        let tw = m.width.div_ceil(TILE);
+        let th = m.height.div_ceil(TILE);
+        let stride = tw + 1;
+        let mut sums = vec![0u32; stride * (th + 1)];
+        let mut band = vec![0u8; tw * TILE];
+        for ty in 0..th {
+            band.fill(0);
+            let cols = &mut band[..m.width];
+            for y in ty * TILE..((ty + 1) * TILE).min(m.height) {
+                let row = &m.data[y * m.stride..y * m.stride + m.width];
+                for (b, &v) in cols.iter_mut().zip(row) {
+                    *b = (*b).max(v);
+                }
+            }
+            let mut run = 0u32;
+            for tx in 0..tw {
+                let any = band[tx * TILE..(tx + 1) * TILE].iter().any(|&v| v > thr);
+                run += any as u32;
+                sums[(ty + 1) * stride + tx + 1] = sums[ty * stride + tx + 1] + run;
+            }
+        }
+        TileSums { stride, sums }
+    }
+
+    /// True when no tile of the packed inclusive rectangle is foreground.
+    #[inline]
+    fn empty(&self, r: u64) -> bool {
+        let (x0, y0, x1, y1) = (
+            (r & 0xFFFF) as usize,
+            (r >> 16 & 0xFFFF) as usize,
+            (r >> 32 & 0xFFFF) as usize + 1,
+            (r >> 48) as usize + 1,
+        );
+        let w = self.stride;
+        let s = &self.sums;
+        s[y1 * w + x1] + s[y0 * w + x0] == s[y0 * w + x1] + s[y1 * w + x0]
+    }
+}
+
+/// Footprints of the two coarse levels.
+struct Coarse {
+    blocks: Footprints,
+    cells: Footprints,
+}
+
+impl Coarse {
+    fn build(cameras: &[Camera], grid: VoxelGrid) -> Result<Coarse, CarveError> {
+        let level = |k: usize, samples: usize| {
+            let d = grid.dims();
+            let cd = [d[0].div_ceil(k), d[1].div_ceil(k), d[2].div_ceil(k)];
+            VoxelGrid::new(grid.origin(), k as f64 * grid.voxel_size(), cd)
+                .map(|g| Footprints::build(cameras, g, samples))
+                .map_err(|e| CarveError::BadParameter(e.to_string()))
+        };
+        Ok(Coarse {
+            // Denser samples on the larger cells, whose edges curve more.
+            blocks: level(BLOCK, 5)?,
+            cells: level(CELL, 3)?,
         })
-        .collect()
+    }
+
+    fn bytes(&self) -> usize {
+        8 * (self.blocks.rects.len() + self.cells.rects.len())
+    }
 }
 
 /// A carver for one rig and grid (tables built once). Immutable after
@@ -332,7 +414,7 @@ fn tile_maps(masks: &[MaskView], thr: u8) -> Vec<(Vec<u8>, usize)> {
 pub struct Carver {
     cameras: Vec<Camera>,
     fine: Tables,
-    coarse: Option<Footprints>,
+    coarse: Option<Coarse>,
     params: CarveParams,
 }
 
@@ -359,7 +441,9 @@ impl Carver {
                 "images larger than 65535 pixels are not supported".into(),
             ));
         }
-        let needed = grid.len() as u128 * cameras.len() as u128 * 4;
+        // 4 bytes a voxel and camera, plus 8 per 2x2x2 cell with coarse-to-fine.
+        let per_voxel = if params.coarse_to_fine { 5 } else { 4 };
+        let needed = grid.len() as u128 * cameras.len() as u128 * per_voxel;
         if needed > params.max_table_bytes as u128 {
             return Err(CarveError::TooLarge {
                 voxels: grid.len(),
@@ -370,11 +454,7 @@ impl Carver {
         }
         let fine = Tables::build(cameras, grid);
         let coarse = if params.coarse_to_fine {
-            let d = grid.dims();
-            let cd = [d[0].div_ceil(2), d[1].div_ceil(2), d[2].div_ceil(2)];
-            let cg = VoxelGrid::new(grid.origin(), 2.0 * grid.voxel_size(), cd)
-                .map_err(|e| CarveError::BadParameter(e.to_string()))?;
-            Some(Footprints::build(cameras, cg))
+            Some(Coarse::build(cameras, grid)?)
         } else {
             None
         };
@@ -388,7 +468,7 @@ impl Carver {
 
     /// Bytes held by the look-up tables.
     pub fn table_bytes(&self) -> usize {
-        4 * self.fine.lut.len() + 8 * self.coarse.as_ref().map_or(0, |c| c.rects.len())
+        4 * self.fine.lut.len() + self.coarse.as_ref().map_or(0, Coarse::bytes)
     }
 
     /// The grid carved.
@@ -403,8 +483,9 @@ impl Carver {
 
     /// Carves one frame; `masks[i]` belongs to camera `i`.
     ///
-    /// Complexity: O(voxels * cameras) in the worst case; most empty voxels
-    /// are rejected by their first camera.
+    /// Complexity: O(voxels * cameras) in the worst case. With coarse-to-fine
+    /// the cost is one read of every mask byte plus work proportional to the
+    /// cells near the visual hull.
     pub fn carve(&self, masks: &[MaskView]) -> Result<PointVolume, CarveError> {
         if masks.len() != self.cameras.len() {
             return Err(CarveError::MaskCount {
@@ -419,9 +500,9 @@ impl Carver {
         let [nx, ny, _] = g.dims();
         let need = self.params.min_views;
         let thr = self.params.threshold;
-        let mut occ = vec![0u8; g.len()];
         match &self.coarse {
             None => {
+                let mut occ = vec![0u8; g.len()];
                 occ.par_chunks_mut(nx * ny)
                     .enumerate()
                     .for_each(|(z, slab)| {
@@ -430,64 +511,70 @@ impl Carver {
                             *o = self.fine.occupied(base + i, masks, need, thr) as u8;
                         }
                     });
+                Ok(PointVolume::from_dense(&g, &occ).expect("buffer matches grid"))
             }
-            Some(coarse) => {
-                // A cell is skipped when enough cameras see all of it with
-                // no foreground in its footprint: one suffices by default
-                // (every seeing camera must agree), more than `n - k` with
-                // `min_views = k`. The other cells' voxels are tested one by
-                // one, so the result equals the exhaustive carve.
-                let tiles = tile_maps(masks, thr);
-                let cg = coarse.grid;
-                let [cx, cy, _] = cg.dims();
-                let ncam = self.cameras.len();
-                let cn = cg.len();
-                let skip_needed = match need {
-                    None => 1,
-                    Some(k) => ncam - k + 1,
-                };
-                let mut live = vec![false; cn];
-                live.par_iter_mut().enumerate().for_each(|(l, o)| {
-                    let mut rejecting = 0;
-                    for (c, (t, tw)) in tiles.iter().enumerate() {
-                        let r = coarse.rects[c * cn + l];
-                        if r == u64::MAX {
-                            continue;
-                        }
-                        let (x0, y0, x1, y1) = (
-                            (r & 0xFFFF) as usize,
-                            (r >> 16 & 0xFFFF) as usize,
-                            (r >> 32 & 0xFFFF) as usize,
-                            (r >> 48) as usize,
-                        );
-                        let empty = (y0..=y1)
-                            .all(|ty| t[ty * tw + x0..=ty * tw + x1].iter().all(|&b| b == 0));
-                        if empty {
-                            rejecting += 1;
-                            if rejecting >= skip_needed {
-                                return;
+            Some(coarse) => Ok(self.carve_coarse_to_fine(coarse, masks)),
+        }
+    }
+
+    /// Blocks, then cells, that enough cameras prove empty are skipped: one
+    /// camera suffices by default (every seeing camera must agree), `n - k +
+    /// 1` with `min_views = k`. The voxels of the remaining cells are tested
+    /// one by one, so the result equals the exhaustive carve.
+    fn carve_coarse_to_fine(&self, coarse: &Coarse, masks: &[MaskView]) -> PointVolume {
+        let g = self.fine.grid;
+        let [nx, ny, nz] = g.dims();
+        let need = self.params.min_views;
+        let thr = self.params.threshold;
+        let needed = match need {
+            None => 1,
+            Some(k) => self.cameras.len() - k + 1,
+        };
+        let sats: Vec<TileSums> = masks.par_iter().map(|m| TileSums::build(m, thr)).collect();
+        let bg = coarse.blocks.grid;
+        let cg = coarse.cells.grid;
+        let [cx, cy, cz] = cg.dims();
+        let per = BLOCK / CELL;
+        let mut found: Vec<usize> = (0..bg.len())
+            .into_par_iter()
+            .with_min_len(8)
+            .filter(|&b| !coarse.blocks.rejected(b, &sats, needed))
+            .flat_map_iter(|b| {
+                let [bx, by, bz] = bg.unlinear(b);
+                let mut out = Vec::new();
+                for kz in bz * per..((bz + 1) * per).min(cz) {
+                    for ky in by * per..((by + 1) * per).min(cy) {
+                        for kx in bx * per..((bx + 1) * per).min(cx) {
+                            if coarse
+                                .cells
+                                .rejected(kx + cx * (ky + cy * kz), &sats, needed)
+                            {
+                                continue;
                             }
-                        }
-                    }
-                    *o = true;
-                });
-                occ.par_chunks_mut(nx * ny)
-                    .enumerate()
-                    .for_each(|(z, slab)| {
-                        let base = z * nx * ny;
-                        for y in 0..ny {
-                            let crow = cx * (y / 2 + cy * (z / 2));
-                            for x in 0..nx {
-                                if live[x / 2 + crow] {
-                                    slab[x + nx * y] =
-                                        self.fine.occupied(base + x + nx * y, masks, need, thr)
-                                            as u8;
+                            for z in kz * CELL..((kz + 1) * CELL).min(nz) {
+                                for y in ky * CELL..((ky + 1) * CELL).min(ny) {
+                                    for x in kx * CELL..((kx + 1) * CELL).min(nx) {
+                                        let l = x + nx * (y + ny * z);
+                                        if self.fine.occupied(l, masks, need, thr) {
+                                            out.push(l);
+                                        }
+                                    }
                                 }
                             }
                         }
-                    });
-            }
-        }
-        Ok(PointVolume::from_dense(&g, &occ).expect("buffer matches grid"))
+                    }
+                }
+                out
+            })
+            .collect();
+        found.par_sort_unstable();
+        let voxels = found
+            .into_iter()
+            .map(|l| {
+                let [x, y, z] = g.unlinear(l);
+                [x as i32, y as i32, z as i32]
+            })
+            .collect();
+        PointVolume::from_indices(g.origin(), g.voxel_size(), voxels).expect("grid is valid")
     }
 }

@@ -240,6 +240,46 @@ fn coarse_to_fine_equals_the_exhaustive_carve() {
     .unwrap();
     assert_eq!(fast4, full4);
     assert!(full4.len() > full.len(), "a looser vote keeps more");
+    // Shadow-grey pixels (127, as MOG2 marks shadows) on every third row
+    // and a threshold other than the default: still exact.
+    let grey: Vec<Vec<u8>> = masks
+        .iter()
+        .map(|m| {
+            let mut m = m.clone();
+            for (i, v) in m.iter_mut().enumerate() {
+                if (i / 640) % 3 == 0 && *v > 0 {
+                    *v = 127;
+                }
+            }
+            m
+        })
+        .collect();
+    let grey_views: Vec<MaskView> = grey
+        .iter()
+        .map(|m| MaskView {
+            data: m,
+            width: 640,
+            height: 480,
+            stride: 640,
+        })
+        .collect();
+    for threshold in [127u8, 100] {
+        let p = |coarse_to_fine| CarveParams {
+            coarse_to_fine,
+            threshold,
+            ..CarveParams::default()
+        };
+        let full = Carver::new(&cams, grid, p(false))
+            .unwrap()
+            .carve(&grey_views)
+            .unwrap();
+        let fast = Carver::new(&cams, grid, p(true))
+            .unwrap()
+            .carve(&grey_views)
+            .unwrap();
+        assert_eq!(fast, full, "threshold {threshold}");
+        assert!(!full.is_empty());
+    }
 }
 
 #[test]
@@ -341,6 +381,18 @@ fn strided_masks_and_bad_masks() {
     let e = Carver::new(&cams, huge, CarveParams::default())
         .err()
         .unwrap();
+    assert!(e.to_string().contains("need 20000000000 bytes"), "{e}");
+    // Without coarse-to-fine only the voxel tables count: 4 bytes a voxel and camera.
+    let e = Carver::new(
+        &cams,
+        huge,
+        CarveParams {
+            coarse_to_fine: false,
+            ..CarveParams::default()
+        },
+    )
+    .err()
+    .unwrap();
     assert!(e.to_string().contains("need 16000000000 bytes"), "{e}");
     assert!(Carver::new(
         &cams,

@@ -8,13 +8,15 @@
 //! at the front of one of the three queues. Popping the smallest front and
 //! skipping stale entries gives exact shortest paths in `O(N + E)`.
 
-use crate::graph::{VoxelGraph, PACKED_TARGET_BITS};
+use crate::graph::{VoxelGraph, MAX_EDGE_CLASS, PACKED_TARGET_BITS};
+
+const QUEUES: usize = MAX_EDGE_CLASS as usize;
 
 /// Reusable buffers for repeated sweeps over one graph.
 #[derive(Debug, Default)]
 pub struct SweepBuffers {
-    /// One FIFO per edge class 1..=8 (index = class - 1).
-    queues: [Vec<(f32, u32)>; 8],
+    /// One FIFO per edge class 1..=15 (index = class - 1).
+    queues: [Vec<(f32, u32)>; QUEUES],
 }
 
 /// Exact single-source shortest-path distances (mm) from `source`, written
@@ -32,7 +34,7 @@ pub fn sweep(graph: &VoxelGraph, source: usize, dist: &mut [f32], buf: &mut Swee
         "distance buffer must match the graph"
     );
     dist.fill(f32::INFINITY);
-    let mut w = [0.0f32; 9];
+    let mut w = [0.0f32; QUEUES + 1];
     for (c, wc) in w.iter_mut().enumerate().skip(1) {
         *wc = graph.edge_length(c as u8) as f32;
     }
@@ -40,7 +42,7 @@ pub fn sweep(graph: &VoxelGraph, source: usize, dist: &mut [f32], buf: &mut Swee
     let (offsets, _, _) = graph.csr();
     let packed = graph.packed_edges();
     const MASK: u32 = (1 << PACKED_TARGET_BITS) - 1;
-    let mut heads = [0usize; 8];
+    let mut heads = [0usize; QUEUES];
     for q in buf.queues.iter_mut() {
         q.clear();
     }

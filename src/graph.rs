@@ -143,12 +143,17 @@ pub struct VoxelGraph {
     classes: Vec<u8>,
     /// `target | class << 28` per edge: one load per edge in the sweeps.
     packed: Vec<u32>,
-    /// Largest edge class present (3 for plain stencils, up to 8 with bridges).
+    /// Largest edge class present (3 for plain stencils, up to
+    /// [`MAX_EDGE_CLASS`] with bridges).
     max_class: u8,
 }
 
 /// Bits of a packed edge holding the target.
 pub const PACKED_TARGET_BITS: u32 = 28;
+
+/// Largest edge class (squared lattice length) a graph can hold: the four
+/// bits above the packed target, i.e. bridges up to sqrt(15) = 3.87 voxels.
+pub const MAX_EDGE_CLASS: u8 = 15;
 
 impl VoxelGraph {
     /// Builds the graph of `volume` under `connectivity`.
@@ -241,12 +246,15 @@ impl VoxelGraph {
     }
 
     /// A copy of the graph with extra undirected edges `(u, v, class)`
-    /// (class = squared lattice length, at most 8).
+    /// (class = squared lattice length, at most [`MAX_EDGE_CLASS`]).
     pub fn with_extra_edges(&self, extra: &[(u32, u32, u8)]) -> Self {
         let n = self.len();
         let mut add: Vec<Vec<(u32, u8)>> = vec![Vec::new(); n];
         for &(u, v, c) in extra {
-            assert!((1..=8).contains(&c), "edge class must be 1..=8");
+            assert!(
+                (1..=MAX_EDGE_CLASS).contains(&c),
+                "edge class must be 1..={MAX_EDGE_CLASS}"
+            );
             add[u as usize].push((v, c));
             add[v as usize].push((u, c));
         }
@@ -351,25 +359,40 @@ impl VoxelGraph {
     }
 }
 
-/// Bridges that reattach pieces of a volume to its largest component across
-/// small gaps: for every other component with a voxel whose lattice offset
-/// to a voxel of the growing main component has squared length at most
-/// `max_gap_class` (e.g. 4 for gaps up to 2 voxel sizes between centres),
-/// given the graph's [`VoxelGraph::components`],
-/// the shortest such pair becomes an edge. Repeats while pieces attach, so
+/// Bridging edges that reattach pieces cut off the main body by small gaps.
+///
+/// Given the graph's [`VoxelGraph::components`], the main (largest)
+/// component grows by attaching every other component with a voxel whose
+/// lattice offset to an attached voxel has squared length at most
+/// `max_gap_class` (e.g. 8: gaps of up to two empty voxels between
+/// centres 2.83 voxel sizes apart); the shortest such pair becomes an edge.
+/// *Limb pieces* — components of at least `limb.min_voxels` voxels whose
+/// spread along their principal axis is at least [`LIMB_ELONGATION`] times
+/// the spread across it — also attach across gaps up to `limb.max_gap_class`,
+/// but only to a body voxel that lies along that axis as seen from the
+/// piece's centroid (within 30 degrees), as a hole
+/// through a limb leaves them: an elongated piece pointing at its stump.
+/// Round ghost blobs get no such allowance. Repeats while pieces attach, so
 /// chains of pieces reattach too. Returns `(u, v, class)` edges.
 ///
 /// Carving drops voxels (missing silhouette pixels), which can cut a thin
-/// limb off the body by one voxel; ghost blobs lie further away and stay
-/// separate.
+/// limb off the body; ghost blobs lie further away and stay separate.
 pub fn gap_bridges(
     volume: &PointVolume,
     graph: &VoxelGraph,
     components: &(Vec<u32>, Vec<usize>),
     max_gap_class: u8,
+    limb: LimbBridge,
 ) -> Vec<(u32, u32, u8)> {
     let (labels, sizes) = components;
-    if sizes.len() < 2 || max_gap_class as i32 <= graph.connectivity().max_class() {
+    let stencil_class = graph.connectivity().max_class();
+    let limb_class = if limb.max_gap_class > max_gap_class {
+        limb.max_gap_class.min(MAX_EDGE_CLASS)
+    } else {
+        0
+    };
+    let reach = max_gap_class.min(MAX_EDGE_CLASS).max(limb_class);
+    if sizes.len() < 2 || reach as i32 <= stencil_class {
         return Vec::new();
     }
     let main = sizes
@@ -378,19 +401,40 @@ pub fn gap_bridges(
         .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
         .unwrap()
         .0 as u32;
+    // Principal axis of each candidate limb piece.
+    let axes: Vec<Option<([f64; 3], [f64; 3])>> = if limb_class > 0 {
+        limb_axes(volume, labels, sizes, limb.min_voxels)
+    } else {
+        vec![None; sizes.len()]
+    };
     let lookup = VoxelLookup::new(volume);
-    let r = (max_gap_class as f64).sqrt().floor() as i32;
+    let r = (reach as f64).sqrt().floor() as i32;
     let mut offsets = Vec::new();
     for dz in -r..=r {
         for dy in -r..=r {
             for dx in -r..=r {
                 let c = dx * dx + dy * dy + dz * dz;
-                if c > graph.connectivity().max_class() && c <= max_gap_class as i32 {
+                if c > stencil_class && c <= reach as i32 {
                     offsets.push(([dx, dy, dz], c as u8));
                 }
             }
         }
     }
+    // cos 30 degrees, squared.
+    const ALIGN_COS2: f64 = 0.75;
+    let allowed = |comp: usize, target: [i32; 3], c: u8| -> bool {
+        if c <= max_gap_class {
+            return true;
+        }
+        match axes[comp] {
+            Some((m, a)) if c <= limb_class => {
+                let d = [0, 1, 2].map(|k| target[k] as f64 - m[k]);
+                let dot = a[0] * d[0] + a[1] * d[1] + a[2] * d[2];
+                dot * dot >= ALIGN_COS2 * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            }
+            _ => false,
+        }
+    };
     let mut attached = vec![false; sizes.len()];
     attached[main as usize] = true;
     let mut bridges = Vec::new();
@@ -403,8 +447,12 @@ pub fn gap_bridges(
                 continue;
             }
             for (d, c) in &offsets {
-                if let Some(t) = lookup.get([v[0] + d[0], v[1] + d[1], v[2] + d[2]]) {
-                    if attached[labels[t as usize] as usize] && best[lu].is_none_or(|b| *c < b.0) {
+                if best[lu].is_some_and(|b| *c >= b.0) {
+                    continue;
+                }
+                let target = [v[0] + d[0], v[1] + d[1], v[2] + d[2]];
+                if let Some(t) = lookup.get(target) {
+                    if attached[labels[t as usize] as usize] && allowed(lu, target, *c) {
                         best[lu] = Some((*c, u as u32, t));
                     }
                 }
@@ -423,6 +471,90 @@ pub fn gap_bridges(
         }
     }
     bridges
+}
+
+/// Elongation (principal spread over the second) a piece needs to bridge
+/// as a limb piece.
+pub const LIMB_ELONGATION: f64 = 2.0;
+
+/// The longer bridges allowed to elongated limb pieces (see [`gap_bridges`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LimbBridge {
+    /// Largest squared lattice length of a limb bridge (at most
+    /// [`MAX_EDGE_CLASS`]); not above the plain gap class disables it.
+    pub max_gap_class: u8,
+    /// Fewest voxels of a limb piece.
+    pub min_voxels: usize,
+}
+
+impl LimbBridge {
+    /// No limb bridges.
+    pub const NONE: LimbBridge = LimbBridge {
+        max_gap_class: 0,
+        min_voxels: usize::MAX,
+    };
+}
+
+/// Centroid and unit principal axis of every component of at least
+/// `min_voxels` voxels that is elongated by [`LIMB_ELONGATION`] (square root
+/// of the ratio of the two largest eigenvalues of its covariance), else
+/// `None`.
+fn limb_axes(
+    volume: &PointVolume,
+    labels: &[u32],
+    sizes: &[usize],
+    min_voxels: usize,
+) -> Vec<Option<([f64; 3], [f64; 3])>> {
+    let k = sizes.len();
+    let mut sum = vec![[0.0f64; 3]; k];
+    let mut sq = vec![[0.0f64; 6]; k];
+    for (v, &l) in volume.voxels().iter().zip(labels) {
+        let l = l as usize;
+        if sizes[l] < min_voxels {
+            continue;
+        }
+        let p = [v[0] as f64, v[1] as f64, v[2] as f64];
+        for a in 0..3 {
+            sum[l][a] += p[a];
+        }
+        let q = &mut sq[l];
+        q[0] += p[0] * p[0];
+        q[1] += p[1] * p[1];
+        q[2] += p[2] * p[2];
+        q[3] += p[0] * p[1];
+        q[4] += p[0] * p[2];
+        q[5] += p[1] * p[2];
+    }
+    (0..k)
+        .map(|l| {
+            if sizes[l] < min_voxels {
+                return None;
+            }
+            let n = sizes[l] as f64;
+            let m = sum[l].map(|x| x / n);
+            let q = sq[l];
+            let c = nalgebra::Matrix3::new(
+                q[0] / n - m[0] * m[0],
+                q[3] / n - m[0] * m[1],
+                q[4] / n - m[0] * m[2],
+                q[3] / n - m[0] * m[1],
+                q[1] / n - m[1] * m[1],
+                q[5] / n - m[1] * m[2],
+                q[4] / n - m[0] * m[2],
+                q[5] / n - m[1] * m[2],
+                q[2] / n - m[2] * m[2],
+            );
+            let e = c.symmetric_eigen();
+            let mut order = [0usize, 1, 2];
+            order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
+            let (l0, l1) = (e.eigenvalues[order[0]], e.eigenvalues[order[1]].max(0.0));
+            if l0.is_nan() || l0 <= 0.0 || l0 < LIMB_ELONGATION * LIMB_ELONGATION * l1 {
+                return None;
+            }
+            let a = e.eigenvectors.column(order[0]);
+            Some((m, [a[0], a[1], a[2]]))
+        })
+        .collect()
 }
 
 /// The largest connected component of `volume` under `connectivity` and the
@@ -525,7 +657,7 @@ mod tests {
         v.extend((19..21).map(|x| [x, 0, 0]));
         let vol = PointVolume::from_indices([0.0; 3], 1.0, v).unwrap();
         let g = VoxelGraph::new(&vol, Connectivity::Eighteen);
-        let b = gap_bridges(&vol, &g, &g.components(), 4);
+        let b = gap_bridges(&vol, &g, &g.components(), 4, LimbBridge::NONE);
         assert_eq!(b.len(), 1);
         assert_eq!(b[0].2, 4);
         let g2 = g.with_extra_edges(&b);
@@ -534,6 +666,72 @@ mod tests {
         assert_eq!(g2.max_class(), 4);
         let d = crate::geodesic::geodesic_distances(&g2, 0);
         assert!((d[13] - 14.0).abs() < 1e-5, "{}", d[13]);
+    }
+
+    #[test]
+    fn limb_bridges_reattach_elongated_pieces_along_their_axis_only() {
+        // A thick bar along x (body), then three pieces 3 voxels beyond it:
+        // a rod continuing the bar (a limb cut by a hole), a round blob
+        // (ghost) and a rod lying across the bar's direction.
+        let rod = |x0: i32, y0: i32, along_x: bool, len: i32| -> Vec<[i32; 3]> {
+            let mut v = Vec::new();
+            for t in 0..len {
+                for a in -1..=1 {
+                    for b in -1..=1 {
+                        v.push(if along_x {
+                            [x0 + t, y0 + a, b]
+                        } else {
+                            [x0 + a, y0 + t, b]
+                        });
+                    }
+                }
+            }
+            v
+        };
+        let body = rod(-10, 0, true, 20); // x -10..=9, the largest piece
+        let cases: [(&str, Vec<[i32; 3]>, bool); 3] = [
+            ("limb along the axis", rod(12, 0, true, 10), true),
+            (
+                "round ghost",
+                {
+                    let mut g = Vec::new();
+                    for x in -1..=1 {
+                        for y in -1..=1 {
+                            for z in -1..=1 {
+                                g.push([13 + x, y, z]);
+                            }
+                        }
+                    }
+                    g
+                },
+                false,
+            ),
+            ("rod lying across", rod(13, -5, false, 10), false),
+        ];
+        let limb_rule = LimbBridge {
+            max_gap_class: 15,
+            min_voxels: 6,
+        };
+        for (what, piece, attaches) in cases {
+            let mut v = body.clone();
+            v.extend(piece);
+            let vol = PointVolume::from_indices([0.0; 3], 1.0, v).unwrap();
+            let g = VoxelGraph::new(&vol, Connectivity::Eighteen);
+            let comps = g.components();
+            assert_eq!(comps.1.len(), 2, "{what}: two pieces");
+            assert!(
+                gap_bridges(&vol, &g, &comps, 8, LimbBridge::NONE).is_empty(),
+                "{what}: beyond the plain gap"
+            );
+            let b = gap_bridges(&vol, &g, &comps, 8, limb_rule);
+            assert_eq!(!b.is_empty(), attaches, "{what}: {b:?}");
+            if attaches {
+                assert_eq!(b[0].2, 9, "{what}: the shortest bridge, 3 voxels");
+                let g2 = g.with_extra_edges(&b);
+                assert_eq!(g2.components().1.len(), 1);
+                assert_eq!(g2.max_class(), 9);
+            }
+        }
     }
 
     #[test]

@@ -11,7 +11,7 @@
 //! threads, or solve frames in parallel with [`NssSolver::solve_many`].
 
 use crate::embedding::{self, EmbeddingError};
-use crate::graph::{gap_bridges, Connectivity, VoxelGraph};
+use crate::graph::{gap_bridges, Connectivity, LimbBridge, VoxelGraph, MAX_EDGE_CLASS};
 use crate::model::FrameModel;
 use crate::shells::{shell_tree, ClusterMethod};
 use crate::skeleton::SkeletonCurve;
@@ -102,6 +102,12 @@ pub struct NssParams {
     /// default 2.83 (the 5x5x5 neighbourhood: gaps of up to two empty
     /// voxels), 0 disables. Ghosts further away are still dropped.
     pub bridge_gap_voxels: f64,
+    /// Elongated pieces (a limb cut through by a hole: at least
+    /// `min_branch_voxels` voxels, twice as long as wide) reattach across
+    /// gaps up to this many voxel sizes, along their long axis; default
+    /// 3.87 (sqrt 15, the longest edge a graph holds), 0 disables. Round
+    /// ghost blobs only get `bridge_gap_voxels`.
+    pub limb_bridge_gap_voxels: f64,
 }
 
 impl Default for NssParams {
@@ -117,6 +123,7 @@ impl Default for NssParams {
             skew_threshold: 0.35,
             components: ComponentPolicy::Largest,
             bridge_gap_voxels: 2.83,
+            limb_bridge_gap_voxels: 3.87,
         }
     }
 }
@@ -150,6 +157,15 @@ impl NssParams {
             return bad(format!(
                 "bridge_gap_voxels must be in [0, 2.83], got {}",
                 self.bridge_gap_voxels
+            ));
+        }
+        let longest = (MAX_EDGE_CLASS as f64).sqrt();
+        if !(self.limb_bridge_gap_voxels.is_finite()
+            && (0.0..=longest + 1e-3).contains(&self.limb_bridge_gap_voxels))
+        {
+            return bad(format!(
+                "limb_bridge_gap_voxels must be in [0, {longest:.2}], got {}",
+                self.limb_bridge_gap_voxels
             ));
         }
         if self.min_branch_shells >= self.shells {
@@ -219,7 +235,12 @@ impl NssSolver {
             return Err(SolveError::EmptyVolume);
         }
         let t0 = Instant::now();
-        let gap_class = (p.bridge_gap_voxels * p.bridge_gap_voxels + 1e-9).floor() as u8;
+        let class_of = |g: f64| ((g * g + 0.05).floor() as u8).min(MAX_EDGE_CLASS);
+        let gap_class = class_of(p.bridge_gap_voxels);
+        let limb = LimbBridge {
+            max_gap_class: class_of(p.limb_bridge_gap_voxels),
+            min_voxels: p.min_branch_voxels.max(2),
+        };
         // Graph, its components, and bridges across small gaps.
         let bridged = |v: &PointVolume| {
             let g = VoxelGraph::new(v, p.connectivity);
@@ -227,7 +248,7 @@ impl NssSolver {
             if comps.1.len() < 2 {
                 return (g, comps);
             }
-            let b = gap_bridges(v, &g, &comps, gap_class);
+            let b = gap_bridges(v, &g, &comps, gap_class, limb);
             if b.is_empty() {
                 (g, comps)
             } else {

@@ -145,24 +145,23 @@ fn non_human_presets_have_the_true_leaf_count_in_every_frame() {
 
 #[test]
 fn noisy_variants_keep_the_leaf_count() {
-    // Surface flips 5%, two detached ghosts, three holes, four noise seeds
-    // (240 frames a subject). Measured: humans and chain5 240/240,
-    // tripod_tail 239/240, hexapod_walker 227/240. The hexapod's legs are
-    // 2.5 voxels thick: in the failing frames holes cut a leg piece off by
-    // more than the 2.83-voxel bridge gap (they drop 95-113 voxels, the two
-    // ghosts alone 66), so the largest component truly lacks the leg; its
-    // bound is the measured 94%, below the 95% the others meet.
-    for (name, min_rate) in [
-        ("human_waving", 0.95),
-        ("human_jumping_jacks", 0.95),
-        ("chain5", 0.95),
-        ("tripod_tail", 0.95),
-        ("hexapod_walker", 0.94),
+    // Surface flips 5%, two detached ghosts, three holes, eight noise seeds
+    // (480 frames a subject). Measured: humans and tripod_tail 480/480,
+    // chain5 478/480, hexapod_walker 471/480. The hexapod's legs are 2.5
+    // voxels thick, so a hole can cut a leg piece off by up to 4 voxels:
+    // limb bridges (elongated pieces, along their axis) reattach most; the
+    // misses are gaps beyond 3.87 voxels.
+    for name in [
+        "human_waving",
+        "human_jumping_jacks",
+        "chain5",
+        "tripod_tail",
+        "hexapod_walker",
     ] {
         let s = preset(name, 60).unwrap();
         let want = s.leaves().len();
         let mut ok = 0;
-        for seed in 1..=4 {
+        for seed in 1..=8 {
             let spec = NoiseSpec {
                 seed,
                 ..NoiseSpec::default()
@@ -179,11 +178,8 @@ fn noisy_variants_keep_the_leaf_count() {
                 ok += usize::from(sol.skeleton.leaves().len() == want);
             }
         }
-        let rate = ok as f64 / 240.0;
-        assert!(
-            rate >= min_rate,
-            "{name}: {ok}/240 frames with {want} leaves"
-        );
+        let rate = ok as f64 / 480.0;
+        assert!(rate >= 0.95, "{name}: {ok}/480 frames with {want} leaves");
     }
 }
 

@@ -272,7 +272,8 @@ pub unsafe extern "C" fn voxkin_solver_new(out: *mut *mut voxkin_solver) -> voxk
 
 /// Sets one option by name: "shells", "landmarks" ("auto", "exact" or a
 /// count), "min_branch_shells", "min_branch_voxels", "skew_threshold",
-/// "bridge_gap_voxels". The solver is unchanged when the value is invalid.
+/// "bridge_gap_voxels", "limb_bridge_gap_voxels". The solver is unchanged
+/// when the value is invalid.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_solver_set_option(
     solver: *mut voxkin_solver,
@@ -310,6 +311,7 @@ pub unsafe extern "C" fn voxkin_solver_set_option(
             "min_branch_voxels" => p.min_branch_voxels = int(&v)?,
             "skew_threshold" => p.skew_threshold = num(&v)?,
             "bridge_gap_voxels" => p.bridge_gap_voxels = num(&v)?,
+            "limb_bridge_gap_voxels" => p.limb_bridge_gap_voxels = num(&v)?,
             _ => return Err(invalid(format!("unknown option '{k}'"))),
         }
         let inner = p.clone().validate().map_err(|e| invalid(e.to_string()))?;

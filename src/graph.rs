@@ -8,7 +8,10 @@
 //! graph stores `class` so shortest-path code can use three exact weights.
 //!
 //! The paper's epsilon-ball neighbourhood of radius about sqrt(2) voxels is
-//! 18-connectivity.
+//! 18-connectivity. `Nearest(k)` is Isomap's other neighbourhood: each voxel
+//! is joined to its `k` nearest occupied voxels within sqrt(15) voxel sizes
+//! (all voxels tied at the k-th distance included, so the result does not
+//! depend on scan order), and the relation is made symmetric.
 //!
 //! Storage is compressed sparse rows: the neighbours of voxel `u` are
 //! `targets[offsets[u]..offsets[u + 1]]`.
@@ -25,6 +28,9 @@ pub enum Connectivity {
     Eighteen,
     /// Face, edge and corner neighbours (26).
     TwentySix,
+    /// The `k` nearest occupied voxels (ties included) within sqrt(15)
+    /// voxel sizes, symmetrised; `k` in 1..=64.
+    Nearest(u8),
 }
 
 impl Connectivity {
@@ -34,15 +40,18 @@ impl Connectivity {
             Connectivity::Six => 1,
             Connectivity::Eighteen => 2,
             Connectivity::TwentySix => 3,
+            Connectivity::Nearest(_) => MAX_EDGE_CLASS as i32,
         }
     }
 
-    /// The lattice offsets of the stencil with their squared length.
+    /// The lattice offsets that may be neighbours, with their squared
+    /// length, nearest first.
     pub fn stencil(self) -> Vec<([i32; 3], u8)> {
+        let r = (self.max_class() as f64).sqrt().floor() as i32;
         let mut out = Vec::new();
-        for dz in -1..=1 {
-            for dy in -1..=1 {
-                for dx in -1..=1 {
+        for dz in -r..=r {
+            for dy in -r..=r {
+                for dx in -r..=r {
                     let c = dx * dx + dy * dy + dz * dz;
                     if c > 0 && c <= self.max_class() {
                         out.push(([dx, dy, dz], c as u8));
@@ -50,16 +59,20 @@ impl Connectivity {
                 }
             }
         }
+        out.sort_by_key(|o| o.1);
         out
     }
 
-    /// Parses `6`, `18` or `26`.
-    pub fn from_count(n: u32) -> Option<Self> {
-        match n {
-            6 => Some(Self::Six),
-            18 => Some(Self::Eighteen),
-            26 => Some(Self::TwentySix),
-            _ => None,
+    /// Parses `6`, `18` or `26`, or `knn:K` (`K` nearest voxels, 1..=64).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s.trim() {
+            "6" => Some(Self::Six),
+            "18" => Some(Self::Eighteen),
+            "26" => Some(Self::TwentySix),
+            other => {
+                let k: u8 = other.strip_prefix("knn:")?.trim().parse().ok()?;
+                (1..=64).contains(&k).then_some(Self::Nearest(k))
+            }
         }
     }
 }
@@ -160,6 +173,9 @@ impl VoxelGraph {
     ///
     /// Complexity: O(N * s) for N voxels and a stencil of s offsets.
     pub fn new(volume: &PointVolume, connectivity: Connectivity) -> Self {
+        if let Connectivity::Nearest(k) = connectivity {
+            return Self::nearest(volume, k);
+        }
         let lookup = VoxelLookup::new(volume);
         let stencil = connectivity.stencil();
         let n = volume.len();
@@ -205,6 +221,56 @@ impl VoxelGraph {
             }
         }
         Self::from_parts(connectivity, volume.voxel_size(), offsets, targets, classes)
+    }
+
+    /// The symmetrised `k`-nearest-voxel graph (see [`Connectivity::Nearest`]).
+    fn nearest(volume: &PointVolume, k: u8) -> Self {
+        let lookup = VoxelLookup::new(volume);
+        let stencil = Connectivity::Nearest(k).stencil();
+        let n = volume.len();
+        let mut rows: Vec<Vec<(u32, u8)>> = vec![Vec::new(); n];
+        for (u, v) in volume.voxels().iter().enumerate() {
+            let mut found = 0usize;
+            let mut last = 0u8;
+            for (d, c) in &stencil {
+                if found >= k as usize && *c > last {
+                    break;
+                }
+                if let Some(t) = lookup.get([v[0] + d[0], v[1] + d[1], v[2] + d[2]]) {
+                    rows[u].push((t, *c));
+                    found += 1;
+                    last = *c;
+                }
+            }
+        }
+        // Symmetrise: t is u's neighbour or u is t's.
+        let own: Vec<usize> = rows.iter().map(Vec::len).collect();
+        for u in 0..n {
+            for i in 0..own[u] {
+                let (t, c) = rows[u][i];
+                rows[t as usize].push((u as u32, c));
+            }
+        }
+        let mut offsets = Vec::with_capacity(n + 1);
+        let mut targets = Vec::new();
+        let mut classes = Vec::new();
+        offsets.push(0u32);
+        for row in &mut rows {
+            row.sort_unstable();
+            row.dedup();
+            for &(t, c) in row.iter() {
+                targets.push(t);
+                classes.push(c);
+            }
+            offsets.push(targets.len() as u32);
+        }
+        Self::from_parts(
+            Connectivity::Nearest(k),
+            volume.voxel_size(),
+            offsets,
+            targets,
+            classes,
+        )
     }
 
     fn from_parts(
@@ -732,6 +798,45 @@ mod tests {
                 assert_eq!(g2.max_class(), 9);
             }
         }
+    }
+
+    #[test]
+    fn nearest_neighbour_graphs_take_ties_and_are_symmetric() {
+        // Interior voxel of a 3x3x3 cube: k = 1 ties six face neighbours.
+        let g = VoxelGraph::new(&cube(3), Connectivity::Nearest(1));
+        let centre = 13;
+        let mut n: Vec<(usize, u8)> = g.neighbours(centre).collect();
+        n.sort();
+        assert_eq!(n.len(), 6);
+        assert!(n.iter().all(|&(_, c)| c == 1));
+        // k = 7 reaches the centre's 12 edge neighbours (class 2, tied):
+        // 18 of its own; each corner's 7th nearest is the centre (3 faces,
+        // 3 edges, then the class-3 diagonal), so symmetry adds 8 more.
+        let g = VoxelGraph::new(&cube(3), Connectivity::Nearest(7));
+        assert_eq!(g.neighbours(centre).count(), 26);
+        assert_eq!(g.neighbours(0).count(), 7, "a corner: its own 7");
+        // Symmetric: every edge appears both ways with one class.
+        for u in 0..g.len() {
+            for (t, c) in g.neighbours(u) {
+                assert!(g.neighbours(t).any(|(b, cb)| b == u && cb == c));
+            }
+        }
+        // Far pieces: two voxels 3 apart join (class 9), 4 apart do not.
+        let v = PointVolume::from_indices([0.0; 3], 1.0, vec![[0, 0, 0], [3, 0, 0], [7, 0, 0]])
+            .unwrap();
+        let g = VoxelGraph::new(&v, Connectivity::Nearest(1));
+        assert_eq!(g.neighbours(0).collect::<Vec<_>>(), vec![(1, 9)]);
+        assert_eq!(
+            g.neighbours(2).count(),
+            0,
+            "sqrt 16 is beyond the search radius"
+        );
+        assert_eq!(g.max_class(), 9);
+        assert_eq!(Connectivity::parse("knn:8"), Some(Connectivity::Nearest(8)));
+        assert_eq!(Connectivity::parse("18"), Some(Connectivity::Eighteen));
+        assert_eq!(Connectivity::parse("knn:0"), None);
+        assert_eq!(Connectivity::parse("knn:x"), None);
+        assert_eq!(Connectivity::parse("12"), None);
     }
 
     #[test]

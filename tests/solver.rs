@@ -307,3 +307,37 @@ fn bad_volumes_get_clear_errors() {
     .validate()
     .is_err());
 }
+
+#[test]
+fn other_neighbourhoods_solve_too() {
+    // 26-connectivity and the k-nearest-voxel graph (Isomap's other
+    // neighbourhood) give every non-human preset its true leaf count, and
+    // humans five leaves when the limbs stand apart.
+    for connectivity in [Connectivity::TwentySix, Connectivity::Nearest(10)] {
+        let solver = NssParams {
+            connectivity,
+            ..NssParams::default()
+        }
+        .validate()
+        .unwrap();
+        for name in [
+            "hexapod_walker",
+            "chain5",
+            "tripod_tail",
+            "human_jumping_jacks",
+        ] {
+            let s = preset(name, 20).unwrap();
+            for t in 0..20 {
+                if name.starts_with("human") && s.clearance(t) <= 40.0 {
+                    continue;
+                }
+                let sol = solver.solve(&s.scan(t, 20.0).unwrap()).unwrap();
+                assert_eq!(
+                    sol.skeleton.leaves().len(),
+                    s.leaves().len(),
+                    "{name} frame {t} with {connectivity:?}"
+                );
+            }
+        }
+    }
+}

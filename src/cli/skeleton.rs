@@ -6,6 +6,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 use std::path::PathBuf;
 use voxkin::frames::list_frames;
+use voxkin::graph::Connectivity;
 use voxkin::model::FrameModel;
 use voxkin::skeleton::SkeletonCurve;
 use voxkin::solver::{IsomapMethod, NssParams, StageTimings};
@@ -28,6 +29,10 @@ pub struct SkeletonArgs {
     /// (all-pairs Isomap, small volumes only).
     #[arg(long, default_value = "auto")]
     landmarks: String,
+    /// Neighbourhood graph: 6, 18 (the paper's sqrt 2 epsilon ball), 26, or
+    /// knn:K (the K nearest voxels, symmetrised).
+    #[arg(long, default_value = "18")]
+    neighbours: String,
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -59,6 +64,12 @@ pub fn run(args: SkeletonArgs) -> Result<(), CliError> {
                     format!("--landmarks must be auto, exact or a count, got '{n}'")
                 })?),
             },
+            connectivity: Connectivity::parse(&args.neighbours).ok_or_else(|| {
+                format!(
+                    "--neighbours must be 6, 18, 26 or knn:K with K in 1..=64, got '{}'",
+                    args.neighbours
+                )
+            })?,
             ..NssParams::default()
         };
     let solver = params.validate()?;

@@ -20,6 +20,7 @@
 
 use crate::calibration::{load_rig, Rig};
 use crate::carve::{CarveParams, Carver, MaskView};
+use crate::graph::Connectivity;
 use crate::grid::VoxelGrid;
 use crate::model::FrameModel;
 use crate::sequence::{model_and_motion, SequenceParams};
@@ -272,8 +273,8 @@ pub unsafe extern "C" fn voxkin_solver_new(out: *mut *mut voxkin_solver) -> voxk
 
 /// Sets one option by name: "shells", "landmarks" ("auto", "exact" or a
 /// count), "min_branch_shells", "min_branch_voxels", "skew_threshold",
-/// "bridge_gap_voxels", "limb_bridge_gap_voxels". The solver is unchanged
-/// when the value is invalid.
+/// "bridge_gap_voxels", "limb_bridge_gap_voxels", "neighbours" ("6", "18",
+/// "26" or "knn:K"). The solver is unchanged when the value is invalid.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_solver_set_option(
     solver: *mut voxkin_solver,
@@ -312,6 +313,13 @@ pub unsafe extern "C" fn voxkin_solver_set_option(
             "skew_threshold" => p.skew_threshold = num(&v)?,
             "bridge_gap_voxels" => p.bridge_gap_voxels = num(&v)?,
             "limb_bridge_gap_voxels" => p.limb_bridge_gap_voxels = num(&v)?,
+            "neighbours" => {
+                p.connectivity = Connectivity::parse(&v).ok_or_else(|| {
+                    invalid(format!(
+                        "option neighbours: '{v}' is not 6, 18, 26 or knn:K (K in 1..=64)"
+                    ))
+                })?
+            }
             _ => return Err(invalid(format!("unknown option '{k}'"))),
         }
         let inner = p.clone().validate().map_err(|e| invalid(e.to_string()))?;

@@ -7,7 +7,21 @@ fn main() {
     let name = args.get(1).map(String::as_str).unwrap_or("human_waving");
     let vs: f64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20.0);
     let frames: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(60);
-    let s = preset(name, frames).unwrap();
+    let s = if name.ends_with(".bvh") {
+        let bvh = voxkin::bvh::Bvh::read(std::path::Path::new(name)).unwrap();
+        let (subj, _) = voxkin::synth::bvh_subject::subject_from_bvh(
+            &bvh,
+            "bvh",
+            voxkin::synth::bvh_subject::BvhUnits::Auto,
+        )
+        .unwrap();
+        let step = (subj.frame_count() / frames).max(1);
+        subj.resample(1, step, Some(frames)).unwrap()
+    } else {
+        preset(name, frames).unwrap()
+    };
+    let frames = s.frame_count();
+    let (mut apart, mut apart_ok, mut touch_ok) = (0, 0, 0);
     let seed: u64 = std::env::var("VK_SEED")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -44,6 +58,12 @@ fn main() {
         if leaves == want {
             ok += 1;
         }
+        if s.clearance(t) > 2.0 * vs {
+            apart += 1;
+            apart_ok += usize::from(leaves == want);
+        } else {
+            touch_ok += usize::from(leaves == want);
+        }
         let tm = sol.timings;
         if leaves != want && std::env::var("VK_DESC").is_ok() {
             describe(&sol);
@@ -56,7 +76,7 @@ fn main() {
             );
         }
     }
-    println!("{name} @ {vs} mm: {ok}/{frames} frames with {want} leaves");
+    println!("{name} @ {vs} mm: {ok}/{frames} frames with {want} leaves; limbs apart {apart_ok}/{apart}, touching {touch_ok}/{}", frames - apart);
 }
 
 #[allow(dead_code)]

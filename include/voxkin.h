@@ -40,6 +40,9 @@ typedef enum voxkin_status {
   VOXKIN_STATUS_PANIC = 6,
 } voxkin_status;
 
+// The longer bridges allowed to elongated limb pieces (see [`gap_bridges`]).
+typedef struct LimbBridge LimbBridge;
+
 // The carver of one rig and grid (look-up tables built once; immutable).
 typedef struct voxkin_carver voxkin_carver;
 
@@ -114,7 +117,8 @@ enum voxkin_status voxkin_solver_new(struct voxkin_solver **out);
 
 // Sets one option by name: "shells", "landmarks" ("auto", "exact" or a
 // count), "min_branch_shells", "min_branch_voxels", "skew_threshold",
-// "bridge_gap_voxels". The solver is unchanged when the value is invalid.
+// "bridge_gap_voxels", "limb_bridge_gap_voxels", "neighbours" ("6", "18",
+// "26" or "knn:K"). The solver is unchanged when the value is invalid.
 enum voxkin_status voxkin_solver_set_option(struct voxkin_solver *solver,
                                             const char *key,
                                             const char *value);

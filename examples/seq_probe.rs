@@ -52,6 +52,21 @@ fn main() {
             t.root_body
         );
     }
+    if std::env::var("VK_EXIT").is_ok() {
+        for (k, _) in sol.model.tracks.iter().enumerate() {
+            let ex: Vec<f64> = (0..n)
+                .filter_map(|t| {
+                    let b = sol.model.branch_of[t][k]?;
+                    Some(
+                        sol.frame_models[t].as_ref()?.branches[b].exit
+                            * sol.frame_models[t].as_ref()?.branches[b].length,
+                    )
+                })
+                .collect();
+            let m = ex.iter().sum::<f64>() / ex.len().max(1) as f64;
+            println!("  track {k}: mean exit distance {m:.0} mm");
+        }
+    }
     if std::env::var("VK_DBG").is_ok() {
         debug_frame0(&sol, &s.joint_positions(0));
         debug_points(

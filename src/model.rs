@@ -66,6 +66,12 @@ pub struct ModelBranch {
     pub cuts: Vec<f64>,
     /// The segment joints, in order from the start.
     pub segment_joints: Vec<usize>,
+    /// Where the branch leaves the body around its start joint, as a
+    /// fraction of `length`: the extent of the start node's voxels (the
+    /// root or a merged branching node) along the branch's first step,
+    /// 90th percentile within a 35-degree cone; 0 when unknown.
+    #[serde(default)]
+    pub exit: f64,
 }
 
 /// A kinematic model and posture for one frame.
@@ -167,6 +173,42 @@ pub fn axis_end(
     ))
 }
 
+/// Fraction of the branch (`points`, cumulative lengths `cum`) at which it
+/// leaves the voxels of its start node (see [`ModelBranch::exit`]).
+fn exit_fraction(
+    start_voxels: &[u32],
+    centres: &[[f64; 3]],
+    points: &[[f64; 3]],
+    cum: &[f64],
+) -> f64 {
+    let length = *cum.last().unwrap_or(&0.0);
+    if points.len() < 2 || length <= 0.0 || start_voxels.is_empty() {
+        return 0.0;
+    }
+    let o = points[0];
+    let d = sub(points[1], o);
+    let n = norm(d);
+    if n <= 0.0 {
+        return 0.0;
+    }
+    let d = [d[0] / n, d[1] / n, d[2] / n];
+    let cos_cone = 35f64.to_radians().cos();
+    let mut along: Vec<f64> = start_voxels
+        .iter()
+        .filter_map(|&v| {
+            let r = sub(centres[v as usize], o);
+            let a = dot(r, d);
+            (a > 0.0 && a >= cos_cone * norm(r)).then_some(a)
+        })
+        .collect();
+    if along.len() < 5 {
+        return 0.0;
+    }
+    along.sort_by(f64::total_cmp);
+    let e = along[((along.len() - 1) as f64 * 0.9).round() as usize];
+    (e / length).clamp(0.0, 0.45)
+}
+
 impl FrameModel {
     /// Derives the frame model from a refined skeleton curve; `centres` are
     /// the Euclidean voxel centres the nodes' voxel lists index.
@@ -222,6 +264,7 @@ impl FrameModel {
                     }))
                     .collect();
                 let length = *cum.last().unwrap();
+                let exit = exit_fraction(&skeleton.nodes[node].voxels, centres, &points, &cum);
                 // Straightness cuts.
                 let mut cut_idx = Vec::new();
                 let mut a = 0usize;
@@ -278,6 +321,7 @@ impl FrameModel {
                     points,
                     length,
                     segment_joints,
+                    exit,
                 });
                 if kind == JointKind::Branching {
                     stack.push((end, end_joint, Some(branch_id)));

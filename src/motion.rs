@@ -7,6 +7,13 @@
 //! joint for their first link: it is rigid with the root. Joint names are
 //! `root` and `b<track>_l<link>`, stable for a given model.
 //!
+//! **Stars.** When three or more limbs and nothing else leave the root (a
+//! round body with legs, which has no branch of its own), each limb's first
+//! joint sits where its branch leaves the root's voxels
+//! ([`crate::model::ModelBranch::exit`], a hip at the body's rim) rather
+//! than at the skeleton root, absorbing a joint found just beyond it; the
+//! root turns with the least-squares fit of all limbs at those exits.
+//!
 //! **Rest pose.** The zero-rotation pose is the posture of the model's
 //! reference frame (the first frame with every track present), translated
 //! so that the root sits at the origin: OFFSETs are that frame's vectors
@@ -127,6 +134,10 @@ pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>], prior: &Matrix3<f64>) -> M
     u * d * vt
 }
 
+/// Internal joints closer than this (fraction of the branch) to a limb's
+/// exit pivot merge into it: the smallest profile window of the normaliser.
+const EXIT_MERGE: f64 = 1.0 / 6.0;
+
 /// Where every joint of `model` is observed in each frame.
 struct Observed {
     /// `[frame][joint]` world position of the joint's start point.
@@ -167,11 +178,51 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
     // their directions from the skeleton root; position = where the fit
     // carries the reference root (the skeleton root itself slides along the
     // body as the volume's mean moves).
-    let body_tracks: Vec<usize> = (0..tracks.len()).filter(|&k| tracks[k].root_body).collect();
+    // Where each track leaves the body around its start (model fraction,
+    // mean over the frames that see it): a limb of a star pivots there
+    // (a hip at the rim of a round body), not at the skeleton root.
+    let exit_of = |k: usize| -> f64 {
+        let tr = &tracks[k];
+        let ex: Vec<f64> = (0..nt)
+            .filter_map(|t| {
+                let br = &frames[t].as_ref()?.branches[model.branch_of[t][k]?];
+                Some(if tr.is_leaf && tr.mean_length > 0.0 {
+                    1.0 - (1.0 - br.exit) * br.length / tr.mean_length
+                } else {
+                    br.exit
+                })
+            })
+            .collect();
+        let u = ex.iter().sum::<f64>() / ex.len().max(1) as f64;
+        let last = tr.joints.last().copied().unwrap_or(1.0);
+        if u > 0.0 && u < last - EXIT_MERGE {
+            u
+        } else {
+            0.0
+        }
+    };
+    let mut body_tracks: Vec<usize> = (0..tracks.len()).filter(|&k| tracks[k].root_body).collect();
+    // No rigid root branch (a star of limbs around a body without a
+    // branch): the root turns with the least-squares fit of all its limbs
+    // at their exits, whose swings largely cancel, and stays at the
+    // skeleton root.
+    let root_tracks: Vec<usize> = (0..tracks.len())
+        .filter(|&k| tracks[k].parent.is_none())
+        .collect();
+    let star = body_tracks.is_empty() && root_tracks.len() >= 3;
+    if star {
+        body_tracks = root_tracks;
+    }
     let body_points = |t: usize| -> Vec<Option<Vector3<f64>>> {
         body_tracks
             .iter()
-            .map(|&k| point(t, k, tracks[k].joints.first().copied().unwrap_or(1.0)))
+            .map(|&k| {
+                let first = tracks[k].joints.first().copied().unwrap_or(1.0);
+                // A star's limbs are sampled where they leave the body,
+                // which swings least with them.
+                let exit = if star { exit_of(k) } else { 0.0 };
+                point(t, k, if exit > 0.0 { exit } else { first })
+            })
             .collect()
     };
     let ref_root = skeleton_root[r].unwrap_or_else(Vector3::zeros);
@@ -209,7 +260,9 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
         let rot = kabsch(&a, &b, &prior);
         prior = rot;
         root_rot[t] = Some(rot);
-        root_pos[t] = Some(cb + rot * (ref_root - ca));
+        if !star {
+            root_pos[t] = Some(cb + rot * (ref_root - ca));
+        }
     }
     // ---- Skeleton topology.
     let mut joints = vec![MotionJoint {
@@ -224,8 +277,19 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
     // (joint, track, knot start, knot end)
     let mut links: Vec<(usize, usize, f64, f64)> = Vec::new();
     for (k, tr) in tracks.iter().enumerate() {
-        let mut knots = vec![0.0];
-        knots.extend(&tr.joints);
+        let start = if star && tr.parent.is_none() {
+            exit_of(k)
+        } else {
+            0.0
+        };
+        // The pivot at the exit takes the place of a joint found just
+        // beyond it (within the normaliser's profile window).
+        let mut knots = vec![start];
+        knots.extend(
+            tr.joints
+                .iter()
+                .filter(|&&u| start == 0.0 || u > start + EXIT_MERGE),
+        );
         knots.push(1.0);
         let mut parent = tr.parent.map_or(0, |p| attach[p]);
         for i in 0..knots.len() - 1 {

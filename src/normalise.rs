@@ -31,7 +31,9 @@
 //!    joint appears only where the sequence shows rotation about it. The
 //!    branches leaving the root that stay rigid relative to each other form
 //!    the root body, so the root (often mid-link, paper section 5) and
-//!    branching nodes inside the body add no joints.
+//!    branching nodes inside the body add no joints. A star (three or more
+//!    limbs and nothing else at the root) has no root-body branch: every
+//!    limb keeps its joint at the root, placed by the motion pass.
 
 use crate::model::FrameModel;
 use serde::{Deserialize, Serialize};
@@ -690,7 +692,12 @@ pub fn normalise(
             body.push(k);
         }
     }
-    if body.len() >= 2 || roots.len() == 1 {
+    // A star - three or more limbs (leaf tracks) leaving the root and
+    // nothing else - has a root body of its own with no skeleton branch
+    // (a thorax, a round body): limbs swinging in phase only look rigid
+    // together, so none joins the root body and each keeps its hip.
+    let star = roots.len() >= 3 && roots.iter().all(|&k| tracks[k].is_leaf);
+    if !star && (body.len() >= 2 || roots.len() == 1) {
         for &k in &body {
             tracks[k].root_body = true;
         }

@@ -201,6 +201,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             0.0
         }
     };
+    let exits: Vec<f64> = (0..tracks.len()).map(exit_of).collect();
     let mut body_tracks: Vec<usize> = (0..tracks.len()).filter(|&k| tracks[k].root_body).collect();
     // No rigid root branch (a star of limbs around a body without a
     // branch): the root turns with the least-squares fit of all its limbs
@@ -220,7 +221,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
                 let first = tracks[k].joints.first().copied().unwrap_or(1.0);
                 // A star's limbs are sampled where they leave the body,
                 // which swings least with them.
-                let exit = if star { exit_of(k) } else { 0.0 };
+                let exit = if star { exits[k] } else { 0.0 };
                 point(t, k, if exit > 0.0 { exit } else { first })
             })
             .collect()
@@ -278,7 +279,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
     let mut links: Vec<(usize, usize, f64, f64)> = Vec::new();
     for (k, tr) in tracks.iter().enumerate() {
         let start = if star && tr.parent.is_none() {
-            exit_of(k)
+            exits[k]
         } else {
             0.0
         };

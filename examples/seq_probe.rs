@@ -52,6 +52,71 @@ fn main() {
             t.root_body
         );
     }
+    if let Ok(jn) = std::env::var("VK_JOINT") {
+        let j = s.joints.iter().position(|x| x.name == jn).unwrap();
+        for (k, tr) in sol.model.tracks.iter().enumerate() {
+            let (mut su, mut sd, mut c) = (0.0, 0.0, 0);
+            for t in 0..n {
+                let (Some(b), Some(fm)) = (sol.model.branch_of[t][k], sol.frame_models[t].as_ref())
+                else {
+                    continue;
+                };
+                let pts = &fm.branches[b].points;
+                let truth = Vector3::from(s.joint_positions(t)[j]);
+                let (u, d) = (0..=200)
+                    .map(|i| {
+                        let u = i as f64 / 200.0;
+                        (
+                            u,
+                            (Vector3::from(voxkin::normalise::track_point(
+                                pts,
+                                u,
+                                tr.is_leaf,
+                                tr.mean_length,
+                            )) - truth)
+                                .norm(),
+                        )
+                    })
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .unwrap();
+                su += u;
+                sd += d;
+                c += 1;
+            }
+            if c > 0 && sd / (c as f64) < 80.0 {
+                println!(
+                    "  {jn} on track {k}: mean best u {:.3}, lateral {:.1} mm; model joints {:?}",
+                    su / c as f64,
+                    sd / c as f64,
+                    tr.joints
+                );
+            }
+        }
+    }
+    if let Ok(k) = std::env::var("VK_PROF").map(|v| v.parse::<usize>().unwrap()) {
+        let tr = &sol.model.tracks[k];
+        let frames: Vec<voxkin::model::FrameModel> = sol
+            .frame_models
+            .iter()
+            .map(|f| f.clone().unwrap_or_default())
+            .collect();
+        let seen: Vec<(usize, usize)> = (0..n)
+            .filter_map(|t| sol.model.branch_of[t][k].map(|b| (t, b)))
+            .collect();
+        let prof = voxkin::normalise::rotation_profile(
+            &seen,
+            &frames,
+            1.0 / 6.0,
+            60,
+            tr.is_leaf,
+            tr.mean_length,
+        );
+        for (u, v) in prof {
+            if (0.35..0.75).contains(&u) {
+                println!("  prof u {u:.3} {v:.1}");
+            }
+        }
+    }
     if std::env::var("VK_EXIT").is_ok() {
         for (k, _) in sol.model.tracks.iter().enumerate() {
             let ex: Vec<f64> = (0..n)

@@ -28,7 +28,9 @@
 //! 3. **No over-segmentation.** A candidate stays a joint only if the
 //!    rotation profile ([`rotation_profile`]) at it reaches
 //!    `min_joint_rotation_deg`: a
-//!    joint appears only where the sequence shows rotation about it. The
+//!    joint appears only where the sequence shows rotation about it; it is
+//!    then placed at the curve's corner between its neighbours (the point
+//!    farthest from their chord, averaged over frames by that distance). The
 //!    branches leaving the root that stay rigid relative to each other form
 //!    the root body, so the root (often mid-link, paper section 5) and
 //!    branching nodes inside the body add no joints. A star (three or more
@@ -640,6 +642,9 @@ pub fn normalise(
             leaf,
             mean_length,
         );
+        // Profile peaks lag a bend by part of a window; the bend itself
+        // is the curve's corner.
+        let joints = corner_refined(joints, &seen, frames, leaf, mean_length);
         let parent = kept_parent(k).map(|p| remap[p]).filter(|&p| p < ki);
         tracks.push(Track {
             parent,
@@ -707,6 +712,51 @@ pub fn normalise(
         branch_of,
         reference_frame,
     })
+}
+
+/// Each joint moved to the bend of the curve between its neighbours: per
+/// frame, the point of the track between the neighbouring knots farthest
+/// from their chord, averaged over frames weighted by that distance; kept
+/// within 0.1 of the profile's estimate.
+fn corner_refined(
+    joints: Vec<f64>,
+    seen: &[(usize, usize)],
+    frames: &[FrameModel],
+    leaf: bool,
+    mean_length: f64,
+) -> Vec<f64> {
+    use nalgebra::Vector3;
+    let mut out = joints.clone();
+    for i in 0..joints.len() {
+        let lo = if i == 0 { 0.0 } else { joints[i - 1] };
+        let hi = joints.get(i + 1).copied().unwrap_or(1.0);
+        let (mut wsum, mut usum) = (0.0, 0.0);
+        for &(t, b) in seen {
+            let pts = &frames[t].branches[b].points;
+            let at = |u: f64| Vector3::from(track_point(pts, u, leaf, mean_length));
+            let (a, c) = (at(lo), at(hi));
+            let Some(d) = (c - a).try_normalize(1e-9) else {
+                continue;
+            };
+            let (best_u, best_d) = (1..40)
+                .map(|g| {
+                    let u = lo + (hi - lo) * g as f64 / 40.0;
+                    let r = at(u) - a;
+                    (u, (r - d * r.dot(&d)).norm())
+                })
+                .max_by(|x, y| x.1.total_cmp(&y.1))
+                .unwrap();
+            wsum += best_d;
+            usum += best_d * best_u;
+        }
+        if wsum > 0.0 {
+            let u = usum / wsum;
+            if (u - joints[i]).abs() <= 0.1 {
+                out[i] = u;
+            }
+        }
+    }
+    out
 }
 
 /// Peaks of a Gaussian kernel density of `samples` on [0, 1] with the given

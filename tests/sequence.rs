@@ -141,12 +141,15 @@ fn moving_joints_get_model_joints_and_chain_counts_are_exact() {
     let (s, sol) = run("tripod_tail", 60);
     // True: body, three hips, three knees, tail1, tail2.
     assert_eq!(sol.motion.joints.len(), 9);
-    // Measured: hips 1.1-1.7 voxels, tail1 0.8, tail2 0.6; knees 2.0-2.9
-    // voxels (short of the 2-voxel criterion; open in issue 4).
-    for (j, d) in moving_joint_errors(&s, &sol) {
-        if !j.ends_with("_knee") {
-            assert!(d < 2.0 * VS, "tripod_tail {j}: {d:.1} mm");
-        }
+    // Measured: hips 1.1-1.7 voxels, knees 0.9-1.0, tail1 0.8, tail2 0.5.
+    let moving = moving_joint_errors(&s, &sol);
+    assert_eq!(
+        moving.len(),
+        8,
+        "hips, knees, tail1 and tail2 move > 20 deg"
+    );
+    for (j, d) in moving {
+        assert!(d < 2.0 * VS, "tripod_tail {j}: {d:.1} mm");
     }
 }
 

@@ -535,7 +535,7 @@ impl Carver {
         let cg = coarse.cells.grid;
         let [cx, cy, cz] = cg.dims();
         let per = BLOCK / CELL;
-        let mut found: Vec<usize> = (0..bg.len())
+        let found: Vec<usize> = (0..bg.len())
             .into_par_iter()
             .with_min_len(8)
             .filter(|&b| !coarse.blocks.rejected(b, &sats, needed))
@@ -567,7 +567,7 @@ impl Carver {
                 out
             })
             .collect();
-        found.par_sort_unstable();
+        // Blocks come out of order; `from_indices` sorts the voxels.
         let voxels = found
             .into_iter()
             .map(|l| {

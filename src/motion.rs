@@ -38,7 +38,7 @@
 //! lag); the raw motion stays available.
 
 use crate::model::FrameModel;
-use crate::normalise::{track_point, CommonModel};
+use crate::normalise::{is_star, track_point, CommonModel};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -201,19 +201,29 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             0.0
         }
     };
-    let exits: Vec<f64> = (0..tracks.len()).map(exit_of).collect();
-    let mut body_tracks: Vec<usize> = (0..tracks.len()).filter(|&k| tracks[k].root_body).collect();
-    // No rigid root branch (a star of limbs around a body without a
-    // branch): the root turns with the least-squares fit of all its limbs
-    // at their exits, whose swings largely cancel, and stays at the
-    // skeleton root.
-    let root_tracks: Vec<usize> = (0..tracks.len())
-        .filter(|&k| tracks[k].parent.is_none())
+    // A star (limbs around a body without a branch, see `is_star`) has no
+    // root-body tracks: the root turns with the least-squares fit of all
+    // its limbs at their exits, whose swings largely cancel, and stays at
+    // the skeleton root.
+    let star = is_star(tracks);
+    let exits: Vec<f64> = (0..tracks.len())
+        .map(|k| {
+            if star && tracks[k].parent.is_none() {
+                exit_of(k)
+            } else {
+                0.0
+            }
+        })
         .collect();
-    let star = body_tracks.is_empty() && root_tracks.len() >= 3;
-    if star {
-        body_tracks = root_tracks;
-    }
+    let body_tracks: Vec<usize> = (0..tracks.len())
+        .filter(|&k| {
+            if star {
+                tracks[k].parent.is_none()
+            } else {
+                tracks[k].root_body
+            }
+        })
+        .collect();
     let body_points = |t: usize| -> Vec<Option<Vector3<f64>>> {
         body_tracks
             .iter()
@@ -221,7 +231,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
                 let first = tracks[k].joints.first().copied().unwrap_or(1.0);
                 // A star's limbs are sampled where they leave the body,
                 // which swings least with them.
-                let exit = if star { exits[k] } else { 0.0 };
+                let exit = exits[k];
                 point(t, k, if exit > 0.0 { exit } else { first })
             })
             .collect()
@@ -278,11 +288,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
     // (joint, track, knot start, knot end)
     let mut links: Vec<(usize, usize, f64, f64)> = Vec::new();
     for (k, tr) in tracks.iter().enumerate() {
-        let start = if star && tr.parent.is_none() {
-            exits[k]
-        } else {
-            0.0
-        };
+        let start = exits[k];
         // The pivot at the exit takes the place of a joint found just
         // beyond it (within the normaliser's profile window).
         let mut knots = vec![start];

@@ -139,6 +139,13 @@ pub struct Track {
     pub root_body: bool,
 }
 
+/// True for a star: three or more limbs (leaf tracks) leave the root and
+/// nothing else does. Its tracks never form a root body.
+pub fn is_star(tracks: &[Track]) -> bool {
+    let mut roots = tracks.iter().filter(|t| t.parent.is_none()).peekable();
+    roots.clone().count() >= 3 && roots.all(|t| t.is_leaf)
+}
+
 /// The common kinematic model of a sequence and the branch correspondence.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct CommonModel {
@@ -697,12 +704,10 @@ pub fn normalise(
             body.push(k);
         }
     }
-    // A star - three or more limbs (leaf tracks) leaving the root and
-    // nothing else - has a root body of its own with no skeleton branch
-    // (a thorax, a round body): limbs swinging in phase only look rigid
-    // together, so none joins the root body and each keeps its hip.
-    let star = roots.len() >= 3 && roots.iter().all(|&k| tracks[k].is_leaf);
-    if !star && (body.len() >= 2 || roots.len() == 1) {
+    // A star has a root body with no skeleton branch of its own (a thorax,
+    // a round body): limbs swinging in phase only look rigid together, so
+    // none joins the root body and each keeps its hip.
+    if !is_star(&tracks) && (body.len() >= 2 || roots.len() == 1) {
         for &k in &body {
             tracks[k].root_body = true;
         }

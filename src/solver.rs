@@ -159,6 +159,13 @@ impl NssParams {
                 self.bridge_gap_voxels
             ));
         }
+        if let Connectivity::Nearest(k) = self.connectivity {
+            if !(1..=64).contains(&k) {
+                return bad(format!(
+                    "nearest-neighbour count must be in 1..=64, got {k}"
+                ));
+            }
+        }
         let longest = (MAX_EDGE_CLASS as f64).sqrt();
         if !(self.limb_bridge_gap_voxels.is_finite()
             && (0.0..=longest + 1e-3).contains(&self.limb_bridge_gap_voxels))

@@ -309,6 +309,20 @@ fn bad_volumes_get_clear_errors() {
 }
 
 #[test]
+fn nearest_neighbour_counts_are_checked() {
+    for k in [0u8, 65] {
+        let Err(e) = (NssParams {
+            connectivity: Connectivity::Nearest(k),
+            ..NssParams::default()
+        })
+        .validate() else {
+            panic!("knn:{k} must be refused");
+        };
+        assert!(e.to_string().contains("1..=64"), "{e}");
+    }
+}
+
+#[test]
 fn other_neighbourhoods_solve_too() {
     // 26-connectivity and the k-nearest-voxel graph (Isomap's other
     // neighbourhood) give every non-human preset its true leaf count, and

@@ -23,7 +23,20 @@ fn main() {
         preset(name, n).unwrap()
     };
     let n = s.frame_count();
-    let vols: Vec<_> = (0..n).map(|t| s.scan(t, vs).unwrap()).collect();
+    let noise = if std::env::var("VK_NOISE").is_ok() {
+        voxkin::synth::noise::NoiseSpec {
+            seed: std::env::var("VK_SEED")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(1),
+            ..voxkin::synth::noise::NoiseSpec::default()
+        }
+    } else {
+        voxkin::synth::noise::NoiseSpec::none()
+    };
+    let vols: Vec<_> = (0..n)
+        .map(|t| noise.apply(&s.scan(t, vs).unwrap(), t as u64))
+        .collect();
     let solver = NssParams::default().validate().unwrap();
     let params = SequenceParams {
         fps: s.fps,

@@ -7,6 +7,17 @@
 //! joint for their first link: it is rigid with the root. Joint names are
 //! `root` and `b<track>_l<link>`, stable for a given model.
 //!
+//! **Limbs hinged on the root body.** A limb's branch leaves the skeleton
+//! curve at the body's axis (an arm joins the spine, not the shoulder) and
+//! the curve rounds the corner, but the limb's axis passes through the joint
+//! it turns about in every frame. Its joint is the least-squares meeting
+//! point of those axes in the root's frame ([`pivot_of_lines`]) when they
+//! meet within 4% of the link's length (RMS). When the axes of a limb's
+//! second link meet so, its first link (spine to shoulder) is rigid with the
+//! body and adds no joint. The pivots, held on their limbs' axes, also fix
+//! the root's twist about a thin body's axis, which the body's own points
+//! leave free.
+//!
 //! **Stars.** When three or more limbs and nothing else leave the root (a
 //! round body with legs, which has no branch of its own), each limb's first
 //! joint sits where its branch leaves the root's voxels
@@ -134,6 +145,114 @@ pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>], prior: &Matrix3<f64>) -> M
     u * d * vt
 }
 
+/// The axis of a link in one frame: the centroid and principal direction
+/// of curve points sampled along it.
+fn axis_line(points: &[Vector3<f64>]) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    if points.len() < 2 {
+        return None;
+    }
+    let m = points.iter().sum::<Vector3<f64>>() / points.len() as f64;
+    let mut c = Matrix3::zeros();
+    for p in points {
+        let d = p - m;
+        c += d * d.transpose();
+    }
+    let e = c.symmetric_eigen();
+    let i = e.eigenvalues.imax();
+    (e.eigenvalues[i] > 0.0).then(|| (m, e.eigenvectors.column(i).into()))
+}
+
+/// The point nearest to a set of lines `(point, unit direction)` in the
+/// least-squares sense, `argmin_c sum_t |(I - d_t d_t^T)(c - m_t)|^2 +
+/// lambda n |c - prior|^2`: where a link's axis passes through in every
+/// frame, i.e. the centre it turns about. The small pull to `prior` settles
+/// directions the lines leave open (along the axis when it barely turns).
+/// Returns the point and the RMS distance of the lines from it.
+pub fn pivot_of_lines(
+    lines: &[(Vector3<f64>, Vector3<f64>)],
+    prior: Vector3<f64>,
+    lambda: f64,
+) -> Option<(Vector3<f64>, f64)> {
+    if lines.is_empty() {
+        return None;
+    }
+    let n = lines.len() as f64;
+    let mut a = Matrix3::identity() * (lambda * n);
+    let mut b = prior * (lambda * n);
+    for (m, d) in lines {
+        let p = Matrix3::identity() - d * d.transpose();
+        a += p;
+        b += p * m;
+    }
+    let c = a.cholesky()?.solve(&b);
+    let ms = lines
+        .iter()
+        .map(|(m, d)| {
+            let r = c - m;
+            (r - d * r.dot(d)).norm_squared()
+        })
+        .sum::<f64>()
+        / n;
+    Some((c, ms.sqrt()))
+}
+
+/// A hinged link's axis in one frame is fitted to its curve between these
+/// fractions of the link: past the corner the curve rounds at the joint,
+/// before any unmodelled bend further out (an elbow bent a little).
+const AXIS_FROM: f64 = 0.15;
+const AXIS_TO: f64 = 0.45;
+
+/// Weight of the prior in [`pivot_of_lines`] for links hinged on the root.
+const PIVOT_PRIOR: f64 = 0.01;
+
+/// A link hinged on the root body takes the centre its axis turns about
+/// as its joint when the axis lines pass within this fraction of the
+/// link's length of one point (RMS).
+const PIVOT_TOLERANCE: f64 = 0.04;
+
+/// A line `(point, unit direction)`.
+type Line = (Vector3<f64>, Vector3<f64>);
+
+/// A link of a limb hinged on the root body, as a candidate for the joint
+/// the limb turns about.
+struct Candidate {
+    /// Link index in its track (0 or 1).
+    link: usize,
+    /// World axis line per frame.
+    lines: Vec<Option<Line>>,
+    /// World position of the link's start on the curve per frame.
+    start: Vec<Option<Vector3<f64>>>,
+    /// Model length of the link (mm).
+    length: f64,
+}
+
+impl Candidate {
+    /// The pivot of the link's axes in root-rest coordinates given the
+    /// root's rotation and position per frame, and the RMS distance of the
+    /// axes from it; the pull is to the mean start on the curve.
+    fn pivot(
+        &self,
+        rot: &[Option<Matrix3<f64>>],
+        pos: &[Option<Vector3<f64>>],
+        ref_root: Vector3<f64>,
+    ) -> Option<(Vector3<f64>, f64)> {
+        let mut lines = Vec::new();
+        let (mut prior, mut seen) = (Vector3::zeros(), 0.0f64);
+        for t in 0..self.lines.len() {
+            let (Some(rt), Some(rp), Some((m, d)), Some(s)) =
+                (rot[t], pos[t], self.lines[t], self.start[t])
+            else {
+                continue;
+            };
+            let back = rt.transpose();
+            lines.push((ref_root + back * (m - rp), back * d));
+            prior += ref_root + back * (s - rp);
+            seen += 1.0;
+        }
+        pivot_of_lines(&lines, prior / seen.max(1.0), PIVOT_PRIOR)
+    }
+}
+
 /// Internal joints closer than this (fraction of the branch) to a limb's
 /// exit pivot merge into it: the smallest profile window of the normaliser.
 const EXIT_MERGE: f64 = 1.0 / 6.0;
@@ -238,43 +357,183 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
     };
     let ref_root = skeleton_root[r].unwrap_or_else(Vector3::zeros);
     let ref_body = body_points(r);
+    // Knots of each track: its start (or a star limb's exit), the joints
+    // kept, its end.
+    let knots_of: Vec<Vec<f64>> = tracks
+        .iter()
+        .enumerate()
+        .map(|(k, tr)| {
+            let start = exits[k];
+            // The pivot at the exit takes the place of a joint found just
+            // beyond it (within the normaliser's profile window).
+            let mut knots = vec![start];
+            knots.extend(
+                tr.joints
+                    .iter()
+                    .filter(|&&u| start == 0.0 || u > start + EXIT_MERGE),
+            );
+            knots.push(1.0);
+            knots
+        })
+        .collect();
+    // ---- Limbs hinged on the root body. The skeleton curve rounds the
+    // corner where a limb leaves the body (an arm's branch joins the spine,
+    // not the shoulder), but the limb's axis passes through the joint it
+    // turns about in every frame: the least-squares meeting point of its
+    // axis lines in the root's frame (`pivot_of_lines`) is that joint. When
+    // the second link's axes meet at one point, the first link (a shoulder
+    // girdle from the spine to the shoulder) is rigid with the body and
+    // adds no joint. The pivots also hold the root's twist about a thin
+    // body's axis, which the body's own points leave free: the root is
+    // refitted with each pivot on its limb's axis lines (point-to-line ICP).
+    let hinged: Vec<usize> = (0..tracks.len())
+        .filter(|&k| {
+            !star
+                && !body_tracks.is_empty()
+                && !tracks[k].root_body
+                && tracks[k].parent.is_none_or(|p| tracks[p].root_body)
+        })
+        .collect();
+    // Per hinged track, its pivot candidates: the second link, then the first.
+    let candidates: Vec<Vec<Candidate>> = hinged
+        .iter()
+        .map(|&k| {
+            let kn = &knots_of[k];
+            [1, 0]
+                .into_iter()
+                .filter(|&i| i + 1 < kn.len())
+                .map(|i| {
+                    let (a, b) = (kn[i], kn[i + 1]);
+                    let lines = (0..nt)
+                        .map(|t| {
+                            let pts: Option<Vec<Vector3<f64>>> = (0..9)
+                                .map(|g| {
+                                    point(
+                                        t,
+                                        k,
+                                        a + (b - a)
+                                            * (AXIS_FROM + (AXIS_TO - AXIS_FROM) * g as f64 / 8.0),
+                                    )
+                                })
+                                .collect();
+                            axis_line(&pts?)
+                        })
+                        .collect();
+                    Candidate {
+                        link: i,
+                        lines,
+                        start: (0..nt).map(|t| point(t, k, a)).collect(),
+                        length: tracks[k].mean_length * (b - a),
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    // The candidate a hinged track takes: the second link when its axes
+    // meet within `tolerance` (fraction of its length), else the first.
+    let choose = |cands: &[Candidate],
+                  rot: &[Option<Matrix3<f64>>],
+                  pos: &[Option<Vector3<f64>>],
+                  tolerance: f64|
+     -> Option<(usize, Vector3<f64>)> {
+        cands.iter().enumerate().find_map(|(i, c)| {
+            let (p, rms) = c.pivot(rot, pos, ref_root)?;
+            (rms < tolerance * c.length).then_some((i, p))
+        })
+    };
     let mut root_rot: Vec<Option<Matrix3<f64>>> = vec![None; nt];
     let mut root_pos: Vec<Option<Vector3<f64>>> = skeleton_root.clone();
-    let mut prior = Matrix3::identity();
-    for t in 0..nt {
-        if body_tracks.is_empty() {
-            root_rot[t] = Some(Matrix3::identity());
-            continue;
+    let passes = if hinged.is_empty() { 1 } else { 3 };
+    for pass in 0..passes {
+        // Pivots of the previous pass, with their axis lines.
+        let features: Vec<(Vector3<f64>, &Vec<Option<Line>>)> = if pass == 0 {
+            Vec::new()
+        } else {
+            candidates
+                .iter()
+                .filter_map(|c| {
+                    let (i, p) = choose(c, &root_rot, &root_pos, 2.5 * PIVOT_TOLERANCE)?;
+                    Some((p, &c[i].lines))
+                })
+                .collect()
+        };
+        let mut prior = Matrix3::identity();
+        for t in 0..nt {
+            if body_tracks.is_empty() {
+                root_rot[t] = Some(Matrix3::identity());
+                continue;
+            }
+            let Some(rp) = skeleton_root[t] else { continue };
+            let cur = body_points(t);
+            let pairs: Vec<(Vector3<f64>, Vector3<f64>)> = ref_body
+                .iter()
+                .zip(&cur)
+                .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+                .collect();
+            if pairs.is_empty() {
+                root_pos[t] = None;
+                continue;
+            }
+            let k = pairs.len() as f64;
+            let ca = pairs.iter().map(|p| p.0).sum::<Vector3<f64>>() / k;
+            let cb = pairs.iter().map(|p| p.1).sum::<Vector3<f64>>() / k;
+            let mut a = Vec::new();
+            let mut b = Vec::new();
+            for (x, y) in &pairs {
+                a.push(x - ca);
+                b.push(y - cb);
+                a.push(x - ref_root);
+                b.push(y - rp);
+            }
+            let mut rot = kabsch(&a, &b, &prior);
+            let limbs: Vec<(Vector3<f64>, Line)> = features
+                .iter()
+                .filter_map(|(p, lines)| Some((*p, lines[t]?)))
+                .collect();
+            for _ in 0..if limbs.is_empty() { 0 } else { 4 } {
+                let pos = cb + rot * (ref_root - ca);
+                let (mut a2, mut b2) = (a.clone(), b.clone());
+                for (p, (m, d)) in &limbs {
+                    let w = pos + rot * (p - ref_root);
+                    let y = m + d * d.dot(&(w - m));
+                    a2.push(p - ca);
+                    b2.push(y - cb);
+                    a2.push(p - ref_root);
+                    b2.push(y - rp);
+                }
+                rot = kabsch(&a2, &b2, &prior);
+            }
+            prior = rot;
+            root_rot[t] = Some(rot);
+            if !star {
+                root_pos[t] = Some(cb + rot * (ref_root - ca));
+            }
         }
-        let Some(rp) = skeleton_root[t] else { continue };
-        let cur = body_points(t);
-        let pairs: Vec<(Vector3<f64>, Vector3<f64>)> = ref_body
-            .iter()
-            .zip(&cur)
-            .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
-            .collect();
-        if pairs.is_empty() {
-            root_pos[t] = None;
-            continue;
-        }
-        let k = pairs.len() as f64;
-        let ca = pairs.iter().map(|p| p.0).sum::<Vector3<f64>>() / k;
-        let cb = pairs.iter().map(|p| p.1).sum::<Vector3<f64>>() / k;
-        let mut a = Vec::new();
-        let mut b = Vec::new();
-        for (x, y) in &pairs {
-            a.push(x - ca);
-            b.push(y - cb);
-            a.push(x - ref_root);
-            b.push(y - rp);
-        }
-        let rot = kabsch(&a, &b, &prior);
-        prior = rot;
-        root_rot[t] = Some(rot);
-        if !star {
-            root_pos[t] = Some(cb + rot * (ref_root - ca));
+        // The rest pose is the reference frame's: its root turns by nothing.
+        if let Some(g) = root_rot[r] {
+            for x in root_rot.iter_mut().flatten() {
+                *x *= g.transpose();
+            }
         }
     }
+    let mut fused = vec![false; tracks.len()];
+    let mut pivot: Vec<Option<Vector3<f64>>> = vec![None; tracks.len()];
+    for (c, &k) in candidates.iter().zip(&hinged) {
+        if let Some((i, p)) = choose(c, &root_rot, &root_pos, PIVOT_TOLERANCE) {
+            fused[k] = c[i].link == 1;
+            pivot[k] = Some(p);
+        }
+    }
+    // Root-rest coordinates of a world point of frame `t`, and back.
+    let to_rest = |t: usize, x: Vector3<f64>| -> Vector3<f64> {
+        match (root_rot[t], root_pos[t]) {
+            (Some(rt), Some(rp)) => ref_root + rt.transpose() * (x - rp),
+            _ => x,
+        }
+    };
+    let from_rest = |t: usize, x: Vector3<f64>| -> Option<Vector3<f64>> {
+        Some(root_pos[t]? + root_rot[t]? * (x - ref_root))
+    };
     // ---- Skeleton topology.
     let mut joints = vec![MotionJoint {
         name: "root".into(),
@@ -285,22 +544,15 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
     }];
     // Joint of the last link of each track (where children attach), or the root.
     let mut attach: Vec<usize> = vec![0; tracks.len()];
+    // First joint of each track, if it has one.
+    let mut first_joint: Vec<Option<usize>> = vec![None; tracks.len()];
     // (joint, track, knot start, knot end)
     let mut links: Vec<(usize, usize, f64, f64)> = Vec::new();
     for (k, tr) in tracks.iter().enumerate() {
-        let start = exits[k];
-        // The pivot at the exit takes the place of a joint found just
-        // beyond it (within the normaliser's profile window).
-        let mut knots = vec![start];
-        knots.extend(
-            tr.joints
-                .iter()
-                .filter(|&&u| start == 0.0 || u > start + EXIT_MERGE),
-        );
-        knots.push(1.0);
+        let knots = &knots_of[k];
         let mut parent = tr.parent.map_or(0, |p| attach[p]);
         for i in 0..knots.len() - 1 {
-            if i == 0 && tr.root_body {
+            if i == 0 && (tr.root_body || fused[k]) {
                 continue;
             }
             let j = joints.len();
@@ -312,6 +564,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
                 track_link: Some((k, i)),
             });
             links.push((j, k, knots[i], knots[i + 1]));
+            first_joint[k].get_or_insert(j);
             parent = j;
         }
         attach[k] = parent;
@@ -326,15 +579,16 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             obs.start[t][j] = point(t, k, a);
             obs.end[t][j] = point(t, k, b);
         }
+        for (k, c) in pivot.iter().enumerate() {
+            if let (Some(c), Some(j)) = (c, first_joint[k]) {
+                if obs.start[t][j].is_some() {
+                    obs.start[t][j] = from_rest(t, *c);
+                }
+            }
+        }
     }
     // ---- Rest offsets from the reference frame (falling back to the first
     // frame that has the joint, carried into the root's rest frame).
-    let to_rest = |t: usize, x: Vector3<f64>| -> Vector3<f64> {
-        match (root_rot[t], root_pos[t]) {
-            (Some(rt), Some(rp)) => ref_root + rt.transpose() * (x - rp),
-            _ => x,
-        }
-    };
     let first_with = |j: usize| (0..nt).find(|&t| obs.start[t][j].is_some());
     let rest_of = |j: usize, which: &Vec<Vec<Option<Vector3<f64>>>>| -> Vector3<f64> {
         if j == 0 {
@@ -656,6 +910,43 @@ impl Motion {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pivot_of_lines_finds_the_centre_the_axes_turn_about() {
+        // A limb swinging 90 degrees in the x-y plane about (200, 1300, 0);
+        // each frame's axis is sampled 100-300 mm out, i.e. it never
+        // reaches the pivot.
+        let c = Vector3::new(200.0, 1300.0, 0.0);
+        let lines: Vec<Line> = (0..10)
+            .map(|i| {
+                let a = (i as f64 * 10.0 - 90.0).to_radians();
+                let d = Vector3::new(a.cos(), a.sin(), 0.0);
+                (c + d * 200.0, d)
+            })
+            .collect();
+        let prior = Vector3::new(0.0, 1400.0, 0.0);
+        let (p, rms) = pivot_of_lines(&lines, prior, 0.0).unwrap();
+        assert!((p - c).norm() < 1e-9 && rms < 1e-9, "{p:?} {rms}");
+        // The small pull moves it little: by lambda / (lambda + 0.18) of the
+        // way to a prior 224 mm off (0.18: the smallest eigenvalue of the
+        // mean projector of axes spread over 90 degrees), about 11 mm.
+        let (p, _) = pivot_of_lines(&lines, prior, PIVOT_PRIOR).unwrap();
+        assert!((p - c).norm() < 12.0, "{p:?}");
+        // Parallel axes leave the position along them to the prior.
+        let d = Vector3::new(0.0, -1.0, 0.0);
+        let par = vec![(Vector3::new(100.0, 500.0, 0.0), d); 5];
+        let (p, rms) = pivot_of_lines(&par, Vector3::new(0.0, 800.0, 30.0), PIVOT_PRIOR).unwrap();
+        assert!((p - Vector3::new(100.0, 800.0, 0.0)).norm() < 3.0, "{p:?}");
+        assert!(rms < 3.0);
+        // Axes that meet nowhere: the RMS distance says so.
+        let skew = vec![
+            (Vector3::new(0.0, 0.0, 0.0), Vector3::x()),
+            (Vector3::new(0.0, 0.0, 100.0), Vector3::y()),
+        ];
+        let (p, rms) = pivot_of_lines(&skew, Vector3::zeros(), 0.0).unwrap();
+        assert!((p - Vector3::new(0.0, 0.0, 50.0)).norm() < 1e-9 && (rms - 50.0).abs() < 1e-9);
+        assert!(pivot_of_lines(&[], prior, PIVOT_PRIOR).is_none());
+    }
 
     #[test]
     fn butterworth_passes_slow_and_stops_fast() {

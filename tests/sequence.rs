@@ -120,13 +120,27 @@ fn moving_joints_get_model_joints_and_chain_counts_are_exact() {
     for (j, d) in moving_joint_errors(&s, &sol) {
         assert!(d < 2.0 * VS, "chain5 {j}: {d:.1} mm");
     }
-    let (s, sol) = run("human_waving", 60);
-    for (j, d) in moving_joint_errors(&s, &sol) {
-        assert!(d < 2.0 * VS, "human_waving {j}: {d:.1} mm");
-    }
-    // Humans: one joint per limb chain link at most one extra per branch.
-    for t in &sol.model.tracks {
-        assert!(t.joints.len() <= 2, "{t:?}");
+    for name in ["human_waving", "human_jumping_jacks"] {
+        let (s, sol) = run(name, 60);
+        // Jumping jacks: the shoulders, which the skeleton curve's corner
+        // misses by ~2.7 voxels, are found where the arm axes meet
+        // (measured 0.3 voxels).
+        for (j, d) in moving_joint_errors(&s, &sol) {
+            assert!(d < 2.0 * VS, "{name} {j}: {d:.1} mm");
+        }
+        // Humans: one joint per limb chain link at most one extra per branch.
+        for t in &sol.model.tracks {
+            assert!(t.joints.len() <= 2, "{t:?}");
+        }
+        // The root turns with the body, not about the spine's axis, which
+        // the spine's own points leave free (measured: within 1.2 degrees).
+        let r = sol.model.reference_frame;
+        for t in 0..s.frame_count() {
+            let truth = s.poses[t][0].rotation * s.poses[r][0].rotation.inverse();
+            let ours = sol.motion.rotations[t][0];
+            let e = ours.angle_to(&truth).to_degrees();
+            assert!(e < 3.0, "{name} frame {t}: root off by {e:.1} deg");
+        }
     }
     // Stars: limbs around a round body without a branch of its own. Their
     // hips sit at the body's rim, found where each branch leaves the root's

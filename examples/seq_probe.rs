@@ -192,6 +192,74 @@ fn main() {
             );
         }
     }
+    if let Some(t) = std::env::var("VK_T")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+    {
+        let truth = s.joint_positions(t);
+        let (pos, ends) = m.world_positions(t);
+        let r = |p: [f64; 3]| p.map(|x| x.round());
+        println!("  t={t}: root ours {:?} truth {:?}", r(pos[0]), r(truth[0]));
+        for &l in &leaves {
+            println!("    truth {:>12} {:?}", s.joints[l].name, r(truth[l]));
+        }
+        for (j, e) in ends.iter().enumerate() {
+            if let Some(e) = e {
+                println!("    ours {:>12} {:?}", m.joints[j].name, r(*e));
+            }
+        }
+        if let Some(fm) = sol.frame_models[t].as_ref() {
+            for (i, b) in fm.branches.iter().enumerate() {
+                println!(
+                    "    branch {i}: {:?} -> {:?}",
+                    r(b.points[0]),
+                    r(*b.points.last().unwrap())
+                );
+            }
+        }
+    }
+    if std::env::var("VK_IDS").is_ok() {
+        for t in 0..n {
+            let truth = s.joint_positions(t);
+            let ids: Vec<String> = (0..sol.model.tracks.len())
+                .map(|k| {
+                    let (Some(b), Some(fm)) =
+                        (sol.model.branch_of[t][k], sol.frame_models[t].as_ref())
+                    else {
+                        return "-".into();
+                    };
+                    let e = Vector3::from(*fm.branches[b].points.last().unwrap());
+                    let l = leaves
+                        .iter()
+                        .min_by(|&&a, &&b| {
+                            (Vector3::from(truth[a]) - e)
+                                .norm()
+                                .total_cmp(&(Vector3::from(truth[b]) - e).norm())
+                        })
+                        .unwrap();
+                    s.joints[*l].name.clone()
+                })
+                .collect();
+            println!("    t={t} {}", ids.join(" "));
+        }
+    }
+    if std::env::var("VK_ROOTERR").is_ok() {
+        let r = sol.model.reference_frame;
+        let e: Vec<String> = (0..n)
+            .map(|t| {
+                let truth = s.poses[t][0].rotation * s.poses[r][0].rotation.inverse();
+                let p = Vector3::from(m.root_positions[t]) - Vector3::from(s.joint_positions(t)[0]);
+                format!(
+                    "{:.0}/{:.0}/{:.0}/{:.0}",
+                    m.rotations[t][0].angle_to(&truth).to_degrees(),
+                    truth.angle().to_degrees(),
+                    m.rotations[t][0].angle().to_degrees(),
+                    p.norm()
+                )
+            })
+            .collect();
+        println!("  root error deg/mm: {}", e.join(" "));
+    }
     if std::env::var("VK_SPLIT").is_ok() {
         let (mut ea, mut na, mut ec, mut nc) = (0.0, 0, 0.0, 0);
         for t in 0..n {

@@ -160,6 +160,9 @@ pub struct CommonModel {
 
 struct Descriptor {
     start: [f64; 3],
+    /// The point a fifth of the way along (where a limb leaves the body).
+    near: [f64; 3],
+    end: [f64; 3],
     dir: [f64; 3],
     length: f64,
 }
@@ -171,6 +174,8 @@ fn descriptor(points: &[[f64; 3]], length: f64) -> Descriptor {
     let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-12);
     Descriptor {
         start: a,
+        near: point_at(points, 0.2),
+        end: b,
         dir: d.map(|x| x / n),
         length,
     }
@@ -181,6 +186,10 @@ fn angle(a: [f64; 3], b: [f64; 3]) -> f64 {
         .clamp(-1.0, 1.0)
         .acos()
 }
+
+/// Scale of the end-point terms of the matching cost, as a fraction of the
+/// frame's mean branch length: a quarter of a branch costs 1.
+const END_SCALE: f64 = 0.25;
 
 /// Minimum-cost assignment of rows to columns (Hungarian algorithm with
 /// potentials, O(n^2 m)); `cost` is `rows x cols` with `rows <= cols`.
@@ -346,6 +355,11 @@ pub fn normalise(
             .iter()
             .map(|b| descriptor(&b.points, b.length))
             .collect();
+        let leaf_branch: Vec<bool> = model
+            .branches
+            .iter()
+            .map(|b| model.joints[b.end_joint].kind == crate::model::JointKind::Leaf)
+            .collect();
         // Parent track of each live track, by majority so far.
         let track_parent: Vec<Option<usize>> = parent_votes
             .iter()
@@ -364,7 +378,17 @@ pub fn normalise(
                 / (scale * scale);
             let da = (angle(d.dir, t.dir) / 60f64.to_radians()).powi(2);
             let dl = ((d.length - t.length) / scale).powi(2);
-            dp + da + dl
+            // Where the limb's end and its first fifth moved since the
+            // track's last observation, each capped at 1: two limbs leaving
+            // one node the same way (legs crossing in a stride, a leg
+            // gone into the other and an arm hanging beside it) keep their
+            // own identities, while one large move (a fast limb, frames far
+            // apart) costs no more than a changed direction.
+            let moved = |now: [f64; 3], last: [f64; 3]| -> f64 {
+                let d2: f64 = (0..3).map(|a| (now[a] - last[a]).powi(2)).sum();
+                (d2 / (END_SCALE * scale).powi(2)).min(1.0)
+            };
+            dp + da + dl + moved(d.end, t.end) + moved(d.near, t.near)
         };
         // Two rounds: geometry alone, then with the parent term computed
         // from the first round's identities (branch trees can differ
@@ -381,6 +405,11 @@ pub fn normalise(
                                 return params.new_track_cost;
                             }
                             let mut c = geometric(b, j);
+                            // A limb's end is a leaf; a piece of it that
+                            // ends at a spurious branching is not the limb.
+                            if leaf_branch[b] != live[j].is_leaf {
+                                c += 1.0;
+                            }
                             if round == 1 {
                                 let pb = model.branches[b].parent_branch.and_then(|p| assign[p]);
                                 if pb != track_parent[j] {

@@ -17,8 +17,12 @@ fn main() {
             voxkin::synth::bvh_subject::BvhUnits::Auto,
         )
         .unwrap();
-        let step = (subj.frame_count() / n).max(1);
-        subj.resample(1, step, Some(n)).unwrap()
+        let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+        let step = env("VK_STEP").map_or((subj.frame_count() / n).max(1), |v| v as usize);
+        // VK_START: first frame as a fraction of the file.
+        let start = env("VK_START").map_or(1, |f| (f * subj.frame_count() as f64) as usize);
+        let n = n.min((subj.frame_count() - start) / step);
+        subj.resample(start, step, Some(n)).unwrap()
     } else {
         preset(name, n).unwrap()
     };

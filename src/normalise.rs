@@ -167,14 +167,18 @@ struct Descriptor {
     length: f64,
 }
 
-fn descriptor(points: &[[f64; 3]], length: f64) -> Descriptor {
-    let a = points[0];
-    let b = points[points.len() - 1];
+/// A branch's descriptor, positions relative to `origin` (the frame's
+/// skeleton root: a walking subject's limbs do not drift away from their
+/// tracks while they are hidden).
+fn descriptor(points: &[[f64; 3]], length: f64, origin: [f64; 3]) -> Descriptor {
+    let rel = |p: [f64; 3]| [p[0] - origin[0], p[1] - origin[1], p[2] - origin[2]];
+    let a = rel(points[0]);
+    let b = rel(points[points.len() - 1]);
     let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
     let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-12);
     Descriptor {
         start: a,
-        near: point_at(points, 0.2),
+        near: rel(point_at(points, 0.2)),
         end: b,
         dir: d.map(|x| x / n),
         length,
@@ -350,10 +354,11 @@ pub fn normalise(
             continue;
         }
         let scale = (model.branches.iter().map(|b| b.length).sum::<f64>() / nb as f64).max(1e-6);
+        let origin = model.joints.first().map_or([0.0; 3], |j| j.position);
         let descs: Vec<Descriptor> = model
             .branches
             .iter()
-            .map(|b| descriptor(&b.points, b.length))
+            .map(|b| descriptor(&b.points, b.length, origin))
             .collect();
         let leaf_branch: Vec<bool> = model
             .branches
@@ -429,7 +434,7 @@ pub fn normalise(
         for b in 0..nb {
             let is_leaf =
                 model.joints[model.branches[b].end_joint].kind == crate::model::JointKind::Leaf;
-            let d = descriptor(&model.branches[b].points, model.branches[b].length);
+            let d = descriptor(&model.branches[b].points, model.branches[b].length, origin);
             match assign[b] {
                 Some(k) => {
                     live[k].desc = d;
@@ -457,6 +462,7 @@ pub fn normalise(
     // parent and leaf-ness merge when their descriptors at the frames where
     // one ends and the other begins are alike (same cost as the matching,
     // against twice the new-track threshold); closest pairs first.
+    let origin_of = |t: usize| frames[t].joints.first().map_or([0.0; 3], |j| j.position);
     let frames_of = |k: usize, assign: &[Vec<Option<usize>>]| -> Vec<(usize, usize)> {
         assign
             .iter()
@@ -504,8 +510,8 @@ pub fn normalise(
                 let d1 = &frames[t1].branches[b1];
                 let d2 = &frames[t2].branches[b2];
                 let (x, y) = (
-                    descriptor(&d1.points, d1.length),
-                    descriptor(&d2.points, d2.length),
+                    descriptor(&d1.points, d1.length, origin_of(t1)),
+                    descriptor(&d2.points, d2.length, origin_of(t2)),
                 );
                 let scale = 0.5 * (d1.length + d2.length).max(1e-6);
                 let dp: f64 = (0..3)

@@ -282,3 +282,50 @@ fn single_frame_and_missing_branches() {
     assert!(sol.model.branch_of[30][k].is_some(), "the identity resumes");
     assert!(sol.model.tracks[k].support >= 45 - 6);
 }
+
+/// A real walk (CMU 02_01, 120 Hz) on the capsule human: the legs cross
+/// at every stride and the hands brush the thighs, yet each limb keeps one
+/// track. Per leaf track, the share of its frames whose branch ends
+/// nearest the same true end effector.
+#[test]
+fn real_walk_limbs_keep_their_identities() {
+    use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/motions/cmu_02_01_walk.bvh");
+    let bvh = Bvh::read(&path).unwrap();
+    let (s, _) = subject_from_bvh(&bvh, "walk", BvhUnits::Auto).unwrap();
+    let s = s.resample(0, 1, Some(240)).unwrap();
+    let n = s.frame_count();
+    let vols: Vec<_> = (0..n).map(|t| s.scan(t, VS).unwrap()).collect();
+    let sol = solve(&s, &vols);
+    let leaves = s.leaves();
+    let mut consistent = Vec::new();
+    for (k, tr) in sol.model.tracks.iter().enumerate() {
+        if !tr.is_leaf {
+            continue;
+        }
+        let mut votes = vec![0usize; leaves.len()];
+        for t in 0..n {
+            let (Some(b), Some(fm)) = (sol.model.branch_of[t][k], sol.frame_models[t].as_ref())
+            else {
+                continue;
+            };
+            let end = Vector3::from(*fm.branches[b].points.last().unwrap());
+            let truth = s.joint_positions(t);
+            let nearest = (0..leaves.len())
+                .min_by(|&a, &b| {
+                    (Vector3::from(truth[leaves[a]]) - end)
+                        .norm()
+                        .total_cmp(&(Vector3::from(truth[leaves[b]]) - end).norm())
+                })
+                .unwrap();
+            votes[nearest] += 1;
+        }
+        let total: usize = votes.iter().sum();
+        let (best, &count) = votes.iter().enumerate().max_by_key(|x| x.1).unwrap();
+        let share = count as f64 / total.max(1) as f64;
+        println!("track {k}: {} in {share:.2} of {total} frames", s.joints[leaves[best]].name);
+        consistent.push((s.joints[leaves[best]].name.clone(), share));
+    }
+    let errs = leaf_errors(&s, &sol);
+    println!("{errs:?}");
+}

@@ -42,10 +42,13 @@ fn main() {
         .map(|t| noise.apply(&s.scan(t, vs).unwrap(), t as u64))
         .collect();
     let solver = NssParams::default().validate().unwrap();
-    let params = SequenceParams {
+    let mut params = SequenceParams {
         fps: s.fps,
         ..SequenceParams::default()
     };
+    if let Some(v) = std::env::var("VK_MINSUP").ok().and_then(|v| v.parse().ok()) {
+        params.normalise.min_support = v;
+    }
     let sol = solve_sequence(&vols, &solver, &params).unwrap();
     let m = &sol.motion;
     println!(

@@ -6,12 +6,18 @@
 //!
 //!    ```text
 //!    cost(b, k) = |p_b - p_k|^2 / L^2 + (angle(d_b, d_k) / 60 deg)^2
-//!                 + (l_b - l_k)^2 / L^2 + [parent(b) != parent(k)],
+//!                 + (l_b - l_k)^2 / L^2 + [parent(b) != parent(k)]
+//!                 + min(1, |e_b - e_k|^2 / (L/4)^2) + min(1, |n_b - n_k|^2 / (L/4)^2)
+//!                 + [leaf(b) != leaf(k)],
 //!    ```
 //!
 //!    with `p` the branch's parent (start) point, `d` its chord direction,
 //!    `l` its length and `L` the frame's mean branch length, and the mapping
-//!    of least total cost (Hungarian assignment). The parent term, of
+//!    of least total cost (Hungarian assignment). Beyond the paper, the end
+//!    point `e`, the point a fifth along `n` (positions relative to the
+//!    frame's skeleton root) and the leaf flag tell apart limbs that leave
+//!    one node the same way: legs crossing in a stride, a hidden leg's
+//!    track and an arm hanging beside it. The parent term, of
 //!    weight one, uses a first, purely geometric assignment, so a limb still
 //!    matches when the branch tree differs between frames (limbs leaving
 //!    one branching node in one frame, two in the next); a track's parent
@@ -60,7 +66,9 @@ pub enum NormaliseError {
 pub struct NormaliseParams {
     /// Matching cost above which a branch starts a new track; default 3.
     pub new_track_cost: f64,
-    /// Fraction of frames a track must be seen in to enter the model; default 0.5.
+    /// Fraction of frames a track must be seen in to enter the model; default
+    /// 0.3 (a limb that touches the body most of the time is still a limb:
+    /// its motion is interpolated where it is hidden).
     pub min_support: f64,
     /// Kernel bandwidth of the joint density, as a fraction of branch length; default 0.05.
     pub bandwidth: f64,
@@ -74,7 +82,7 @@ impl Default for NormaliseParams {
     fn default() -> Self {
         NormaliseParams {
             new_track_cost: 3.0,
-            min_support: 0.5,
+            min_support: 0.3,
             bandwidth: 0.05,
             min_peak_mass: 0.1,
             min_joint_rotation_deg: 15.0,

@@ -14,9 +14,9 @@
 //! point of those axes in the root's frame ([`pivot_of_lines`]) when they
 //! meet within 4% of the link's length (RMS). When the axes of a limb's
 //! second link meet so, its first link (spine to shoulder) is rigid with the
-//! body and adds no joint. The pivots, held on their limbs' axes, also fix
-//! the root's twist about a thin body's axis, which the body's own points
-//! leave free.
+//! body and adds no joint. When the root body's points lie on one line (a
+//! spine), the pivots, held on their limbs' axes, also fix the root's twist
+//! about it, which the body's own points leave free.
 //!
 //! **Stars.** When three or more limbs and nothing else leave the root (a
 //! round body with legs, which has no branch of its own), each limb's first
@@ -201,6 +201,12 @@ pub fn pivot_of_lines(
 /// before any unmodelled bend further out (an elbow bent a little).
 const AXIS_FROM: f64 = 0.15;
 const AXIS_TO: f64 = 0.45;
+
+/// A root body whose points spread across its axis by less than this
+/// (second over first eigenvalue of their scatter; a spine alone is near
+/// 0.0003, a spine with the hips a hand's width off it 0.005) is thin: its
+/// twist comes from the limbs' pivots.
+const THIN_BODY: f64 = 0.002;
 
 /// Weight of the prior in [`pivot_of_lines`] for links hinged on the root.
 const PIVOT_PRIOR: f64 = 0.01;
@@ -443,7 +449,30 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
     };
     let mut root_rot: Vec<Option<Matrix3<f64>>> = vec![None; nt];
     let mut root_pos: Vec<Option<Vector3<f64>>> = skeleton_root.clone();
-    let passes = if hinged.is_empty() { 1 } else { 3 };
+    // The body's own points leave the twist about their axis free when they
+    // lie on one line (a spine, the root body being its upper and lower
+    // halves); only then do the limbs' pivots turn the root.
+    let thin_body = {
+        let pts: Vec<Vector3<f64>> = ref_body
+            .iter()
+            .flatten()
+            .copied()
+            .chain([ref_root])
+            .collect();
+        let c = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        let mut m = Matrix3::zeros();
+        for p in &pts {
+            m += (p - c) * (p - c).transpose();
+        }
+        let mut e: Vec<f64> = m.symmetric_eigen().eigenvalues.iter().copied().collect();
+        e.sort_by(|a, b| b.total_cmp(a));
+        e[1] < THIN_BODY * e[0]
+    };
+    let passes = if hinged.is_empty() || !thin_body {
+        1
+    } else {
+        3
+    };
     for pass in 0..passes {
         // Pivots of the previous pass, with their axis lines.
         let features: Vec<(Vector3<f64>, &Vec<Option<Line>>)> = if pass == 0 {

@@ -290,7 +290,8 @@ fn single_frame_and_missing_branches() {
 #[test]
 fn real_walk_limbs_keep_their_identities() {
     use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/motions/cmu_02_01_walk.bvh");
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/motions/cmu_02_01_walk.bvh");
     let bvh = Bvh::read(&path).unwrap();
     let (s, _) = subject_from_bvh(&bvh, "walk", BvhUnits::Auto).unwrap();
     let s = s.resample(0, 1, Some(240)).unwrap();
@@ -323,9 +324,25 @@ fn real_walk_limbs_keep_their_identities() {
         let total: usize = votes.iter().sum();
         let (best, &count) = votes.iter().enumerate().max_by_key(|x| x.1).unwrap();
         let share = count as f64 / total.max(1) as f64;
-        println!("track {k}: {} in {share:.2} of {total} frames", s.joints[leaves[best]].name);
+        println!(
+            "track {k}: {} in {share:.2} of {total} frames",
+            s.joints[leaves[best]].name
+        );
         consistent.push((s.joints[leaves[best]].name.clone(), share));
     }
-    let errs = leaf_errors(&s, &sol);
-    println!("{errs:?}");
+    // Measured: 0.86-1.00 (the legs were 0.51 and 0.67 before the end-point
+    // and root-relative terms of the matching cost).
+    let mut names: Vec<&str> = consistent.iter().map(|c| c.0.as_str()).collect();
+    names.sort();
+    names.dedup();
+    assert_eq!(names.len(), 5, "one track per end effector: {consistent:?}");
+    for (name, share) in &consistent {
+        assert!(*share >= 0.8, "{name}: {share:.2}");
+    }
+    // Measured 3.1-6.4 voxels: the capsule arms brush the thighs in most
+    // frames and the bending spine is one rigid root body.
+    for (leaf, e) in leaf_errors(&s, &sol) {
+        println!("{leaf}: {:.2} voxels", e / VS);
+        assert!(e < 8.0 * VS, "{leaf}: {e:.1} mm");
+    }
 }

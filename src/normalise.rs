@@ -36,7 +36,10 @@
 //!    `min_joint_rotation_deg`: a
 //!    joint appears only where the sequence shows rotation about it; it is
 //!    then placed at the curve's corner between its neighbours (the point
-//!    farthest from their chord, averaged over frames by that distance). The
+//!    farthest from their chord, averaged over frames by that distance). A
+//!    joint whose bend changes at random between consecutive frames rather
+//!    than smoothly ([`bend_incoherence`] above 0.75) is carving noise at a
+//!    limb's tip and is dropped. The
 //!    branches leaving the root that stay rigid relative to each other form
 //!    the root body, so the root (often mid-link, paper section 5) and
 //!    branching nodes inside the body add no joints. A star (three or more
@@ -695,6 +698,19 @@ pub fn normalise(
         // Profile peaks lag a bend by part of a window; the bend itself
         // is the curve's corner.
         let joints = corner_refined(joints, &seen, frames, leaf, mean_length);
+        // Noise turns a curve at random from frame to frame; a joint turns
+        // it smoothly. Two joints the refinement brought within a window
+        // are one.
+        let mut coherent: Vec<f64> = Vec::new();
+        for u in joints {
+            let inc = bend_incoherence(&seen, frames, u, window, leaf, mean_length);
+            if inc.is_some_and(|x| x < MAX_BEND_INCOHERENCE)
+                && coherent.last().is_none_or(|&p| u - p > 0.5 * window)
+            {
+                coherent.push(u);
+            }
+        }
+        let joints = coherent;
         let parent = kept_parent(k).map(|p| remap[p]).filter(|&p| p < ki);
         tracks.push(Track {
             parent,
@@ -805,6 +821,59 @@ fn corner_refined(
         }
     }
     out
+}
+
+/// Joints whose bend changes more at random than this between frames
+/// ([`bend_incoherence`]) are noise. Measured on the noisy presets: real
+/// hips and knees 0.27-0.62, spurious tip joints 0.83-1.07.
+const MAX_BEND_INCOHERENCE: f64 = 0.75;
+
+/// How much of the bend at `u` changes at random between consecutive
+/// frames: with `c_t` the direction after `u` aligned by the direction
+/// before it (as in [`rotation_profile`]), `mean |c_t - c_(t-1)|^2 /
+/// (2 var(c))` over consecutive frames, i.e. one minus the lag-one
+/// autocorrelation: near 0 for a joint moving smoothly, near 1 for noise.
+/// `None` with fewer than three consecutive pairs or no variation.
+pub fn bend_incoherence(
+    seen: &[(usize, usize)],
+    frames: &[FrameModel],
+    u: f64,
+    w: f64,
+    leaf: bool,
+    mean_length: f64,
+) -> Option<f64> {
+    use nalgebra::{UnitQuaternion, Vector3};
+    let (ua, uc) = ((u - w).max(0.0), (u + w).min(1.0));
+    let mut a_ref: Option<Vector3<f64>> = None;
+    let mut series: Vec<(usize, Vector3<f64>)> = Vec::with_capacity(seen.len());
+    for &(t, b) in seen {
+        let pts = &frames[t].branches[b].points;
+        let at = |x: f64| Vector3::from(track_point(pts, x, leaf, mean_length));
+        let (p0, p1, p2) = (at(ua), at(u), at(uc));
+        let (Some(a), Some(c)) = ((p1 - p0).try_normalize(1e-9), (p2 - p1).try_normalize(1e-9))
+        else {
+            continue;
+        };
+        let ar = *a_ref.get_or_insert(a);
+        let r = UnitQuaternion::rotation_between(&a, &ar).unwrap_or_else(UnitQuaternion::identity);
+        series.push((t, r * c));
+    }
+    let n = series.len() as f64;
+    let mean = series.iter().map(|x| x.1).sum::<Vector3<f64>>() / n.max(1.0);
+    let var = series
+        .iter()
+        .map(|x| (x.1 - mean).norm_squared())
+        .sum::<f64>()
+        / n.max(1.0);
+    let steps: Vec<f64> = series
+        .windows(2)
+        .filter(|p| p[1].0 == p[0].0 + 1)
+        .map(|p| (p[1].1 - p[0].1).norm_squared())
+        .collect();
+    if steps.len() < 3 || var <= 0.0 {
+        return None;
+    }
+    Some(steps.iter().sum::<f64>() / steps.len() as f64 / (2.0 * var))
 }
 
 /// Peaks of a Gaussian kernel density of `samples` on [0, 1] with the given

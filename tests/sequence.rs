@@ -346,3 +346,34 @@ fn real_walk_limbs_keep_their_identities() {
         assert!(e < 8.0 * VS, "{leaf}: {e:.1} mm");
     }
 }
+
+/// Carving noise (5% surface flips, two ghosts, three holes per frame)
+/// wobbles the limbs' tips; the wobble is random from frame to frame, a
+/// joint's bend is smooth, so the stars keep their true joint counts within
+/// one (before the coherence test, seed 1 gave 19 and 12; now seeds 1-6
+/// give 12-13 and 8-10, the exact count in 8 of 12 runs).
+#[test]
+fn noisy_stars_keep_their_true_joint_counts() {
+    use voxkin::synth::noise::NoiseSpec;
+    for (name, true_joints) in [("hexapod_walker", 13usize), ("tripod_tail", 9)] {
+        let s = preset(name, 60).unwrap();
+        for seed in 1..=3 {
+            let noise = NoiseSpec {
+                seed,
+                ..NoiseSpec::default()
+            };
+            let vols: Vec<_> = (0..60)
+                .map(|t| noise.apply(&s.scan(t, VS).unwrap(), t as u64))
+                .collect();
+            let sol = solve(&s, &vols);
+            let n = sol.motion.joints.len();
+            assert!(
+                n.abs_diff(true_joints) <= 1,
+                "{name} seed {seed}: {n} joints"
+            );
+            for (leaf, e) in leaf_errors(&s, &sol) {
+                assert!(e < 3.0 * VS, "{name} seed {seed} {leaf}: {e:.1} mm");
+            }
+        }
+    }
+}

@@ -16,7 +16,9 @@
 //! second link meet so, its first link (spine to shoulder) is rigid with the
 //! body and adds no joint. When the root body's points lie on one line (a
 //! spine), the pivots, held on their limbs' axes, also fix the root's twist
-//! about it, which the body's own points leave free.
+//! about it, which the body's own points leave free. A limb whose first
+//! link is part of the root body (pelvis to hip) has its first joint at its
+//! median position in the root's frame.
 //!
 //! **Stars.** When three or more limbs and nothing else leave the root (a
 //! round body with legs, which has no branch of its own), each limb's first
@@ -551,6 +553,28 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
         if let Some((i, p)) = choose(c, &root_rot, &root_pos, PIVOT_TOLERANCE) {
             fused[k] = c[i].link == 1;
             pivot[k] = Some(p);
+        }
+    }
+    // A root-body limb (a leg whose first link, pelvis to hip, is rigid with
+    // the body) has its first joint fixed in the root's frame: its median
+    // position there. On the curve it slides as the branch's length changes
+    // from frame to frame (a leaf track is measured from its tip), which
+    // left the rest offset of one frame and the motion of another.
+    for k in (0..tracks.len()).filter(|&k| !star && tracks[k].root_body && knots_of[k].len() >= 3) {
+        let rest: Vec<Vector3<f64>> = (0..nt)
+            .filter_map(|t| {
+                let x = point(t, k, knots_of[k][1])?;
+                Some(ref_root + root_rot[t]?.transpose() * (x - root_pos[t]?))
+            })
+            .collect();
+        if !rest.is_empty() {
+            // Component-wise median: frames where the track holds another
+            // limb's branch do not pull it.
+            pivot[k] = Some(Vector3::from_fn(|a, _| {
+                let mut v: Vec<f64> = rest.iter().map(|x| x[a]).collect();
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            }));
         }
     }
     // Root-rest coordinates of a world point of frame `t`, and back.

@@ -67,7 +67,9 @@ pub enum NormaliseError {
 /// Parameters of the normaliser.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NormaliseParams {
-    /// Matching cost above which a branch starts a new track; default 3.
+    /// Matching cost above which a branch starts a new track; default 2 (a
+    /// stale track is not handed to a branch that only half resembles it;
+    /// broken identities rejoin in a later step).
     pub new_track_cost: f64,
     /// Fraction of frames a track must be seen in to enter the model; default
     /// 0.3 (a limb that touches the body most of the time is still a limb:
@@ -84,7 +86,7 @@ pub struct NormaliseParams {
 impl Default for NormaliseParams {
     fn default() -> Self {
         NormaliseParams {
-            new_track_cost: 3.0,
+            new_track_cost: 2.0,
             min_support: 0.3,
             bandwidth: 0.05,
             min_peak_mass: 0.1,

@@ -330,7 +330,7 @@ fn real_walk_limbs_keep_their_identities() {
         );
         consistent.push((s.joints[leaves[best]].name.clone(), share));
     }
-    // Measured: 0.86-1.00 (the legs were 0.51 and 0.67 before the end-point
+    // Measured: 0.92-1.00 (the legs were 0.51 and 0.67 before the end-point
     // and root-relative terms of the matching cost).
     let mut names: Vec<&str> = consistent.iter().map(|c| c.0.as_str()).collect();
     names.sort();
@@ -339,18 +339,16 @@ fn real_walk_limbs_keep_their_identities() {
     for (name, share) in &consistent {
         assert!(*share >= 0.8, "{name}: {share:.2}");
     }
-    // Measured: mean 4.3 voxels; right toe 2.0, hands 4.1 and 3.2, head
-    // 3.1, left toe 9.0 (its branch joins its track only after frame 21;
-    // before that the leg holds the first pose seen). The capsule arms
-    // brush the thighs in most frames and the bending spine is one rigid
-    // root body.
+    // Measured: mean 2.7 voxels; toes 4.4 and 1.8, hands 3.7 and 2.8, head
+    // 0.9. The capsule arms brush the thighs in most frames, the legs touch
+    // at mid-stance, and the bending spine is one rigid root body.
     let errs = leaf_errors(&s, &sol);
     let mean = errs.iter().map(|e| e.1).sum::<f64>() / errs.len() as f64;
     for (leaf, e) in &errs {
         println!("{leaf}: {:.2} voxels", e / VS);
-        assert!(*e < 12.0 * VS, "{leaf}: {e:.1} mm");
+        assert!(*e < 6.0 * VS, "{leaf}: {e:.1} mm");
     }
-    assert!(mean < 6.0 * VS, "mean {mean:.1} mm");
+    assert!(mean < 4.0 * VS, "mean {mean:.1} mm");
 }
 
 /// Carving noise (5% surface flips, two ghosts, three holes per frame)

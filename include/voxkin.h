@@ -149,8 +149,18 @@ enum voxkin_status voxkin_frame_nodes(const struct voxkin_frame *frame,
 void voxkin_frame_free(struct voxkin_frame *frame);
 
 // A sequence at `fps` frames per second, low-pass filtered at `cutoff_hz`
-// (<= 0 turns filtering off). World Y-up.
+// (<= 0 turns filtering off). The input world is Y-up unless the "up"
+// option (`voxkin_sequence_set_option`) says Z.
 enum voxkin_status voxkin_sequence_new(double fps, double cutoff_hz, struct voxkin_sequence **out);
+
+// Sets one option of the sequence passes by name: "cutoff_hz" (a number,
+// or "off"), "up" ("y" or "z": the input world's up axis), and the
+// normaliser's "new_track_cost", "min_support", "bandwidth",
+// "min_peak_mass", "min_joint_rotation_deg" (see `NormaliseParams`). The
+// sequence is unchanged when the value is invalid.
+enum voxkin_status voxkin_sequence_set_option(struct voxkin_sequence *seq,
+                                              const char *key,
+                                              const char *value);
 
 // Appends a solved frame (copied), or an unsolved one when `frame` is NULL
 // (it will be interpolated and flagged).

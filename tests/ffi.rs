@@ -142,13 +142,67 @@ fn solve_a_sequence_and_write_a_bvh_through_the_abi() {
             voxkin_volume_free(vol);
         }
         assert_eq!(voxkin_sequence_frame_count(seq), 6);
+        // Options: bad values and names are refused with a message and
+        // change nothing; good ones take.
+        let set = |k: &str, v: &str| {
+            let (k, v) = (CString::new(k).unwrap(), CString::new(v).unwrap());
+            voxkin_sequence_set_option(seq, k.as_ptr(), v.as_ptr())
+        };
+        assert_eq!(
+            set("min_support", "1.5"),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("min_support"), "{}", last_error());
+        assert_eq!(
+            set("cutoff_hz", "-2"),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert_eq!(
+            set("up", "x"),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert_eq!(
+            set("wobble", "1"),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("unknown option 'wobble'"));
+        assert_eq!(
+            voxkin_sequence_set_option(seq, null(), null()),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        for (k, v) in [
+            ("min_support", "0.3"),
+            ("new_track_cost", "2"),
+            ("cutoff_hz", "off"),
+            ("cutoff_hz", "6"),
+            ("up", "y"),
+        ] {
+            assert_eq!(set(k, v), voxkin_status::VOXKIN_STATUS_OK, "{k}={v}");
+        }
         let path = d.path().join("m.bvh");
         let cpath = CString::new(path.to_str().unwrap()).unwrap();
         assert_eq!(
             voxkin_sequence_write_bvh(seq, cpath.as_ptr(), 10.0),
             voxkin_status::VOXKIN_STATUS_OK
         );
-        assert_eq!(voxkin::bvh::Bvh::read(&path).unwrap().frame_count, 6);
+        let y_up = voxkin::bvh::Bvh::read(&path).unwrap();
+        assert_eq!(y_up.frame_count, 6);
+        // The same frames read as a Z-up world come out turned to Y-up.
+        assert_eq!(set("up", "z"), voxkin_status::VOXKIN_STATUS_OK);
+        let path_z = d.path().join("m_z.bvh");
+        let cpath_z = CString::new(path_z.to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_sequence_write_bvh(seq, cpath_z.as_ptr(), 10.0),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let z_up = voxkin::bvh::Bvh::read(&path_z).unwrap();
+        let root = |b: &voxkin::bvh::Bvh| [b.motion[0], b.motion[1], b.motion[2]];
+        let want = voxkin::sequence::to_y_up(voxkin::synth::Up::Z, root(&y_up));
+        let got = root(&z_up);
+        assert!(
+            (0..3).all(|a| (got[a] - want[a]).abs() < 1e-2),
+            "{got:?} vs {want:?}"
+        );
         voxkin_sequence_free(seq);
         voxkin_solver_free(solver);
     }

@@ -429,7 +429,8 @@ pub struct voxkin_sequence {
 }
 
 /// A sequence at `fps` frames per second, low-pass filtered at `cutoff_hz`
-/// (<= 0 turns filtering off). World Y-up.
+/// (<= 0 turns filtering off). The input world is Y-up unless the "up"
+/// option (`voxkin_sequence_set_option`) says Z.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_new(
     fps: f64,
@@ -458,6 +459,65 @@ pub unsafe extern "C" fn voxkin_sequence_new(
                 frames: Vec::new(),
             },
         );
+        Ok(())
+    })
+}
+
+/// Sets one option of the sequence passes by name: "cutoff_hz" (a number,
+/// or "off"), "up" ("y" or "z": the input world's up axis), and the
+/// normaliser's "new_track_cost", "min_support", "bandwidth",
+/// "min_peak_mass", "min_joint_rotation_deg" (see `NormaliseParams`). The
+/// sequence is unchanged when the value is invalid.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_set_option(
+    seq: *mut voxkin_sequence,
+    key: *const c_char,
+    value: *const c_char,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
+        if key.is_null() || value.is_null() {
+            return Err(null("key or value"));
+        }
+        let k = CStr::from_ptr(key).to_string_lossy().into_owned();
+        let v = CStr::from_ptr(value).to_string_lossy().into_owned();
+        let num = |v: &str| {
+            v.trim()
+                .parse::<f64>()
+                .map_err(|_| invalid(format!("option {k}: '{v}' is not a number")))
+        };
+        let mut p = s.params.clone();
+        match k.as_str() {
+            "cutoff_hz" => {
+                p.cutoff_hz = match v.trim() {
+                    "off" => None,
+                    x => {
+                        let c = num(x)?;
+                        if !(c.is_finite() && c > 0.0) {
+                            return Err(invalid(format!(
+                                "option cutoff_hz: must be finite and > 0 (or off), got {v}"
+                            )));
+                        }
+                        Some(c)
+                    }
+                }
+            }
+            "up" => {
+                p.up = match v.trim() {
+                    "y" | "Y" => crate::synth::Up::Y,
+                    "z" | "Z" => crate::synth::Up::Z,
+                    _ => return Err(invalid(format!("option up: '{v}' is not y or z"))),
+                }
+            }
+            "new_track_cost" => p.normalise.new_track_cost = num(&v)?,
+            "min_support" => p.normalise.min_support = num(&v)?,
+            "bandwidth" => p.normalise.bandwidth = num(&v)?,
+            "min_peak_mass" => p.normalise.min_peak_mass = num(&v)?,
+            "min_joint_rotation_deg" => p.normalise.min_joint_rotation_deg = num(&v)?,
+            _ => return Err(invalid(format!("unknown option '{k}'"))),
+        }
+        p.normalise.validate().map_err(|e| invalid(e.to_string()))?;
+        s.params = p;
         Ok(())
     })
 }
@@ -504,7 +564,16 @@ pub unsafe extern "C" fn voxkin_sequence_write_bvh(
                 "the sequence has no solved frame".into(),
             ));
         }
-        let (_, _, motion, _, _) = model_and_motion(&s.frames, &s.params)
+        let up = s.params.up;
+        let frames: Vec<Option<FrameModel>> = s
+            .frames
+            .iter()
+            .map(|f| {
+                f.as_ref()
+                    .map(|m| m.mapped(|p| crate::sequence::to_y_up(up, p)))
+            })
+            .collect();
+        let (_, _, motion, _, _) = model_and_motion(&frames, &s.params)
             .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
         let text = crate::bvh::Bvh::from_motion(&motion, mm_per_unit).to_text();
         crate::fsutil::write_atomic(&p, text.as_bytes())

@@ -40,9 +40,6 @@ typedef enum voxkin_status {
   VOXKIN_STATUS_PANIC = 6,
 } voxkin_status;
 
-// The longer bridges allowed to elongated limb pieces (see [`gap_bridges`]).
-typedef struct LimbBridge LimbBridge;
-
 // The carver of one rig and grid (look-up tables built once; immutable).
 typedef struct voxkin_carver voxkin_carver;
 

@@ -273,6 +273,57 @@ struct Observed {
     end: Vec<Vec<Option<Vector3<f64>>>>,
 }
 
+/// The root's rotation and position in one frame: a rigid fit of the
+/// root body's points `now` to their rest positions `rest` (about their
+/// centroids, and as directions from the skeleton root, `rest_root` at rest
+/// and `root` now), biased towards `prior`. With `limbs` (pivots in rest
+/// coordinates and their limbs' axis lines now), four rounds of
+/// point-to-line ICP also put each pivot on its axis. `None` when no body
+/// point is seen in both.
+fn fit_root_frame(
+    rest: &[Option<Vector3<f64>>],
+    now: &[Option<Vector3<f64>>],
+    rest_root: Vector3<f64>,
+    root: Vector3<f64>,
+    limbs: &[(Vector3<f64>, Line)],
+    prior: &Matrix3<f64>,
+) -> Option<(Matrix3<f64>, Vector3<f64>)> {
+    let pairs: Vec<(Vector3<f64>, Vector3<f64>)> = rest
+        .iter()
+        .zip(now)
+        .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
+        .collect();
+    if pairs.is_empty() {
+        return None;
+    }
+    let k = pairs.len() as f64;
+    let ca = pairs.iter().map(|p| p.0).sum::<Vector3<f64>>() / k;
+    let cb = pairs.iter().map(|p| p.1).sum::<Vector3<f64>>() / k;
+    let mut a = Vec::new();
+    let mut b = Vec::new();
+    for (x, y) in &pairs {
+        a.push(x - ca);
+        b.push(y - cb);
+        a.push(x - rest_root);
+        b.push(y - root);
+    }
+    let mut rot = kabsch(&a, &b, prior);
+    for _ in 0..if limbs.is_empty() { 0 } else { 4 } {
+        let pos = cb + rot * (rest_root - ca);
+        let (mut a2, mut b2) = (a.clone(), b.clone());
+        for (p, (m, d)) in limbs {
+            let w = pos + rot * (p - rest_root);
+            let y = m + d * d.dot(&(w - m));
+            a2.push(p - ca);
+            b2.push(y - cb);
+            a2.push(p - rest_root);
+            b2.push(y - root);
+        }
+        rot = kabsch(&a2, &b2, prior);
+    }
+    Some((rot, cb + rot * (rest_root - ca)))
+}
+
 /// Fits the common model to every frame (pass 3) without filtering.
 ///
 /// `frames[t]` is `None` where the frame could not be solved.
@@ -495,49 +546,20 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
                 continue;
             }
             let Some(rp) = skeleton_root[t] else { continue };
-            let cur = body_points(t);
-            let pairs: Vec<(Vector3<f64>, Vector3<f64>)> = ref_body
-                .iter()
-                .zip(&cur)
-                .filter_map(|(x, y)| Some(((*x)?, (*y)?)))
-                .collect();
-            if pairs.is_empty() {
-                root_pos[t] = None;
-                continue;
-            }
-            let k = pairs.len() as f64;
-            let ca = pairs.iter().map(|p| p.0).sum::<Vector3<f64>>() / k;
-            let cb = pairs.iter().map(|p| p.1).sum::<Vector3<f64>>() / k;
-            let mut a = Vec::new();
-            let mut b = Vec::new();
-            for (x, y) in &pairs {
-                a.push(x - ca);
-                b.push(y - cb);
-                a.push(x - ref_root);
-                b.push(y - rp);
-            }
-            let mut rot = kabsch(&a, &b, &prior);
             let limbs: Vec<(Vector3<f64>, Line)> = features
                 .iter()
                 .filter_map(|(p, lines)| Some((*p, lines[t]?)))
                 .collect();
-            for _ in 0..if limbs.is_empty() { 0 } else { 4 } {
-                let pos = cb + rot * (ref_root - ca);
-                let (mut a2, mut b2) = (a.clone(), b.clone());
-                for (p, (m, d)) in &limbs {
-                    let w = pos + rot * (p - ref_root);
-                    let y = m + d * d.dot(&(w - m));
-                    a2.push(p - ca);
-                    b2.push(y - cb);
-                    a2.push(p - ref_root);
-                    b2.push(y - rp);
-                }
-                rot = kabsch(&a2, &b2, &prior);
-            }
+            let Some((rot, pos)) =
+                fit_root_frame(&ref_body, &body_points(t), ref_root, rp, &limbs, &prior)
+            else {
+                root_pos[t] = None;
+                continue;
+            };
             prior = rot;
             root_rot[t] = Some(rot);
             if !star {
-                root_pos[t] = Some(cb + rot * (ref_root - ca));
+                root_pos[t] = Some(pos);
             }
         }
         // The rest pose is the reference frame's: its root turns by nothing.
@@ -963,6 +985,47 @@ impl Motion {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn root_fit_recovers_a_known_motion_and_limbs_fix_a_spines_twist() {
+        let turn = Rotation3::from_axis_angle(&Vector3::y_axis(), 30f64.to_radians()).into_inner()
+            * Rotation3::from_axis_angle(&Vector3::x_axis(), 10f64.to_radians()).into_inner();
+        let shift = Vector3::new(50.0, -20.0, 300.0);
+        let rest_root = Vector3::new(0.0, 1000.0, 0.0);
+        let moved = |x: Vector3<f64>| rest_root + shift + turn * (x - rest_root);
+        // A spine: points on one line through the root, twist left free.
+        let spine: Vec<Option<Vector3<f64>>> = [300.0, -250.0, 480.0]
+            .iter()
+            .map(|&dy| Some(rest_root + Vector3::new(0.0, dy, 0.0)))
+            .collect();
+        let now: Vec<Option<Vector3<f64>>> = spine.iter().map(|p| p.map(moved)).collect();
+        let root = moved(rest_root);
+        let (rot, pos) =
+            fit_root_frame(&spine, &now, rest_root, root, &[], &Matrix3::identity()).unwrap();
+        assert!((pos - root).norm() < 0.5, "{pos:?}");
+        let axis = turn * Vector3::y();
+        let e = (rot * Vector3::y() - axis).norm();
+        assert!(e < 1e-3, "the spine's direction: {e}");
+        let twist_error = |r: &Matrix3<f64>| (r * Vector3::x() - turn * Vector3::x()).norm();
+        assert!(
+            twist_error(&rot) > 0.3,
+            "the twist is the prior's, not the truth"
+        );
+        // Two shoulders on their arms' axes: the twist comes out.
+        let limbs: Vec<(Vector3<f64>, Line)> = [1.0, -1.0]
+            .iter()
+            .map(|&side| {
+                let pivot = rest_root + Vector3::new(side * 200.0, 400.0, 0.0);
+                let d = turn * Vector3::new(side * 0.6, -0.8, 0.0);
+                (pivot, (moved(pivot) + d * 250.0, d))
+            })
+            .collect();
+        let (rot, pos) =
+            fit_root_frame(&spine, &now, rest_root, root, &limbs, &Matrix3::identity()).unwrap();
+        assert!(twist_error(&rot) < 0.02, "{}", twist_error(&rot));
+        assert!((pos - root).norm() < 1.0, "{pos:?}");
+        assert!(fit_root_frame(&[None], &[None], rest_root, root, &[], &rot).is_none());
+    }
 
     #[test]
     fn pivot_of_lines_finds_the_centre_the_axes_turn_about() {

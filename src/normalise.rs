@@ -171,6 +171,7 @@ pub struct CommonModel {
     pub reference_frame: usize,
 }
 
+#[derive(Clone, Copy)]
 struct Descriptor {
     start: [f64; 3],
     /// The point a fifth of the way along (where a limb leaves the body).
@@ -196,6 +197,24 @@ fn descriptor(points: &[[f64; 3]], length: f64, origin: [f64; 3]) -> Descriptor 
         dir: d.map(|x| x / n),
         length,
     }
+}
+
+/// The paper's matching cost between two branch descriptors: start
+/// distance, chord angle (60 degrees costs 1) and length difference, with
+/// lengths in units of `scale`.
+fn paper_cost(x: &Descriptor, y: &Descriptor, scale: f64) -> f64 {
+    let dp: f64 = (0..3)
+        .map(|a| (x.start[a] - y.start[a]).powi(2))
+        .sum::<f64>()
+        / (scale * scale);
+    let da = (angle(x.dir, y.dir) / 60f64.to_radians()).powi(2);
+    let dl = ((x.length - y.length) / scale).powi(2);
+    dp + da + dl
+}
+
+/// The frame's skeleton root, the origin of its branch descriptors.
+fn frame_origin(model: &FrameModel) -> [f64; 3] {
+    model.joints.first().map_or([0.0; 3], |j| j.position)
 }
 
 fn angle(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -367,7 +386,7 @@ pub fn normalise(
             continue;
         }
         let scale = (model.branches.iter().map(|b| b.length).sum::<f64>() / nb as f64).max(1e-6);
-        let origin = model.joints.first().map_or([0.0; 3], |j| j.position);
+        let origin = frame_origin(model);
         let descs: Vec<Descriptor> = model
             .branches
             .iter()
@@ -390,12 +409,6 @@ pub fn normalise(
         let geometric = |b: usize, k: usize| {
             let d = &descs[b];
             let t = &live[k].desc;
-            let dp: f64 = (0..3)
-                .map(|a| (d.start[a] - t.start[a]).powi(2))
-                .sum::<f64>()
-                / (scale * scale);
-            let da = (angle(d.dir, t.dir) / 60f64.to_radians()).powi(2);
-            let dl = ((d.length - t.length) / scale).powi(2);
             // Where the limb's end and its first fifth moved since the
             // track's last observation, each capped at 1: two limbs leaving
             // one node the same way (legs crossing in a stride, a leg
@@ -406,7 +419,7 @@ pub fn normalise(
                 let d2: f64 = (0..3).map(|a| (now[a] - last[a]).powi(2)).sum();
                 (d2 / (END_SCALE * scale).powi(2)).min(1.0)
             };
-            dp + da + dl + moved(d.end, t.end) + moved(d.near, t.near)
+            paper_cost(d, t, scale) + moved(d.end, t.end) + moved(d.near, t.near)
         };
         // Two rounds: geometry alone, then with the parent term computed
         // from the first round's identities (branch trees can differ
@@ -445,9 +458,7 @@ pub fn normalise(
             }
         }
         for b in 0..nb {
-            let is_leaf =
-                model.joints[model.branches[b].end_joint].kind == crate::model::JointKind::Leaf;
-            let d = descriptor(&model.branches[b].points, model.branches[b].length, origin);
+            let (d, is_leaf) = (descs[b], leaf_branch[b]);
             match assign[b] {
                 Some(k) => {
                     live[k].desc = d;
@@ -475,7 +486,6 @@ pub fn normalise(
     // parent and leaf-ness merge when their descriptors at the frames where
     // one ends and the other begins are alike (same cost as the matching,
     // against twice the new-track threshold); closest pairs first.
-    let origin_of = |t: usize| frames[t].joints.first().map_or([0.0; 3], |j| j.position);
     let frames_of = |k: usize, assign: &[Vec<Option<usize>>]| -> Vec<(usize, usize)> {
         assign
             .iter()
@@ -523,17 +533,10 @@ pub fn normalise(
                 let d1 = &frames[t1].branches[b1];
                 let d2 = &frames[t2].branches[b2];
                 let (x, y) = (
-                    descriptor(&d1.points, d1.length, origin_of(t1)),
-                    descriptor(&d2.points, d2.length, origin_of(t2)),
+                    descriptor(&d1.points, d1.length, frame_origin(&frames[t1])),
+                    descriptor(&d2.points, d2.length, frame_origin(&frames[t2])),
                 );
-                let scale = 0.5 * (d1.length + d2.length).max(1e-6);
-                let dp: f64 = (0..3)
-                    .map(|i| (x.start[i] - y.start[i]).powi(2))
-                    .sum::<f64>()
-                    / (scale * scale);
-                let da = (angle(x.dir, y.dir) / 60f64.to_radians()).powi(2);
-                let dl = ((x.length - y.length) / scale).powi(2);
-                let c = dp + da + dl;
+                let c = paper_cost(&x, &y, 0.5 * (d1.length + d2.length).max(1e-6));
                 if c <= 2.0 * params.new_track_cost && best.is_none_or(|bst| c < bst.0) {
                     best = Some((c, a, b));
                 }
@@ -830,9 +833,39 @@ fn corner_refined(
 /// hips and knees 0.27-0.62, spurious tip joints 0.83-1.07.
 const MAX_BEND_INCOHERENCE: f64 = 0.75;
 
+/// Per frame, the direction of the track after `u` (to `u + w`) turned by
+/// the minimal rotation that takes the direction before it (from `u - w`)
+/// to that of the first frame: the bend at `u` with the proximal link's
+/// own motion taken out. Frames whose segments are degenerate are skipped.
+fn aligned_bends(
+    seen: &[(usize, usize)],
+    frames: &[FrameModel],
+    u: f64,
+    w: f64,
+    leaf: bool,
+    mean_length: f64,
+) -> Vec<(usize, nalgebra::Vector3<f64>)> {
+    use nalgebra::{UnitQuaternion, Vector3};
+    let (ua, uc) = ((u - w).max(0.0), (u + w).min(1.0));
+    let mut a_ref: Option<Vector3<f64>> = None;
+    let mut out = Vec::with_capacity(seen.len());
+    for &(t, b) in seen {
+        let pts = &frames[t].branches[b].points;
+        let at = |x: f64| Vector3::from(track_point(pts, x, leaf, mean_length));
+        let (p0, p1, p2) = (at(ua), at(u), at(uc));
+        let (Some(a), Some(c)) = ((p1 - p0).try_normalize(1e-9), (p2 - p1).try_normalize(1e-9))
+        else {
+            continue;
+        };
+        let ar = *a_ref.get_or_insert(a);
+        let r = UnitQuaternion::rotation_between(&a, &ar).unwrap_or_else(UnitQuaternion::identity);
+        out.push((t, r * c));
+    }
+    out
+}
+
 /// How much of the bend at `u` changes at random between consecutive
-/// frames: with `c_t` the direction after `u` aligned by the direction
-/// before it (as in [`rotation_profile`]), `mean |c_t - c_(t-1)|^2 /
+/// frames: with `c_t` the aligned bend direction ([`aligned_bends`]), `mean |c_t - c_(t-1)|^2 /
 /// (2 var(c))` over consecutive frames, i.e. one minus the lag-one
 /// autocorrelation: near 0 for a joint moving smoothly, near 1 for noise.
 /// `None` with fewer than three consecutive pairs or no variation.
@@ -844,22 +877,8 @@ pub fn bend_incoherence(
     leaf: bool,
     mean_length: f64,
 ) -> Option<f64> {
-    use nalgebra::{UnitQuaternion, Vector3};
-    let (ua, uc) = ((u - w).max(0.0), (u + w).min(1.0));
-    let mut a_ref: Option<Vector3<f64>> = None;
-    let mut series: Vec<(usize, Vector3<f64>)> = Vec::with_capacity(seen.len());
-    for &(t, b) in seen {
-        let pts = &frames[t].branches[b].points;
-        let at = |x: f64| Vector3::from(track_point(pts, x, leaf, mean_length));
-        let (p0, p1, p2) = (at(ua), at(u), at(uc));
-        let (Some(a), Some(c)) = ((p1 - p0).try_normalize(1e-9), (p2 - p1).try_normalize(1e-9))
-        else {
-            continue;
-        };
-        let ar = *a_ref.get_or_insert(a);
-        let r = UnitQuaternion::rotation_between(&a, &ar).unwrap_or_else(UnitQuaternion::identity);
-        series.push((t, r * c));
-    }
+    use nalgebra::Vector3;
+    let series = aligned_bends(seen, frames, u, w, leaf, mean_length);
     let n = series.len() as f64;
     let mean = series.iter().map(|x| x.1).sum::<Vector3<f64>>() / n.max(1.0);
     let var = series
@@ -926,7 +945,7 @@ pub fn rotation_profile(
     leaf: bool,
     mean_length: f64,
 ) -> Vec<(f64, f64)> {
-    use nalgebra::{UnitQuaternion, Vector3};
+    use nalgebra::Vector3;
     let mut out = Vec::new();
     if seen.len() < 2 || w <= 0.0 || w >= 0.5 {
         return out;
@@ -935,23 +954,10 @@ pub fn rotation_profile(
     // before/after segments are shortened (never below half a window).
     for g in 0..=grid {
         let u = 0.5 * w + (1.0 - w) * g as f64 / grid as f64;
-        let (ua, uc) = ((u - w).max(0.0), (u + w).min(1.0));
-        let mut a_ref: Option<Vector3<f64>> = None;
-        let mut aligned: Vec<Vector3<f64>> = Vec::with_capacity(seen.len());
-        for &(t, b) in seen {
-            let pts = &frames[t].branches[b].points;
-            let p0 = Vector3::from(track_point(pts, ua, leaf, mean_length));
-            let p1 = Vector3::from(track_point(pts, u, leaf, mean_length));
-            let p2 = Vector3::from(track_point(pts, uc, leaf, mean_length));
-            let (Some(a), Some(c)) = ((p1 - p0).try_normalize(1e-9), (p2 - p1).try_normalize(1e-9))
-            else {
-                continue;
-            };
-            let ar = *a_ref.get_or_insert(a);
-            let r =
-                UnitQuaternion::rotation_between(&a, &ar).unwrap_or_else(UnitQuaternion::identity);
-            aligned.push(r * c);
-        }
+        let aligned: Vec<Vector3<f64>> = aligned_bends(seen, frames, u, w, leaf, mean_length)
+            .into_iter()
+            .map(|(_, c)| c)
+            .collect();
         if aligned.len() < 2 {
             continue;
         }

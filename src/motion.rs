@@ -147,19 +147,25 @@ pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>], prior: &Matrix3<f64>) -> M
     u * d * vt
 }
 
-/// The axis of a link in one frame: the centroid and principal direction
-/// of curve points sampled along it.
-fn axis_line(points: &[Vector3<f64>]) -> Option<(Vector3<f64>, Vector3<f64>)> {
-    if points.len() < 2 {
-        return None;
-    }
+/// The centroid of `points` (not empty) and the eigen-decomposition of
+/// their scatter matrix.
+fn scatter(points: &[Vector3<f64>]) -> (Vector3<f64>, nalgebra::SymmetricEigen<f64, nalgebra::U3>) {
     let m = points.iter().sum::<Vector3<f64>>() / points.len() as f64;
     let mut c = Matrix3::zeros();
     for p in points {
         let d = p - m;
         c += d * d.transpose();
     }
-    let e = c.symmetric_eigen();
+    (m, c.symmetric_eigen())
+}
+
+/// The axis of a link in one frame: the centroid and principal direction
+/// of curve points sampled along it.
+fn axis_line(points: &[Vector3<f64>]) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    if points.len() < 2 {
+        return None;
+    }
+    let (m, e) = scatter(points);
     let i = e.eigenvalues.imax();
     (e.eigenvalues[i] > 0.0).then(|| (m, e.eigenvectors.column(i).into()))
 }
@@ -308,18 +314,20 @@ fn fit_root_frame(
         b.push(y - root);
     }
     let mut rot = kabsch(&a, &b, prior);
+    let body = a.len();
     for _ in 0..if limbs.is_empty() { 0 } else { 4 } {
         let pos = cb + rot * (rest_root - ca);
-        let (mut a2, mut b2) = (a.clone(), b.clone());
+        a.truncate(body);
+        b.truncate(body);
         for (p, (m, d)) in limbs {
             let w = pos + rot * (p - rest_root);
             let y = m + d * d.dot(&(w - m));
-            a2.push(p - ca);
-            b2.push(y - cb);
-            a2.push(p - rest_root);
-            b2.push(y - root);
+            a.push(p - ca);
+            b.push(y - cb);
+            a.push(p - rest_root);
+            b.push(y - root);
         }
-        rot = kabsch(&a2, &b2, prior);
+        rot = kabsch(&a, &b, prior);
     }
     Some((rot, cb + rot * (rest_root - ca)))
 }
@@ -415,7 +423,9 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             .collect()
     };
     let ref_root = skeleton_root[r].unwrap_or_else(Vector3::zeros);
-    let ref_body = body_points(r);
+    // The root body's points in every frame, once for all the root passes.
+    let body_now: Vec<Vec<Option<Vector3<f64>>>> = (0..nt).map(body_points).collect();
+    let ref_body = &body_now[r];
     // Knots of each track: its start (or a star limb's exit), the joints
     // kept, its end.
     let knots_of: Vec<Vec<f64>> = tracks
@@ -512,12 +522,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             .copied()
             .chain([ref_root])
             .collect();
-        let c = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
-        let mut m = Matrix3::zeros();
-        for p in &pts {
-            m += (p - c) * (p - c).transpose();
-        }
-        let mut e: Vec<f64> = m.symmetric_eigen().eigenvalues.iter().copied().collect();
+        let mut e: Vec<f64> = scatter(&pts).1.eigenvalues.iter().copied().collect();
         e.sort_by(|a, b| b.total_cmp(a));
         e[1] < THIN_BODY * e[0]
     };
@@ -551,7 +556,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
                 .filter_map(|(p, lines)| Some((*p, lines[t]?)))
                 .collect();
             let Some((rot, pos)) =
-                fit_root_frame(&ref_body, &body_points(t), ref_root, rp, &limbs, &prior)
+                fit_root_frame(ref_body, &body_now[t], ref_root, rp, &limbs, &prior)
             else {
                 root_pos[t] = None;
                 continue;
@@ -582,12 +587,16 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
     // position there. On the curve it slides as the branch's length changes
     // from frame to frame (a leaf track is measured from its tip), which
     // left the rest offset of one frame and the motion of another.
+    // Root-rest coordinates of a world point of frame `t`, and back.
+    let to_rest = |t: usize, x: Vector3<f64>| -> Option<Vector3<f64>> {
+        Some(ref_root + root_rot[t]?.transpose() * (x - root_pos[t]?))
+    };
+    let from_rest = |t: usize, x: Vector3<f64>| -> Option<Vector3<f64>> {
+        Some(root_pos[t]? + root_rot[t]? * (x - ref_root))
+    };
     for k in (0..tracks.len()).filter(|&k| !star && tracks[k].root_body && knots_of[k].len() >= 3) {
         let rest: Vec<Vector3<f64>> = (0..nt)
-            .filter_map(|t| {
-                let x = point(t, k, knots_of[k][1])?;
-                Some(ref_root + root_rot[t]?.transpose() * (x - root_pos[t]?))
-            })
+            .filter_map(|t| to_rest(t, point(t, k, knots_of[k][1])?))
             .collect();
         if !rest.is_empty() {
             // Component-wise median: frames where the track holds another
@@ -599,16 +608,6 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             }));
         }
     }
-    // Root-rest coordinates of a world point of frame `t`, and back.
-    let to_rest = |t: usize, x: Vector3<f64>| -> Vector3<f64> {
-        match (root_rot[t], root_pos[t]) {
-            (Some(rt), Some(rp)) => ref_root + rt.transpose() * (x - rp),
-            _ => x,
-        }
-    };
-    let from_rest = |t: usize, x: Vector3<f64>| -> Option<Vector3<f64>> {
-        Some(root_pos[t]? + root_rot[t]? * (x - ref_root))
-    };
     // ---- Skeleton topology.
     let mut joints = vec![MotionJoint {
         name: "root".into(),
@@ -674,7 +673,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
         } else {
             first_with(j).unwrap_or(r)
         };
-        which[t][j].map_or(ref_root, |x| to_rest(t, x))
+        which[t][j].map_or(ref_root, |x| to_rest(t, x).unwrap_or(x))
     };
     let rest_start: Vec<Vector3<f64>> = (0..nj).map(|j| rest_of(j, &obs.start)).collect();
     let rest_end: Vec<Vector3<f64>> = (0..nj).map(|j| rest_of(j, &obs.end)).collect();

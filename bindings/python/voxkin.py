@@ -113,6 +113,7 @@ def version():
 
 class _Handle:
     _free = None
+    _ptr = None  # also when a constructor failed before owning a handle
 
     def __init__(self, ptr):
         self._ptr = ptr
@@ -187,21 +188,32 @@ class Frame(_Handle):
         ]
 
 
-class Solver(_Handle):
-    """The per-frame NSS solver (shareable across threads)."""
+class _Configurable(_Handle):
+    """A handle with a ``voxkin_*_set_option`` function."""
 
-    _free = _lib.voxkin_solver_free
+    _set = None
 
-    def __init__(self, **options):
-        out = _p()
-        _check(_lib.voxkin_solver_new(ctypes.byref(out)))
-        super().__init__(out)
+    def _configure(self, ptr, options):
+        super().__init__(ptr)
         for k, v in options.items():
             self.set_option(k, v)
 
     def set_option(self, key, value):
-        """See ``voxkin_solver_set_option`` in voxkin.h."""
-        _check(_lib.voxkin_solver_set_option(self._live(), str(key).encode(), str(value).encode()))
+        """Sets one option by name (see the ``_set_option`` function in
+        voxkin.h); an invalid one raises and changes nothing."""
+        _check(type(self)._set(self._live(), str(key).encode(), str(value).encode()))
+
+
+class Solver(_Configurable):
+    """The per-frame NSS solver (shareable across threads)."""
+
+    _free = _lib.voxkin_solver_free
+    _set = _lib.voxkin_solver_set_option
+
+    def __init__(self, **options):
+        out = _p()
+        _check(_lib.voxkin_solver_new(ctypes.byref(out)))
+        self._configure(out, options)
 
     def solve(self, volume):
         out = _p()
@@ -209,21 +221,16 @@ class Solver(_Handle):
         return Frame(out)
 
 
-class Sequence(_Handle):
+class Sequence(_Configurable):
     """The sequence normaliser and motion (one thread at a time)."""
 
     _free = _lib.voxkin_sequence_free
+    _set = _lib.voxkin_sequence_set_option
 
     def __init__(self, fps=30.0, cutoff_hz=6.0, **options):
         out = _p()
         _check(_lib.voxkin_sequence_new(fps, cutoff_hz or 0.0, ctypes.byref(out)))
-        super().__init__(out)
-        for k, v in options.items():
-            self.set_option(k, v)
-
-    def set_option(self, key, value):
-        """See ``voxkin_sequence_set_option`` in voxkin.h."""
-        _check(_lib.voxkin_sequence_set_option(self._live(), str(key).encode(), str(value).encode()))
+        self._configure(out, options)
 
     def push(self, frame):
         """Appends a solved frame, or ``None`` for an unsolved one."""

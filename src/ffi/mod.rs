@@ -94,6 +94,27 @@ unsafe fn path_arg(p: *const c_char, what: &str) -> Result<std::path::PathBuf, F
     Ok(std::path::PathBuf::from(s))
 }
 
+/// The key and value of a `_set_option` call, as strings.
+unsafe fn option_args(
+    key: *const c_char,
+    value: *const c_char,
+) -> Result<(String, String), Failure> {
+    if key.is_null() || value.is_null() {
+        return Err(null("key or value"));
+    }
+    Ok((
+        CStr::from_ptr(key).to_string_lossy().into_owned(),
+        CStr::from_ptr(value).to_string_lossy().into_owned(),
+    ))
+}
+
+/// An option's value as a number, or an error naming the option.
+fn option_number(key: &str, v: &str) -> Result<f64, Failure> {
+    v.trim()
+        .parse::<f64>()
+        .map_err(|_| invalid(format!("option {key}: '{v}' is not a number")))
+}
+
 /// Drops a Box-owned handle; NULL is a no-op; a panicking destructor is
 /// contained.
 unsafe fn free_box<T>(p: *mut T) {
@@ -283,17 +304,9 @@ pub unsafe extern "C" fn voxkin_solver_set_option(
 ) -> voxkin_status {
     run(|| {
         let s = solver.as_mut().ok_or_else(|| null("solver"))?;
-        if key.is_null() || value.is_null() {
-            return Err(null("key or value"));
-        }
-        let k = CStr::from_ptr(key).to_string_lossy().into_owned();
-        let v = CStr::from_ptr(value).to_string_lossy().into_owned();
+        let (k, v) = option_args(key, value)?;
         let mut p = s.params.clone();
-        let num = |v: &str| {
-            v.trim()
-                .parse::<f64>()
-                .map_err(|_| invalid(format!("option {k}: '{v}' is not a number")))
-        };
+        let num = |v: &str| option_number(&k, v);
         let int = |v: &str| {
             v.trim()
                 .parse::<usize>()
@@ -476,16 +489,8 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
 ) -> voxkin_status {
     run(|| {
         let s = seq.as_mut().ok_or_else(|| null("seq"))?;
-        if key.is_null() || value.is_null() {
-            return Err(null("key or value"));
-        }
-        let k = CStr::from_ptr(key).to_string_lossy().into_owned();
-        let v = CStr::from_ptr(value).to_string_lossy().into_owned();
-        let num = |v: &str| {
-            v.trim()
-                .parse::<f64>()
-                .map_err(|_| invalid(format!("option {k}: '{v}' is not a number")))
-        };
+        let (k, v) = option_args(key, value)?;
+        let num = |v: &str| option_number(&k, v);
         let mut p = s.params.clone();
         match k.as_str() {
             "cutoff_hz" => {

@@ -34,12 +34,7 @@ fn bench(c: &mut Criterion) {
     let masks: Vec<Vec<u8>> = cams.iter().map(|cam| s.silhouette(0, cam)).collect();
     let views: Vec<MaskView> = masks
         .iter()
-        .map(|m| MaskView {
-            data: m,
-            width: 1280,
-            height: 720,
-            stride: 1280,
-        })
+        .map(|m| MaskView::packed(m, 1280, 720))
         .collect();
     for vs in [20.0, 10.0] {
         let grid =

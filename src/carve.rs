@@ -85,7 +85,17 @@ pub struct MaskView<'a> {
     pub stride: usize,
 }
 
-impl MaskView<'_> {
+impl<'a> MaskView<'a> {
+    /// A mask whose rows follow each other with no padding (stride = width).
+    pub fn packed(data: &'a [u8], width: usize, height: usize) -> Self {
+        MaskView {
+            data,
+            width,
+            height,
+            stride: width,
+        }
+    }
+
     fn check(&self, cam: &Camera) -> Result<(), CarveError> {
         let bad = |p: String| {
             Err(CarveError::BadMask {

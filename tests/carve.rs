@@ -108,12 +108,7 @@ fn ring_carve(n: usize) -> (f64, f64) {
     let masks: Vec<Vec<u8>> = cams.iter().map(|c| s.silhouette(0, c)).collect();
     let views: Vec<MaskView> = masks
         .iter()
-        .map(|m| MaskView {
-            data: m,
-            width: 640,
-            height: 480,
-            stride: 640,
-        })
+        .map(|m| MaskView::packed(m, 640, 480))
         .collect();
     let grid =
         VoxelGrid::from_bounds([-1000.0, 0.0, -800.0], [1000.0, 2000.0, 800.0], 20.0).unwrap();
@@ -179,12 +174,7 @@ fn coarse_to_fine_equals_the_exhaustive_carve() {
     let masks: Vec<Vec<u8>> = cams.iter().map(|c| s.silhouette(0, c)).collect();
     let views: Vec<MaskView> = masks
         .iter()
-        .map(|m| MaskView {
-            data: m,
-            width: 640,
-            height: 480,
-            stride: 640,
-        })
+        .map(|m| MaskView::packed(m, 640, 480))
         .collect();
     let grid =
         VoxelGrid::from_bounds([-1000.0, 0.0, -800.0], [1000.0, 2000.0, 800.0], 20.0).unwrap();
@@ -254,15 +244,7 @@ fn coarse_to_fine_equals_the_exhaustive_carve() {
             m
         })
         .collect();
-    let grey_views: Vec<MaskView> = grey
-        .iter()
-        .map(|m| MaskView {
-            data: m,
-            width: 640,
-            height: 480,
-            stride: 640,
-        })
-        .collect();
+    let grey_views: Vec<MaskView> = grey.iter().map(|m| MaskView::packed(m, 640, 480)).collect();
     for threshold in [127u8, 100] {
         let p = |coarse_to_fine| CarveParams {
             coarse_to_fine,
@@ -302,12 +284,7 @@ fn strided_masks_and_bad_masks() {
     let masks: Vec<Vec<u8>> = cams.iter().map(|c| s.silhouette(0, c)).collect();
     let tight: Vec<MaskView> = masks
         .iter()
-        .map(|m| MaskView {
-            data: m,
-            width: 320,
-            height: 240,
-            stride: 320,
-        })
+        .map(|m| MaskView::packed(m, 320, 240))
         .collect();
     let a = carver.carve(&tight).unwrap();
     // The same masks in buffers padded to a 384-byte stride, padding full of 255.
@@ -337,12 +314,7 @@ fn strided_masks_and_bad_masks() {
         .collect();
     let views: Vec<MaskView> = shadow
         .iter()
-        .map(|m| MaskView {
-            data: m,
-            width: 320,
-            height: 240,
-            stride: 320,
-        })
+        .map(|m| MaskView::packed(m, 320, 240))
         .collect();
     assert!(carver.carve(&views).unwrap().is_empty());
     // Wrong size, short buffer, wrong count.
@@ -447,12 +419,7 @@ fn middlebury_dino_hull_matches_the_documented_bounding_box() {
         .collect();
     let views: Vec<MaskView> = masks
         .iter()
-        .map(|m| MaskView {
-            data: m,
-            width: 640,
-            height: 480,
-            stride: 640,
-        })
+        .map(|m| MaskView::packed(m, 640, 480))
         .collect();
     let lo: [f64; 3] = [-61.897 - 10.0, -18.874 - 10.0, -57.845 - 10.0];
     let hi: [f64; 3] = [10.897 + 10.0, 68.227 + 10.0, 15.495 + 10.0];

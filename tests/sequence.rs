@@ -5,7 +5,7 @@ use std::path::Path;
 use voxkin::bvh::Bvh;
 use voxkin::sequence::{solve_sequence, SequenceParams, SequenceSolution};
 use voxkin::solver::NssParams;
-use voxkin::synth::presets::preset;
+use voxkin::synth::presets::{preset, PRESET_NAMES};
 use voxkin::synth::Subject;
 use voxkin::volume::PointVolume;
 
@@ -94,13 +94,7 @@ fn moving_joint_errors(s: &Subject, sol: &SequenceSolution) -> Vec<(String, f64)
 
 #[test]
 fn presets_end_effectors_within_one_and_a_half_voxels() {
-    for name in [
-        "human_waving",
-        "human_jumping_jacks",
-        "chain5",
-        "tripod_tail",
-        "hexapod_walker",
-    ] {
+    for &name in PRESET_NAMES {
         let (s, sol) = run(name, 60);
         for (leaf, e) in leaf_errors(&s, &sol) {
             assert!(e < 1.5 * VS, "{name} {leaf}: {e:.1} mm");

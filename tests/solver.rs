@@ -6,7 +6,7 @@ use voxkin::embedding::{exact_isomap, farthest_point_landmarks, landmark_isomap,
 use voxkin::graph::{Connectivity, VoxelGraph};
 use voxkin::solver::{ComponentPolicy, NssParams, SolveError};
 use voxkin::synth::noise::NoiseSpec;
-use voxkin::synth::presets::preset;
+use voxkin::synth::presets::{preset, PRESET_NAMES};
 use voxkin::synth::Subject;
 use voxkin::volume::PointVolume;
 
@@ -151,13 +151,7 @@ fn noisy_variants_keep_the_leaf_count() {
     // voxels thick, so a hole can cut a leg piece off by up to 4 voxels:
     // limb bridges (elongated pieces, along their axis) reattach most; the
     // misses are gaps beyond 3.87 voxels.
-    for name in [
-        "human_waving",
-        "human_jumping_jacks",
-        "chain5",
-        "tripod_tail",
-        "hexapod_walker",
-    ] {
+    for &name in PRESET_NAMES {
         let s = preset(name, 60).unwrap();
         let want = s.leaves().len();
         let mut ok = 0;

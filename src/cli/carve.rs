@@ -234,12 +234,7 @@ pub fn carve_all(
         })?;
         let views: Vec<MaskView> = masks
             .iter()
-            .map(|(d, w, h)| MaskView {
-                data: d,
-                width: *w,
-                height: *h,
-                stride: *w,
-            })
+            .map(|(d, w, h)| MaskView::packed(d, *w, *h))
             .collect();
         let vol = pool
             .install(|| carver.carve(&views))

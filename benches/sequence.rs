@@ -7,22 +7,24 @@ use std::hint::black_box;
 use voxkin::sequence::{model_and_motion, SequenceParams};
 use voxkin::solver::NssParams;
 use voxkin::synth::presets::preset;
+use voxkin::track::fit::FrameData;
 
 fn bench(c: &mut Criterion) {
     let n = 1000;
     let s = preset("human_jumping_jacks", n).unwrap();
     let solver = NssParams::default().validate().unwrap();
-    let frame_models: Vec<_> = (0..n)
+    let solved: Vec<_> = (0..n)
         .into_par_iter()
-        .map(|t| {
-            solver
-                .solve(&s.scan(t, 20.0).unwrap())
-                .ok()
-                .map(|x| x.model)
-        })
+        .map(|t| solver.solve(&s.scan(t, 20.0).unwrap()).ok())
         .collect();
+    let frame_models: Vec<_> = solved
+        .iter()
+        .map(|x| x.as_ref().map(|x| x.model.clone()))
+        .collect();
+    let no_data: Vec<Option<FrameData>> = vec![None; n];
     let params = SequenceParams {
         fps: 30.0,
+        track: None,
         ..SequenceParams::default()
     };
     let one = rayon::ThreadPoolBuilder::new()
@@ -33,7 +35,9 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("sequence_human_20mm");
     g.sample_size(10);
     g.bench_function("passes_2_and_3_1000_frames_1core", |b| {
-        b.iter(|| one.install(|| model_and_motion(black_box(&frame_models), &params).unwrap()))
+        b.iter(|| {
+            one.install(|| model_and_motion(black_box(&frame_models), &no_data, &params).unwrap())
+        })
     });
     g.bench_function("baseline_pass1_one_frame_1core", |b| {
         b.iter(|| one.install(|| solver.solve(black_box(&frame0)).unwrap()))

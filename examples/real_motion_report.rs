@@ -1,17 +1,25 @@
 //! Accuracy on real motion: the capsule human driven by each BVH file in a
 //! directory (default `../shared/data/motions`), five clips per file, voxel
 //! size 20 mm (or the second argument), solved by the full sequence
-//! pipeline. Prints, per clip, the mean over end effectors of the mean
-//! distance (voxels) from each true end effector to the nearest End Site
-//! of the BVH's forward kinematics, and the model's joint count.
+//! pipeline (pass 4, tracking, on; and off for comparison).
+//!
+//! Per clip it prints the mean distance (voxels) from each true end
+//! effector to the nearest End Site of the BVH's forward kinematics; the
+//! same for the key joints (elbows and shoulders, counted up each arm from
+//! its end; knees and hips, up each leg: ankle, knee, hip) to the nearest
+//! BVH joint; and the model's joint count against the truth's (joints
+//! with children, the root included).
 //!
 //! `cargo run --release --example real_motion_report [DIR] [VOXEL_MM]`
 use nalgebra::Vector3;
+use rayon::prelude::*;
 use std::path::PathBuf;
 use voxkin::bvh::Bvh;
+use voxkin::motion::Motion;
 use voxkin::sequence::{solve_sequence, SequenceParams};
 use voxkin::solver::NssParams;
 use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
+use voxkin::synth::Subject;
 
 /// (start as a fraction of the file, step, frames)
 const CLIPS: [(f64, usize, usize); 5] = [
@@ -21,6 +29,63 @@ const CLIPS: [(f64, usize, usize); 5] = [
     (0.2, 4, 60),
     (0.5, 2, 120),
 ];
+
+/// Elbows, shoulders, knees and hips of a capsule human.
+fn key_joints(s: &Subject) -> Vec<usize> {
+    let leaves = s.leaves();
+    let rest = s.joint_positions(0);
+    let mut by_height = leaves.clone();
+    by_height.sort_by(|&a, &b| rest[b][1].total_cmp(&rest[a][1]));
+    let chain = |t: usize| {
+        let mut c = vec![t];
+        while let Some(p) = s.joints[*c.last().unwrap()].parent {
+            c.push(p);
+        }
+        c
+    };
+    let mut out = Vec::new();
+    for (rank, &t) in by_height.iter().enumerate() {
+        let c = chain(t);
+        match rank {
+            1 | 2 => out.extend(c.get(1..3).unwrap_or(&[])),
+            3 | 4 => out.extend(c.get(2..4).unwrap_or(&[])),
+            _ => {}
+        }
+    }
+    out
+}
+
+struct Score {
+    leaf: f64,
+    key: f64,
+    joints: usize,
+}
+
+fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
+    let leaves = s.leaves();
+    let keys = key_joints(s);
+    let n = m.frame_count();
+    let nearest = |ps: &mut dyn Iterator<Item = [f64; 3]>, x: [f64; 3]| {
+        ps.map(|e| (Vector3::from(e) - Vector3::from(x)).norm())
+            .fold(f64::INFINITY, f64::min)
+    };
+    let (mut leaf, mut key) = (0.0, 0.0);
+    for t in 0..n {
+        let truth = s.joint_positions(t);
+        let (pos, ends) = m.world_positions(t);
+        for &l in &leaves {
+            leaf += nearest(&mut ends.iter().flatten().copied(), truth[l]);
+        }
+        for &k in &keys {
+            key += nearest(&mut pos.iter().copied(), truth[k]);
+        }
+    }
+    Score {
+        leaf: leaf / (n * leaves.len()) as f64 / vs,
+        key: key / (n * keys.len().max(1)) as f64 / vs,
+        joints: m.joints.len(),
+    }
+}
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -37,48 +102,71 @@ fn main() {
     files.sort();
     let solver = NssParams::default().validate().unwrap();
     println!("clips: (start fraction, step, frames) {CLIPS:?}; voxel {vs} mm");
-    println!("file: per clip 'leaf error in voxels / joints'");
-    let (mut total, mut count) = (0.0, 0);
-    for f in &files {
-        let bvh = Bvh::read(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
-        let (subject, _) = subject_from_bvh(&bvh, "bvh", BvhUnits::Auto).unwrap();
-        let mut line = format!("{}:", f.file_stem().unwrap().to_string_lossy());
-        for (start, step, frames) in CLIPS {
+    println!(
+        "per clip: 'leaf error / key-joint error (voxels) / joints (truth)', pass 4 then [pass 3]"
+    );
+    let jobs: Vec<(usize, usize)> = (0..files.len())
+        .flat_map(|f| (0..CLIPS.len()).map(move |c| (f, c)))
+        .collect();
+    let results: Vec<Option<(Score, Score, usize)>> = jobs
+        .par_iter()
+        .map(|&(fi, ci)| {
+            let f = &files[fi];
+            let bvh = Bvh::read(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            let (subject, _) = subject_from_bvh(&bvh, "bvh", BvhUnits::Auto).unwrap();
+            let (start, step, frames) = CLIPS[ci];
             let first = (start * subject.frame_count() as f64) as usize;
             let n = frames.min(subject.frame_count().saturating_sub(first) / step);
             if n == 0 {
-                line.push_str(" -");
-                continue;
+                return None;
             }
-            let s = subject.clone().resample(first, step, Some(n)).unwrap();
+            let s = subject.resample(first, step, Some(n)).unwrap();
             let vols: Vec<_> = (0..n).map(|t| s.scan(t, vs).unwrap()).collect();
             let params = SequenceParams {
                 fps: s.fps,
+                track: Some(voxkin::track::TrackParams::default()),
                 ..SequenceParams::default()
             };
             let sol = solve_sequence(&vols, &solver, &params).unwrap();
-            let leaves = s.leaves();
-            let mut err = 0.0;
-            for t in 0..n {
-                let truth = s.joint_positions(t);
-                let (_, ends) = sol.motion.world_positions(t);
-                for &l in &leaves {
-                    err += ends
-                        .iter()
-                        .flatten()
-                        .map(|e| (Vector3::from(*e) - Vector3::from(truth[l])).norm())
-                        .fold(f64::INFINITY, f64::min);
+            let truth_joints = s.children().iter().filter(|c| !c.is_empty()).count();
+            Some((
+                score(&s, &sol.motion, vs),
+                score(&s, &sol.initial, vs),
+                truth_joints,
+            ))
+        })
+        .collect();
+    let (mut leaf, mut key, mut count, mut exact, mut off_by_one, mut worst) =
+        (0.0, 0.0, 0, 0, 0, 0.0f64);
+    let mut p3 = 0.0;
+    for (fi, f) in files.iter().enumerate() {
+        let mut line = format!("{}:", f.file_stem().unwrap().to_string_lossy());
+        for ci in 0..CLIPS.len() {
+            match &results[fi * CLIPS.len() + ci] {
+                None => line.push_str(" -"),
+                Some((a, b, tj)) => {
+                    line.push_str(&format!(
+                        " {:.2}/{:.2}/{}({}) [{:.2}/{:.2}/{}]",
+                        a.leaf, a.key, a.joints, tj, b.leaf, b.key, b.joints
+                    ));
+                    leaf += a.leaf;
+                    key += a.key;
+                    p3 += b.leaf;
+                    worst = worst.max(a.leaf);
+                    count += 1;
+                    exact += usize::from(a.joints == *tj);
+                    off_by_one += usize::from(a.joints.abs_diff(*tj) <= 1);
                 }
             }
-            let e = err / (n * leaves.len()) as f64 / vs;
-            total += e;
-            count += 1;
-            line.push_str(&format!(" {e:.2}/{}", sol.motion.joints.len()));
         }
         println!("{line}");
     }
+    let c = count.max(1) as f64;
     println!(
-        "mean leaf error over {count} clips: {:.2} voxels",
-        total / count.max(1) as f64
+        "over {count} clips: leaf error mean {:.2} voxels (worst {:.2}; pass 3 alone {:.2}), key joints mean {:.2}; joint count exact in {exact}, within one in {off_by_one}",
+        leaf / c,
+        worst,
+        p3 / c,
+        key / c
     );
 }

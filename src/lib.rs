@@ -11,6 +11,7 @@
 //! | synthetic subjects (section 2) | [`synth`], [`bvh`] |
 //! | per-frame NSS (sections 3, 3.1, 4) | [`geodesic`], [`embedding`], [`shells`], [`skeleton`], [`model`], [`solver`] |
 //! | sequence: model and motion (section 4) | [`normalise`], [`motion`], [`sequence`], BVH writing in [`bvh`] |
+//! | model-based tracking (beyond the paper) | [`track`] |
 //!
 //! Units: millimetres, right-handed world, Y up unless stated.
 
@@ -37,4 +38,5 @@ pub mod shells;
 pub mod skeleton;
 pub mod solver;
 pub mod synth;
+pub mod track;
 pub mod volume;

@@ -87,7 +87,7 @@ impl Default for NormaliseParams {
     fn default() -> Self {
         NormaliseParams {
             new_track_cost: 2.0,
-            min_support: 0.3,
+            min_support: 0.5,
             bandwidth: 0.05,
             min_peak_mass: 0.1,
             min_joint_rotation_deg: 15.0,

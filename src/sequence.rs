@@ -1,12 +1,16 @@
 //! The whole model-and-motion capture of a volume sequence (paper section
 //! 4): pass 1 (per-frame NSS, frames in parallel), pass 2 (normaliser),
-//! pass 3 (motion), with per-stage timings.
+//! pass 3 (motion), then pass 4 (model-based tracking, [`crate::track`]:
+//! the pass-3 model gets shapes and is fitted to every frame's voxels),
+//! with per-stage timings.
 
 use crate::model::FrameModel;
 use crate::motion::{fit, Motion};
 use crate::normalise::{normalise, CommonModel, NormaliseError, NormaliseParams};
 use crate::solver::{FrameSolution, NssSolver, SolveError};
 use crate::synth::Up;
+use crate::track::fit::FrameData;
+use crate::track::{acquire_and_track, surface_data, TrackParams, Tracked};
 use crate::volume::PointVolume;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -46,6 +50,11 @@ pub struct SequenceParams {
     pub cutoff_hz: Option<f64>,
     /// Up axis of the input world; the output is always Y-up.
     pub up: Up,
+    /// Pass 4 (model-based tracking); `None` (the default for now) stops
+    /// at the paper's pass 3. On the real-motion report it lowers the mean
+    /// leaf error (5.5 to 4.2 voxels) but it still costs accuracy on the
+    /// clean synthetic presets, so it is opt-in.
+    pub track: Option<TrackParams>,
 }
 
 impl Default for SequenceParams {
@@ -55,7 +64,34 @@ impl Default for SequenceParams {
             fps: 30.0,
             cutoff_hz: Some(6.0),
             up: Up::Y,
+            track: None,
         }
+    }
+}
+
+impl SequenceParams {
+    /// Checks every parameter; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), SequenceError> {
+        if !(self.fps.is_finite() && self.fps > 0.0) {
+            return Err(SequenceError::BadParameter(format!(
+                "fps must be finite and > 0, got {}",
+                self.fps
+            )));
+        }
+        if let Some(c) = self.cutoff_hz {
+            if !(c.is_finite() && c > 0.0 && c < 0.5 * self.fps) {
+                return Err(SequenceError::BadParameter(format!(
+                    "cut-off must be finite, > 0 and below the Nyquist frequency ({} Hz at {} fps), got {c}",
+                    0.5 * self.fps,
+                    self.fps
+                )));
+            }
+        }
+        if let Some(t) = &self.track {
+            t.validate().map_err(SequenceError::BadParameter)?;
+        }
+        self.normalise.validate()?;
+        Ok(())
     }
 }
 
@@ -68,6 +104,8 @@ pub struct PassTimings {
     pub normalise: f64,
     /// Pass 3: motion fit and filtering.
     pub motion: f64,
+    /// Pass 4: shapes and tracking.
+    pub track: f64,
 }
 
 /// Everything the pipeline produces.
@@ -79,12 +117,40 @@ pub struct SequenceSolution {
     pub frame_models: Vec<Option<FrameModel>>,
     /// The common kinematic model.
     pub model: CommonModel,
-    /// Unfiltered motion.
+    /// The pass-3 motion (the paper's, unfiltered).
+    pub initial: Motion,
+    /// Pass 4: the shaped model and its per-frame fits (`None` when
+    /// tracking is off).
+    pub tracked: Option<Tracked>,
+    /// Unfiltered motion (the tracked one when tracking is on).
     pub raw: Motion,
     /// Filtered motion (equal to `raw` when filtering is off).
     pub motion: Motion,
     /// Pass timings.
     pub timings: PassTimings,
+}
+
+/// What passes 2–4 produce.
+#[derive(Debug, Clone)]
+pub struct ModelAndMotion {
+    /// The common kinematic model (pass 2).
+    pub model: CommonModel,
+    /// The pass-3 motion (unfiltered).
+    pub initial: Motion,
+    /// Pass 4 (`None` when tracking is off).
+    pub tracked: Option<Tracked>,
+    /// Unfiltered output motion.
+    pub raw: Motion,
+    /// Filtered output motion.
+    pub motion: Motion,
+    /// Timings of passes 2–4 (pass 1 left at 0).
+    pub timings: PassTimings,
+}
+
+/// The tracker's input for one solved frame: its surface voxels in the
+/// output (Y-up) world.
+pub fn frame_data(volume: &PointVolume, up: Up) -> FrameData {
+    surface_data(volume, |p| to_y_up(up, p))
 }
 
 /// Y-up coordinates of a point given in the `up` convention.
@@ -95,11 +161,22 @@ pub fn to_y_up(up: Up, p: [f64; 3]) -> [f64; 3] {
     }
 }
 
-/// Runs passes 2 and 3 on solved frame models (already Y-up).
+/// Runs passes 2–4 on solved frame models (already Y-up) and, for pass
+/// 4, the frames' surface voxels (`data[t]`, Y-up; `None` where a frame
+/// has none).
 pub fn model_and_motion(
     frame_models: &[Option<FrameModel>],
+    data: &[Option<FrameData>],
     params: &SequenceParams,
-) -> Result<(CommonModel, Motion, Motion, f64, f64), SequenceError> {
+) -> Result<ModelAndMotion, SequenceError> {
+    params.validate()?;
+    if data.len() != frame_models.len() {
+        return Err(SequenceError::BadParameter(format!(
+            "{} frame models but {} frames of voxels",
+            frame_models.len(),
+            data.len()
+        )));
+    }
     let t0 = Instant::now();
     let present: Vec<FrameModel> = frame_models
         .iter()
@@ -107,19 +184,42 @@ pub fn model_and_motion(
         .collect();
     let model = normalise(&present, &params.normalise)?;
     let t1 = Instant::now();
-    let raw = fit(&model, frame_models, params.fps);
+    let initial = fit(&model, frame_models, params.fps);
+    let t2 = Instant::now();
+    let tracked = params.track.as_ref().map(|tp| {
+        let refs: Vec<Option<&FrameData>> = data
+            .iter()
+            .map(|d| d.as_ref().filter(|d| !d.points.is_empty()))
+            .collect();
+        let trusted: Vec<bool> = initial
+            .quality
+            .iter()
+            .map(|q| q.missing_tracks.is_empty() && !q.unsolved)
+            .collect();
+        acquire_and_track(&initial, &refs, &trusted, model.reference_frame, tp)
+    });
+    let raw = match &tracked {
+        Some(t) => t.motion.clone(),
+        None => initial.clone(),
+    };
     let motion = match params.cutoff_hz {
         Some(c) => raw.filtered(c),
         None => raw.clone(),
     };
-    let t2 = Instant::now();
-    Ok((
+    let t3 = Instant::now();
+    Ok(ModelAndMotion {
         model,
+        initial,
+        tracked,
         raw,
         motion,
-        (t1 - t0).as_secs_f64(),
-        (t2 - t1).as_secs_f64(),
-    ))
+        timings: PassTimings {
+            per_frame: 0.0,
+            normalise: (t1 - t0).as_secs_f64(),
+            motion: (t2 - t1).as_secs_f64(),
+            track: (t3 - t2).as_secs_f64(),
+        },
+    })
 }
 
 /// Solves a whole sequence: every frame with `solver` (in parallel on the
@@ -132,19 +232,7 @@ pub fn solve_sequence(
     if volumes.is_empty() {
         return Err(SequenceError::NoFrames);
     }
-    if !(params.fps.is_finite() && params.fps > 0.0) {
-        return Err(SequenceError::BadParameter(format!(
-            "fps must be finite and > 0, got {}",
-            params.fps
-        )));
-    }
-    if let Some(c) = params.cutoff_hz {
-        if !(c.is_finite() && c > 0.0) {
-            return Err(SequenceError::BadParameter(format!(
-                "cut-off must be finite and > 0 Hz, got {c}"
-            )));
-        }
-    }
+    params.validate()?;
     let t0 = Instant::now();
     let frames: Vec<Result<FrameSolution, SolveError>> =
         volumes.par_iter().map(|v| solver.solve(v)).collect();
@@ -158,17 +246,22 @@ pub fn solve_sequence(
         .iter()
         .map(|f| f.as_ref().ok().map(|s| s.model.mapped(|p| to_y_up(up, p))))
         .collect();
-    let (model, raw, motion, t_norm, t_motion) = model_and_motion(&frame_models, params)?;
+    let data: Vec<Option<FrameData>> = frames
+        .iter()
+        .map(|f| f.as_ref().ok().map(|s| frame_data(&s.volume, up)))
+        .collect();
+    let out = model_and_motion(&frame_models, &data, params)?;
     Ok(SequenceSolution {
         frames,
         frame_models,
-        model,
-        raw,
-        motion,
+        model: out.model,
+        initial: out.initial,
+        tracked: out.tracked,
+        raw: out.raw,
+        motion: out.motion,
         timings: PassTimings {
             per_frame,
-            normalise: t_norm,
-            motion: t_motion,
+            ..out.timings
         },
     })
 }

@@ -22,7 +22,11 @@ fn motion_files() -> Vec<PathBuf> {
         .filter(|p| p.extension().is_some_and(|e| e == "bvh"))
         .collect();
     v.sort();
-    assert_eq!(v.len(), 6, "six real motions in shared/data/motions");
+    assert!(
+        v.len() >= 6,
+        "at least six real motions in shared/data/motions, found {}",
+        v.len()
+    );
     v
 }
 
@@ -328,10 +332,15 @@ fn bvh_units_are_detected() {
         let bvh = Bvh::read(&path).unwrap();
         let (_, map) = subject_from_bvh(&bvh, "x", BvhUnits::Auto).unwrap();
         let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        // The Daz-friendly conversions (shared/data/motions/SOURCES.md)
+        // are about 150 units tall: cm.
         let daz = [
             "cmu_16_36_run.bvh",
             "cmu_10_02_kick.bvh",
             "cmu_05_14_dance.bvh",
+            "cmu_05_15_dance.bvh",
+            "cmu_07_03_walk.bvh",
+            "cmu_14_19_laugh.bvh",
         ]
         .contains(&name.as_str());
         let expect = if daz {

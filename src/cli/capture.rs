@@ -7,9 +7,10 @@ use clap::Args;
 use std::path::PathBuf;
 use voxkin::bvh::Bvh;
 use voxkin::model::FrameModel;
-use voxkin::sequence::{model_and_motion, to_y_up, SequenceParams};
+use voxkin::sequence::{frame_data, model_and_motion, to_y_up, SequenceParams};
 use voxkin::solver::NssParams;
 use voxkin::synth::Up;
+use voxkin::track::fit::FrameData;
 
 #[derive(Args)]
 pub struct CaptureCmd {
@@ -33,6 +34,9 @@ pub struct CaptureCmd {
     /// Write the motion unfiltered.
     #[arg(long)]
     no_filter: bool,
+    /// Pass 4: model-based tracking (experimental; see `solve --track`).
+    #[arg(long)]
+    track: bool,
 }
 
 pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
@@ -45,13 +49,11 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     };
     let solver = NssParams::default().validate()?;
     let mut models: Vec<Option<FrameModel>> = Vec::new();
+    let mut data: Vec<Option<FrameData>> = Vec::new();
     let n = carve_all(&cmd.carve, |_, vol| {
-        models.push(
-            solver
-                .solve(&vol)
-                .ok()
-                .map(|s| s.model.mapped(|p| to_y_up(up, p))),
-        );
+        let sol = solver.solve(&vol).ok();
+        models.push(sol.as_ref().map(|s| s.model.mapped(|p| to_y_up(up, p))));
+        data.push(sol.as_ref().map(|s| frame_data(&s.volume, up)));
         Ok(())
     })?;
     if models.iter().all(|m| m.is_none()) {
@@ -60,10 +62,11 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     let params = SequenceParams {
         fps: cmd.fps,
         cutoff_hz: (!cmd.no_filter).then_some(cmd.cutoff),
+        track: cmd.track.then(voxkin::track::TrackParams::default),
         up,
         ..SequenceParams::default()
     };
-    let (_, _, motion, _, _) = model_and_motion(&models, &params)?;
+    let motion = model_and_motion(&models, &data, &params)?.motion;
     let text = Bvh::from_motion(&motion, cmd.units.mm_per_unit()).to_text();
     voxkin::fsutil::write_atomic(&cmd.out, text.as_bytes())
         .map_err(|e| format!("{}: {e}", cmd.out.display()))?;

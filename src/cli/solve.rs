@@ -9,9 +9,11 @@ use std::time::Instant;
 use voxkin::bvh::Bvh;
 use voxkin::frames::list_frames;
 use voxkin::model::FrameModel;
-use voxkin::sequence::{model_and_motion, to_y_up, SequenceParams};
+use voxkin::sequence::{frame_data, model_and_motion, to_y_up, SequenceParams};
 use voxkin::solver::{FrameSolution, NssParams, SolveError};
 use voxkin::synth::Up;
+use voxkin::track::fit::FrameData;
+use voxkin::track::TrackParams;
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum Units {
@@ -71,6 +73,10 @@ pub struct SolveArgs {
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Pass 4: give the model shapes and track it through every frame
+    /// (model-based tracking; experimental).
+    #[arg(long)]
+    track: bool,
     /// No progress bar or summary.
     #[arg(long)]
     quiet: bool,
@@ -99,6 +105,7 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         fps: args.fps,
         cutoff_hz: (!args.no_filter).then_some(args.cutoff),
         up,
+        track: args.track.then(TrackParams::default),
         ..SequenceParams::default()
     };
     let solver = NssParams::default().validate()?;
@@ -140,14 +147,23 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         .iter()
         .map(|r| r.as_ref().ok().map(|s| s.model.mapped(|p| to_y_up(up, p))))
         .collect();
-    let (model, raw, motion, t_norm, t_motion) = model_and_motion(&frame_models, &params)?;
+    let data: Vec<Option<FrameData>> = pool.install(|| {
+        results
+            .par_iter()
+            .map(|r| r.as_ref().ok().map(|s| frame_data(&s.volume, up)))
+            .collect()
+    });
+    let out = model_and_motion(&frame_models, &data, &params)?;
+    let (model, raw, motion) = (&out.model, &out.raw, &out.motion);
+    let (t_norm, t_motion, t_track) =
+        (out.timings.normalise, out.timings.motion, out.timings.track);
     let t_write0 = Instant::now();
     let mm = args.units.mm_per_unit();
-    let bvh = Bvh::from_motion(&motion, mm);
+    let bvh = Bvh::from_motion(motion, mm);
     voxkin::fsutil::write_atomic(&args.out, bvh.to_text().as_bytes())
         .map_err(|e| format!("{}: {e}", args.out.display()))?;
     if let Some(raw_path) = &args.raw_out {
-        let text = Bvh::from_motion(&raw, mm).to_text();
+        let text = Bvh::from_motion(raw, mm).to_text();
         voxkin::fsutil::write_atomic(raw_path, text.as_bytes())
             .map_err(|e| format!("{}: {e}", raw_path.display()))?;
     }
@@ -207,7 +223,7 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
             "reference_frame": model.reference_frame,
         },
         "frames": frames_json,
-        "timings_s": {"pass1_per_frame_total": t_pass1, "pass2_normalise": t_norm, "pass3_motion": t_motion, "write": t_write0.elapsed().as_secs_f64()},
+        "timings_s": {"pass1_per_frame_total": t_pass1, "pass2_normalise": t_norm, "pass3_motion": t_motion, "pass4_track": t_track, "write": t_write0.elapsed().as_secs_f64()},
     });
     let bytes = serde_json::to_vec_pretty(&report)?;
     voxkin::fsutil::write_atomic(&report_path, &bytes)

@@ -25,6 +25,7 @@ use crate::grid::VoxelGrid;
 use crate::model::FrameModel;
 use crate::sequence::{model_and_motion, SequenceParams};
 use crate::solver::{FrameSolution, IsomapMethod, NssParams, NssSolver};
+use crate::track::fit::FrameData;
 use crate::volume::PointVolume;
 use std::cell::RefCell;
 use std::ffi::{c_char, CStr};
@@ -439,6 +440,8 @@ pub unsafe extern "C" fn voxkin_frame_free(frame: *mut voxkin_frame) {
 pub struct voxkin_sequence {
     params: SequenceParams,
     frames: Vec<Option<FrameModel>>,
+    /// Surface voxels of every frame in the input world (for tracking).
+    data: Vec<Option<FrameData>>,
 }
 
 /// A sequence at `fps` frames per second, low-pass filtered at `cutoff_hz`
@@ -470,6 +473,7 @@ pub unsafe extern "C" fn voxkin_sequence_new(
             voxkin_sequence {
                 params,
                 frames: Vec::new(),
+                data: Vec::new(),
             },
         );
         Ok(())
@@ -519,6 +523,13 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
             "bandwidth" => p.normalise.bandwidth = num(&v)?,
             "min_peak_mass" => p.normalise.min_peak_mass = num(&v)?,
             "min_joint_rotation_deg" => p.normalise.min_joint_rotation_deg = num(&v)?,
+            "track" => {
+                p.track = match v.trim() {
+                    "on" | "1" | "true" => Some(p.track.unwrap_or_default()),
+                    "off" | "0" | "false" => None,
+                    _ => return Err(invalid(format!("option track: '{v}' is not on or off"))),
+                }
+            }
             _ => return Err(invalid(format!("unknown option '{k}'"))),
         }
         p.normalise.validate().map_err(|e| invalid(e.to_string()))?;
@@ -536,7 +547,10 @@ pub unsafe extern "C" fn voxkin_sequence_push(
 ) -> voxkin_status {
     run(|| {
         let s = seq.as_mut().ok_or_else(|| null("seq"))?;
-        s.frames.push(frame.as_ref().map(|f| f.inner.model.clone()));
+        let f = frame.as_ref();
+        s.frames.push(f.map(|f| f.inner.model.clone()));
+        s.data
+            .push(f.map(|f| crate::track::surface_data(&f.inner.volume, |p| p)));
         Ok(())
     })
 }
@@ -578,8 +592,23 @@ pub unsafe extern "C" fn voxkin_sequence_write_bvh(
                     .map(|m| m.mapped(|p| crate::sequence::to_y_up(up, p)))
             })
             .collect();
-        let (_, _, motion, _, _) = model_and_motion(&frames, &s.params)
-            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
+        let data: Vec<Option<FrameData>> = s
+            .data
+            .iter()
+            .map(|d| {
+                d.as_ref().map(|d| FrameData {
+                    points: d
+                        .points
+                        .iter()
+                        .map(|p| crate::sequence::to_y_up(up, (*p).into()).into())
+                        .collect(),
+                    voxel_size: d.voxel_size,
+                })
+            })
+            .collect();
+        let motion = model_and_motion(&frames, &data, &s.params)
+            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?
+            .motion;
         let text = crate::bvh::Bvh::from_motion(&motion, mm_per_unit).to_text();
         crate::fsutil::write_atomic(&p, text.as_bytes())
             .map_err(|e| (VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;

@@ -1,0 +1,108 @@
+//! Per-frame view of the tracking pass on one clip of a real BVH motion
+//! driving the capsule human: leaf error of pass 3 and of pass 4, the fit
+//! cost and coverage, re-seeds.
+//!
+//! `cargo run --release --example track_probe FILE.bvh [START_FRACTION] [STEP] [FRAMES] [VOXEL_MM]`
+use nalgebra::Vector3;
+use voxkin::bvh::Bvh;
+use voxkin::motion::Motion;
+use voxkin::sequence::{solve_sequence, SequenceParams};
+use voxkin::solver::NssParams;
+use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
+
+fn leaf_error(m: &Motion, truth: &[[f64; 3]], leaves: &[usize], t: usize) -> f64 {
+    let (_, ends) = m.world_positions(t);
+    leaves
+        .iter()
+        .map(|&l| {
+            ends.iter()
+                .flatten()
+                .map(|e| (Vector3::from(*e) - Vector3::from(truth[l])).norm())
+                .fold(f64::INFINITY, f64::min)
+        })
+        .sum::<f64>()
+        / leaves.len() as f64
+}
+
+fn main() {
+    let a: Vec<String> = std::env::args().collect();
+    let subject = if a[1].ends_with(".bvh") {
+        let bvh = Bvh::read(std::path::Path::new(&a[1])).unwrap();
+        subject_from_bvh(&bvh, "bvh", BvhUnits::Auto).unwrap().0
+    } else {
+        voxkin::synth::presets::preset(&a[1], 240).unwrap()
+    };
+    let start: f64 = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(0.0);
+    let step: usize = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let frames: usize = a.get(4).and_then(|s| s.parse().ok()).unwrap_or(240);
+    let vs: f64 = a.get(5).and_then(|s| s.parse().ok()).unwrap_or(20.0);
+    let first = (start * subject.frame_count() as f64) as usize;
+    let n = frames.min(subject.frame_count().saturating_sub(first) / step);
+    let s = subject.resample(first, step, Some(n)).unwrap();
+    let vols: Vec<_> = (0..n).map(|t| s.scan(t, vs).unwrap()).collect();
+    let params = SequenceParams {
+        fps: s.fps,
+        track: Some(voxkin::track::TrackParams::default()),
+        ..SequenceParams::default()
+    };
+    let solver = NssParams::default().validate().unwrap();
+    let sol = solve_sequence(&vols, &solver, &params).unwrap();
+    let tr = sol.tracked.as_ref().unwrap();
+    let leaves = s.leaves();
+    println!(
+        "joints: initial {} tracked {}; reference frame {}; timings {:?}",
+        sol.initial.joints.len(),
+        tr.model.joints.len(),
+        sol.model.reference_frame,
+        sol.timings
+    );
+    for (k, t) in sol.model.tracks.iter().enumerate() {
+        println!(
+            "  track {k}: parent {:?} leaf {} len {:.0} joints {:?} support {} root_body {}",
+            t.parent, t.is_leaf, t.mean_length, t.joints, t.support, t.root_body
+        );
+    }
+    println!(
+        "  tracked joints: {:?}",
+        tr.model
+            .joints
+            .iter()
+            .map(|j| j.name.as_str())
+            .collect::<Vec<_>>()
+    );
+    for c in &tr.model.capsules {
+        println!(
+            "  capsule on {:>8}: len {:6.1} ra {:5.1} rb {:5.1}",
+            tr.model.joints[c.joint].name,
+            c.length(),
+            c.ra,
+            c.rb
+        );
+    }
+    let (mut e0, mut e1) = (0.0, 0.0);
+    for t in 0..n {
+        let truth = s.joint_positions(t);
+        let a = leaf_error(&sol.initial, &truth, &leaves, t) / vs;
+        let b = leaf_error(&sol.raw, &truth, &leaves, t) / vs;
+        e0 += a;
+        e1 += b;
+        let f = &tr.fits[t];
+        println!(
+            "{t:4} pass3 {a:6.2} track {b:6.2} cost {:.3} cov {:.2} {}{} missing {:?}",
+            f.cost,
+            f.coverage,
+            if f.restarted { "R" } else { " " },
+            if sol.initial.quality[t].missing_tracks.is_empty() {
+                " "
+            } else {
+                "m"
+            },
+            sol.initial.quality[t].missing_tracks
+        );
+    }
+    println!(
+        "mean: pass3 {:.2} track {:.2}",
+        e0 / n as f64,
+        e1 / n as f64
+    );
+}

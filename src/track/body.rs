@@ -1,0 +1,335 @@
+//! The acquired body model: a kinematic tree with a (tapered) capsule on
+//! every link, a pose of it, and its forward kinematics.
+//!
+//! The tree is the BVH skeleton of [`crate::motion::Motion`]: joint `j` sits
+//! at `P_j = P_p + W_p o_j` (`o_j` its rest offset, `W_p` the parent's world
+//! rotation) and turns with `W_j = W_p L_j` (`L_j` its local rotation). A
+//! capsule rides on one joint's frame: its axis runs from `a` to `b` (mm, in
+//! that joint's rest axes, relative to the joint) and its radius goes
+//! linearly from `ra` at `a` to `rb` at `b`. Its world axis in a pose is
+//! `P_j + W_j a .. P_j + W_j b`.
+
+use crate::motion::{Motion, MotionJoint};
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// A tapered capsule fixed in one joint's frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Capsule {
+    /// Joint whose frame carries the capsule.
+    pub joint: usize,
+    /// Axis start in the joint's rest axes, relative to the joint (mm).
+    pub a: [f64; 3],
+    /// Axis end (mm).
+    pub b: [f64; 3],
+    /// Radius at `a` (mm).
+    pub ra: f64,
+    /// Radius at `b` (mm).
+    pub rb: f64,
+}
+
+impl Capsule {
+    /// Axis length (mm).
+    pub fn length(&self) -> f64 {
+        (Vector3::from(self.b) - Vector3::from(self.a)).norm()
+    }
+}
+
+/// A kinematic tree with a shape on every link.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BodyModel {
+    /// Joints, parents before children; 0 is the root.
+    pub joints: Vec<MotionJoint>,
+    /// Link shapes.
+    pub capsules: Vec<Capsule>,
+}
+
+/// One posture of a [`BodyModel`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pose {
+    /// World position of the root joint (mm).
+    pub root: Vector3<f64>,
+    /// Local rotation of every joint (the root's is its world rotation).
+    pub local: Vec<UnitQuaternion<f64>>,
+}
+
+/// World joint positions and rotations of a pose.
+#[derive(Debug, Clone)]
+pub struct WorldPose {
+    /// Joint positions (mm).
+    pub positions: Vec<Vector3<f64>>,
+    /// Joint world rotations.
+    pub rotations: Vec<UnitQuaternion<f64>>,
+}
+
+impl BodyModel {
+    /// A model with one capsule per link of `joints` (joint to child joint,
+    /// joint to End Site), every radius `radius`.
+    pub fn with_link_capsules(joints: Vec<MotionJoint>, radius: f64) -> BodyModel {
+        let mut capsules = Vec::new();
+        for (j, mj) in joints.iter().enumerate() {
+            if let Some(p) = mj.parent {
+                capsules.push(Capsule {
+                    joint: p,
+                    a: [0.0; 3],
+                    b: mj.offset,
+                    ra: radius,
+                    rb: radius,
+                });
+            }
+            if let Some(e) = mj.end_site {
+                capsules.push(Capsule {
+                    joint: j,
+                    a: [0.0; 3],
+                    b: e,
+                    ra: radius,
+                    rb: radius,
+                });
+            }
+        }
+        // Zero-length links (a joint on its parent) carry no shape.
+        capsules.retain(|c| c.length() > 1e-9);
+        BodyModel { joints, capsules }
+    }
+
+    /// Number of joints.
+    pub fn joint_count(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// Children of every joint.
+    pub fn children(&self) -> Vec<Vec<usize>> {
+        let mut c = vec![Vec::new(); self.joints.len()];
+        for (i, j) in self.joints.iter().enumerate() {
+            if let Some(p) = j.parent {
+                c[p].push(i);
+            }
+        }
+        c
+    }
+
+    /// Every joint's chain from the root to itself (inclusive).
+    pub fn chains(&self) -> Vec<Vec<usize>> {
+        let mut out: Vec<Vec<usize>> = Vec::with_capacity(self.joints.len());
+        for (j, mj) in self.joints.iter().enumerate() {
+            let mut c = match mj.parent {
+                Some(p) => out[p].clone(),
+                None => Vec::new(),
+            };
+            c.push(j);
+            out.push(c);
+        }
+        out
+    }
+
+    /// Forward kinematics of `pose`.
+    pub fn world(&self, pose: &Pose) -> WorldPose {
+        let n = self.joints.len();
+        let mut positions = Vec::with_capacity(n);
+        let mut rotations: Vec<UnitQuaternion<f64>> = Vec::with_capacity(n);
+        for (j, mj) in self.joints.iter().enumerate() {
+            match mj.parent {
+                None => {
+                    positions.push(pose.root);
+                    rotations.push(pose.local[j]);
+                }
+                Some(p) => {
+                    positions.push(positions[p] + rotations[p] * Vector3::from(mj.offset));
+                    rotations.push(rotations[p] * pose.local[j]);
+                }
+            }
+        }
+        WorldPose {
+            positions,
+            rotations,
+        }
+    }
+
+    /// World axis ends of every capsule in `world`.
+    pub fn capsule_axes(&self, world: &WorldPose) -> Vec<(Vector3<f64>, Vector3<f64>)> {
+        self.capsules
+            .iter()
+            .map(|c| {
+                let (p, r) = (world.positions[c.joint], world.rotations[c.joint]);
+                (p + r * Vector3::from(c.a), p + r * Vector3::from(c.b))
+            })
+            .collect()
+    }
+
+    /// The pose of frame `t` of a motion over the same skeleton.
+    pub fn pose_of(motion: &Motion, t: usize) -> Pose {
+        Pose {
+            root: Vector3::from(motion.root_positions[t]),
+            local: motion.rotations[t].clone(),
+        }
+    }
+
+    /// Checks the model's own consistency: a tree with parents before
+    /// children, finite offsets, capsules on existing joints with finite,
+    /// positive radii. The message names the first fault.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.joints.is_empty() {
+            return Err("the model has no joints".into());
+        }
+        if self.joints[0].parent.is_some() {
+            return Err("joint 0 must be the root (no parent)".into());
+        }
+        for (j, mj) in self.joints.iter().enumerate().skip(1) {
+            match mj.parent {
+                Some(p) if p < j => {}
+                Some(p) => {
+                    return Err(format!(
+                        "joint {j} ('{}') has parent {p}, which does not come before it",
+                        mj.name
+                    ))
+                }
+                None => return Err(format!("joint {j} ('{}') is a second root", mj.name)),
+            }
+            let finite = mj.offset.iter().all(|x| x.is_finite())
+                && mj.end_site.is_none_or(|e| e.iter().all(|x| x.is_finite()));
+            if !finite || Vector3::from(mj.offset).norm() > 1e5 {
+                return Err(format!(
+                    "joint {j} ('{}') has a non-finite or implausible offset",
+                    mj.name
+                ));
+            }
+        }
+        if self.capsules.is_empty() {
+            return Err("the model has no shapes (capsules)".into());
+        }
+        for (i, c) in self.capsules.iter().enumerate() {
+            if c.joint >= self.joints.len() {
+                return Err(format!(
+                    "capsule {i} is on joint {}, but the model has {} joints",
+                    c.joint,
+                    self.joints.len()
+                ));
+            }
+            let ok = |r: f64| r.is_finite() && r > 0.0 && r < 1e4;
+            if !ok(c.ra) || !ok(c.rb) {
+                return Err(format!(
+                    "capsule {i} has radii {} and {} mm; they must be finite, > 0 and < 10 m",
+                    c.ra, c.rb
+                ));
+            }
+            if !c
+                .a
+                .iter()
+                .chain(&c.b)
+                .all(|x| x.is_finite() && x.abs() < 1e5)
+            {
+                return Err(format!("capsule {i} has a non-finite or implausible axis"));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Pose {
+    /// The zero pose (rest posture) with the root at `root`.
+    pub fn rest(joints: usize, root: Vector3<f64>) -> Pose {
+        Pose {
+            root,
+            local: vec![UnitQuaternion::identity(); joints],
+        }
+    }
+
+    /// Constant-velocity extrapolation from the two previous poses
+    /// (`prev` at t-1, `prev2` at t-2): `x_t = x_{t-1} + (x_{t-1} - x_{t-2})`,
+    /// `L_t = L_{t-1} (L_{t-2}^-1 L_{t-1})`.
+    pub fn extrapolate(prev: &Pose, prev2: &Pose) -> Pose {
+        Pose {
+            root: prev.root * 2.0 - prev2.root,
+            local: prev
+                .local
+                .iter()
+                .zip(&prev2.local)
+                .map(|(a, b)| a * (b.inverse() * a))
+                .collect(),
+        }
+    }
+}
+
+/// Closest point on segment `a b` to `x`: its parameter in `[0, 1]`.
+#[inline]
+pub fn segment_parameter(x: &Vector3<f64>, a: &Vector3<f64>, ab: &Vector3<f64>, ab2: f64) -> f64 {
+    if ab2 <= 0.0 {
+        return 0.0;
+    }
+    ((x - a).dot(ab) / ab2).clamp(0.0, 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn joint(
+        name: &str,
+        parent: Option<usize>,
+        offset: [f64; 3],
+        end: Option<[f64; 3]>,
+    ) -> MotionJoint {
+        MotionJoint {
+            name: name.into(),
+            parent,
+            offset,
+            end_site: end,
+            track_link: None,
+        }
+    }
+
+    #[test]
+    fn forward_kinematics_of_a_bent_chain() {
+        let joints = vec![
+            joint("root", None, [0.0; 3], None),
+            joint("a", Some(0), [100.0, 0.0, 0.0], Some([0.0, 50.0, 0.0])),
+        ];
+        let model = BodyModel::with_link_capsules(joints, 10.0);
+        assert_eq!(model.capsules.len(), 2);
+        let quarter =
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2);
+        let pose = Pose {
+            root: Vector3::new(1.0, 2.0, 3.0),
+            local: vec![quarter, quarter],
+        };
+        let w = model.world(&pose);
+        // Root turned 90 deg about z: the x offset points along +y.
+        assert!((w.positions[1] - Vector3::new(1.0, 102.0, 3.0)).norm() < 1e-9);
+        // The end site (+y at rest) turned 180 deg: along -y.
+        let axes = model.capsule_axes(&w);
+        assert!((axes[1].1 - Vector3::new(1.0, 52.0, 3.0)).norm() < 1e-9);
+        assert!(model.validate().is_ok());
+    }
+
+    #[test]
+    fn validate_names_the_fault() {
+        let mut model = BodyModel::with_link_capsules(
+            vec![
+                joint("root", None, [0.0; 3], None),
+                joint("a", Some(0), [100.0, 0.0, 0.0], None),
+            ],
+            10.0,
+        );
+        model.capsules[0].ra = -1.0;
+        assert!(model.validate().unwrap_err().contains("radii"));
+        model.capsules[0].ra = 1.0;
+        model.joints[1].parent = Some(5);
+        assert!(model.validate().unwrap_err().contains("parent 5"));
+    }
+
+    #[test]
+    fn constant_velocity_extrapolation() {
+        let r = |deg: f64| UnitQuaternion::from_axis_angle(&Vector3::y_axis(), deg.to_radians());
+        let p2 = Pose {
+            root: Vector3::new(0.0, 0.0, 0.0),
+            local: vec![r(10.0)],
+        };
+        let p1 = Pose {
+            root: Vector3::new(5.0, 0.0, 0.0),
+            local: vec![r(25.0)],
+        };
+        let p = Pose::extrapolate(&p1, &p2);
+        assert!((p.root - Vector3::new(10.0, 0.0, 0.0)).norm() < 1e-12);
+        assert!(p.local[0].angle_to(&r(40.0)) < 1e-9);
+    }
+}

@@ -162,6 +162,11 @@ fn solve_a_sequence_and_write_a_bvh_through_the_abi() {
             voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
         );
         assert_eq!(
+            set("track", "maybe"),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("track"), "{}", last_error());
+        assert_eq!(
             set("wobble", "1"),
             voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
         );
@@ -176,6 +181,8 @@ fn solve_a_sequence_and_write_a_bvh_through_the_abi() {
             ("cutoff_hz", "off"),
             ("cutoff_hz", "6"),
             ("up", "y"),
+            ("track", "on"),
+            ("track", "off"),
         ] {
             assert_eq!(set(k, v), voxkin_status::VOXKIN_STATUS_OK, "{k}={v}");
         }

@@ -375,3 +375,52 @@ fn noisy_stars_keep_their_true_joint_counts() {
         }
     }
 }
+
+/// Pass 4 (model-based tracking, opt-in) on a real motion: the capsule
+/// human driven by the CMU walk 02_01 (first 240 frames at 120 Hz, 20 mm).
+/// Measured: pass 3 leaves 2.26 voxels mean, tracked 0.95; the fit
+/// explains most surface voxels in every frame. Skips without
+/// `../shared`.
+#[test]
+fn tracking_a_real_walk_beats_the_per_frame_model() {
+    use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/motions/cmu_02_01_walk.bvh");
+    if !path.exists() {
+        eprintln!("skipped: {} not found", path.display());
+        return;
+    }
+    let bvh = Bvh::read(&path).unwrap();
+    let (subject, _) = subject_from_bvh(&bvh, "bvh", BvhUnits::Auto).unwrap();
+    let s = subject.resample(0, 1, Some(240)).unwrap();
+    let vols: Vec<_> = (0..240).map(|t| s.scan(t, VS).unwrap()).collect();
+    let params = SequenceParams {
+        fps: s.fps,
+        track: Some(voxkin::track::TrackParams::default()),
+        ..SequenceParams::default()
+    };
+    let solver = NssParams::default().validate().unwrap();
+    let sol = solve_sequence(&vols, &solver, &params).unwrap();
+    let leaf_error = |m: &voxkin::motion::Motion| {
+        let mut e = 0.0;
+        for t in 0..240 {
+            let truth = s.joint_positions(t);
+            let (_, ends) = m.world_positions(t);
+            for &l in &s.leaves() {
+                e += ends
+                    .iter()
+                    .flatten()
+                    .map(|p| (Vector3::from(*p) - Vector3::from(truth[l])).norm())
+                    .fold(f64::INFINITY, f64::min);
+            }
+        }
+        e / (240.0 * s.leaves().len() as f64) / VS
+    };
+    let (initial, tracked) = (leaf_error(&sol.initial), leaf_error(&sol.raw));
+    assert!(
+        tracked < 1.5 && tracked < 0.7 * initial,
+        "tracked leaves {tracked:.2} voxels, pass 3 {initial:.2}"
+    );
+    let fits = &sol.tracked.as_ref().unwrap().fits;
+    assert!(fits.iter().all(|f| !f.no_data && f.coverage > 0.6));
+}

@@ -105,4 +105,18 @@ fn main() {
         e0 / n as f64,
         e1 / n as f64
     );
+    for &l in &leaves {
+        let (mut a, mut b) = (0.0, 0.0);
+        for t in 0..n {
+            let truth = s.joint_positions(t);
+            a += leaf_error(&sol.initial, &truth, &[l], t) / vs;
+            b += leaf_error(&sol.raw, &truth, &[l], t) / vs;
+        }
+        println!(
+            "  leaf {}: pass3 {:.2} track {:.2}",
+            s.joints[l].name,
+            a / n as f64,
+            b / n as f64
+        );
+    }
 }

@@ -154,8 +154,8 @@ enum voxkin_status voxkin_sequence_new(double fps, double cutoff_hz, struct voxk
 // or "off"), "up" ("y" or "z": the input world's up axis), and the
 // normaliser's "new_track_cost", "min_support", "bandwidth",
 // "min_peak_mass", "min_joint_rotation_deg" (see `NormaliseParams`), and
-// "track" ("on" or "off", default off: pass 4, model-based tracking of
-// the frames' voxels; experimental). The sequence is unchanged when the
+// "track" ("on" or "off", default on: pass 4, model-based tracking of
+// the frames' voxels). The sequence is unchanged when the
 // value is invalid.
 enum voxkin_status voxkin_sequence_set_option(struct voxkin_sequence *seq,
                                               const char *key,

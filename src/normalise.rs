@@ -571,7 +571,7 @@ pub fn normalise(
         }
     }
     let need = ((params.min_support * frames.len() as f64).ceil() as usize).max(1);
-    let keep: Vec<bool> = (0..nt).map(|k| support[k] >= need).collect();
+    let mut keep: Vec<bool> = (0..nt).map(|k| support[k] >= need).collect();
     let voted: Vec<Option<usize>> = parent_votes
         .iter()
         .map(|v| {
@@ -580,6 +580,28 @@ pub fn normalise(
                 .and_then(|(p, _)| *p)
         })
         .collect();
+    // The majority topology: no more leaf tracks than the most common
+    // per-frame leaf count. A branch seen in just over half the frames (a
+    // contact loop, a limb seen twice) beside the true limbs goes, the
+    // least-supported first.
+    let mut counts = std::collections::HashMap::<usize, usize>::new();
+    for f in frames.iter().filter(|f| !f.branches.is_empty()) {
+        *counts.entry(f.leaf_count()).or_insert(0) += 1;
+    }
+    if let Some((&mode, _)) = counts
+        .iter()
+        .max_by_key(|(c, n)| (**n, std::cmp::Reverse(**c)))
+    {
+        loop {
+            let has_child = |k: usize| (0..nt).any(|c| keep[c] && c != k && voted[c] == Some(k));
+            let leaves: Vec<usize> = (0..nt).filter(|&k| keep[k] && !has_child(k)).collect();
+            if leaves.len() <= mode.max(1) {
+                break;
+            }
+            let weakest = *leaves.iter().min_by_key(|&&k| support[k]).unwrap();
+            keep[weakest] = false;
+        }
+    }
     let kept_parent = |k: usize| -> Option<usize> {
         let mut p = voted[k];
         let mut guard = 0;

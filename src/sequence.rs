@@ -50,10 +50,8 @@ pub struct SequenceParams {
     pub cutoff_hz: Option<f64>,
     /// Up axis of the input world; the output is always Y-up.
     pub up: Up,
-    /// Pass 4 (model-based tracking); `None` (the default for now) stops
-    /// at the paper's pass 3. On the real-motion report it lowers the mean
-    /// leaf error (5.5 to 4.2 voxels) but it still costs accuracy on the
-    /// clean synthetic presets, so it is opt-in.
+    /// Pass 4 (model-based tracking, on by default); `None` stops at the
+    /// paper's pass 3.
     pub track: Option<TrackParams>,
 }
 
@@ -64,7 +62,7 @@ impl Default for SequenceParams {
             fps: 30.0,
             cutoff_hz: Some(6.0),
             up: Up::Y,
-            track: None,
+            track: Some(TrackParams::default()),
         }
     }
 }

@@ -376,9 +376,9 @@ fn noisy_stars_keep_their_true_joint_counts() {
     }
 }
 
-/// Pass 4 (model-based tracking, opt-in) on a real motion: the capsule
+/// Pass 4 (model-based tracking) on a real motion: the capsule
 /// human driven by the CMU walk 02_01 (first 240 frames at 120 Hz, 20 mm).
-/// Measured: pass 3 leaves 2.26 voxels mean, tracked 0.95; the fit
+/// Measured: pass 3 leaves 2.26 voxels mean, tracked 0.61; the fit
 /// explains most surface voxels in every frame. Skips without
 /// `../shared`.
 #[test]

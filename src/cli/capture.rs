@@ -34,9 +34,9 @@ pub struct CaptureCmd {
     /// Write the motion unfiltered.
     #[arg(long)]
     no_filter: bool,
-    /// Pass 4: model-based tracking (experimental; see `solve --track`).
+    /// Stop at the paper's pass 3: no model-based tracking (pass 4).
     #[arg(long)]
-    track: bool,
+    no_track: bool,
 }
 
 pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
@@ -62,7 +62,7 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     let params = SequenceParams {
         fps: cmd.fps,
         cutoff_hz: (!cmd.no_filter).then_some(cmd.cutoff),
-        track: cmd.track.then(voxkin::track::TrackParams::default),
+        track: (!cmd.no_track).then(voxkin::track::TrackParams::default),
         up,
         ..SequenceParams::default()
     };

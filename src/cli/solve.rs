@@ -73,10 +73,9 @@ pub struct SolveArgs {
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
-    /// Pass 4: give the model shapes and track it through every frame
-    /// (model-based tracking; experimental).
+    /// Stop at the paper's pass 3: no model-based tracking (pass 4).
     #[arg(long)]
-    track: bool,
+    no_track: bool,
     /// No progress bar or summary.
     #[arg(long)]
     quiet: bool,
@@ -105,7 +104,7 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         fps: args.fps,
         cutoff_hz: (!args.no_filter).then_some(args.cutoff),
         up,
-        track: args.track.then(TrackParams::default),
+        track: (!args.no_track).then(TrackParams::default),
         ..SequenceParams::default()
     };
     let solver = NssParams::default().validate()?;

@@ -484,8 +484,8 @@ pub unsafe extern "C" fn voxkin_sequence_new(
 /// or "off"), "up" ("y" or "z": the input world's up axis), and the
 /// normaliser's "new_track_cost", "min_support", "bandwidth",
 /// "min_peak_mass", "min_joint_rotation_deg" (see `NormaliseParams`), and
-/// "track" ("on" or "off", default off: pass 4, model-based tracking of
-/// the frames' voxels; experimental). The sequence is unchanged when the
+/// "track" ("on" or "off", default on: pass 4, model-based tracking of
+/// the frames' voxels). The sequence is unchanged when the
 /// value is invalid.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_set_option(

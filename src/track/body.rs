@@ -66,25 +66,32 @@ impl BodyModel {
     /// A model with one capsule per link of `joints` (joint to child joint,
     /// joint to End Site), every radius `radius`.
     pub fn with_link_capsules(joints: Vec<MotionJoint>, radius: f64) -> BodyModel {
+        Self::with_link_pieces(joints, radius, 1)
+    }
+
+    /// A model with `pieces` equal capsules along every link (a thigh and a
+    /// shin on one link that never bends), every radius `radius`.
+    pub fn with_link_pieces(joints: Vec<MotionJoint>, radius: f64, pieces: usize) -> BodyModel {
+        let pieces = pieces.max(1);
         let mut capsules = Vec::new();
-        for (j, mj) in joints.iter().enumerate() {
-            if let Some(p) = mj.parent {
+        let mut push = |joint: usize, end: [f64; 3]| {
+            let e = Vector3::from(end);
+            for k in 0..pieces {
                 capsules.push(Capsule {
-                    joint: p,
-                    a: [0.0; 3],
-                    b: mj.offset,
+                    joint,
+                    a: (e * (k as f64 / pieces as f64)).into(),
+                    b: (e * ((k + 1) as f64 / pieces as f64)).into(),
                     ra: radius,
                     rb: radius,
                 });
             }
+        };
+        for (j, mj) in joints.iter().enumerate() {
+            if let Some(p) = mj.parent {
+                push(p, mj.offset);
+            }
             if let Some(e) = mj.end_site {
-                capsules.push(Capsule {
-                    joint: j,
-                    a: [0.0; 3],
-                    b: e,
-                    ra: radius,
-                    rb: radius,
-                });
+                push(j, e);
             }
         }
         // Zero-length links (a joint on its parent) carry no shape.

@@ -22,9 +22,9 @@
 //! `(n x (q - c_j)) / s` for `delta_j` (`n` the unit normal from the axis
 //! to the voxel, `s` the voxel size).
 //!
-//! Graduated non-convexity: the fit runs with the loss widened to 4 sigma,
-//! then 2 sigma, then sigma (a third of the iterations each), so that a
-//! start a few sigma off is still pulled in before ghosts are tuned out.
+//! (Graduated non-convexity, widening sigma at the start, was tried and
+//! dropped: at 4 sigma a ghost blob beside a hand is an inlier and drags
+//! it off; the tracker's several starts do the work of a wide basin.)
 //!
 //! Iteratively reweighted: the weights `w_i = 1 / (1 + r_i^2/sigma^2)^2` and
 //! the nearest capsules are re-picked at every linearisation; a step is
@@ -40,9 +40,10 @@ pub struct FitParams {
     /// Geman–McClure scale (voxels); default 2.
     pub sigma_voxels: f64,
     /// Weight of the temporal prior on each joint rotation, in units of
-    /// the mean per-voxel data cost per radian²; default 0.05 (a joint 0.1
-    /// rad off its prediction costs as much as 0.0005 voxel² on every
-    /// voxel).
+    /// the mean per-voxel data cost per radian²; default 0.2 (a joint 0.1
+    /// rad off its prediction costs as much as 0.002 voxel² on every
+    /// voxel). It holds the twists the capsules leave free (the root's
+    /// about a spine: 0.05 let a jumping-jack root drift 3 degrees).
     pub rotation_prior: f64,
     /// Weight of the temporal prior on the root position, per voxel² of
     /// offset; default 0.01.
@@ -55,7 +56,7 @@ impl Default for FitParams {
     fn default() -> Self {
         FitParams {
             sigma_voxels: 2.0,
-            rotation_prior: 0.05,
+            rotation_prior: 0.2,
             translation_prior: 0.01,
             max_iterations: 12,
         }
@@ -355,14 +356,9 @@ pub fn fit_pose(
     let mut pose = start.clone();
     let mut iterations = 0;
     if !data.points.is_empty() && !model.capsules.is_empty() {
-        // Graduated non-convexity: the loss widens to 4 sigma, then 2, then
-        // sigma, so voxels a few sigma off at the start still pull.
-        for (stage, widen) in [4.0, 2.0, 1.0].into_iter().enumerate() {
-            let stage_params = FitParams {
-                sigma_voxels: params.sigma_voxels * widen,
-                ..*params
-            };
-            let budget = params.max_iterations.div_ceil(3) * (stage + 1);
+        {
+            let stage_params = *params;
+            let budget = params.max_iterations;
             let (mut h, mut b, mut cost) =
                 linearise(model, chains, &pose, data, prior, &stage_params, &mut hints);
             let mut mu = 1e-4;

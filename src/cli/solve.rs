@@ -186,8 +186,15 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
                     fk.insert(format!("{}_end", mj.name), json!(e));
                 }
             }
+            let fit = out.tracked.as_ref().map(|tr| tr.fits[t]);
             let with_fk = |mut v: serde_json::Value| {
                 v["joint_positions_mm"] = serde_json::Value::Object(fk.clone());
+                if let Some(f) = fit {
+                    v["tracking"] = json!({
+                        "fit_cost": f.cost, "coverage": f.coverage,
+                        "restarted": f.restarted, "predicted": f.no_data,
+                    });
+                }
                 v
             };
             with_fk(match r {
@@ -221,6 +228,14 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
             })).collect::<Vec<_>>(),
             "reference_frame": model.reference_frame,
         },
+        "tracking": out.tracked.as_ref().map(|tr| json!({
+            "capsules": tr.model.capsules.iter().map(|c| json!({
+                "joint": tr.model.joints[c.joint].name, "a_mm": c.a, "b_mm": c.b,
+                "radius_a_mm": c.ra, "radius_b_mm": c.rb,
+            })).collect::<Vec<_>>(),
+            "restarted_frames": tr.fits.iter().filter(|f| f.restarted).count(),
+            "mean_coverage": tr.fits.iter().map(|f| f.coverage).sum::<f64>() / tr.fits.len().max(1) as f64,
+        })),
         "frames": frames_json,
         "timings_s": {"pass1_per_frame_total": t_pass1, "pass2_normalise": t_norm, "pass3_motion": t_motion, "pass4_track": t_track, "write": t_write0.elapsed().as_secs_f64()},
     });

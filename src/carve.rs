@@ -6,8 +6,9 @@
 //! projection falls outside the image or behind the camera). Per frame a
 //! voxel is occupied when it lies inside the silhouette (mask value above
 //! the threshold) in at least `k` of the cameras that see it, `k` being
-//! `min_views` or, by default, every camera that sees it; a voxel no camera
-//! sees stays empty. A camera whose image does not contain the voxel does
+//! `min_views` or, by default, every camera that sees it; a voxel seen by
+//! fewer than `min_seen` cameras (default 2, capped at the rig's size)
+//! stays empty. A camera whose image does not contain the voxel does
 //! not carve it.
 //!
 //! Coarse-to-fine (default, exact): per frame, each mask is reduced to a
@@ -134,6 +135,11 @@ impl<'a> MaskView<'a> {
 pub struct CarveParams {
     /// Silhouette votes needed; `None` = every camera that sees the voxel.
     pub min_views: Option<usize>,
+    /// A voxel seen by fewer cameras than this (capped at the rig's camera
+    /// count) stays empty; default 2. One camera cannot locate anything in
+    /// depth: with four cameras, regions at the edge of the bounds that only
+    /// one sees otherwise carve into ghosts that can outweigh the subject.
+    pub min_seen: usize,
     /// A mask pixel is foreground when above this value; default 127
     /// (OpenCV's MOG2 marks shadows 127).
     pub threshold: u8,
@@ -147,6 +153,7 @@ impl Default for CarveParams {
     fn default() -> Self {
         CarveParams {
             min_views: None,
+            min_seen: 2,
             threshold: 127,
             coarse_to_fine: true,
             max_table_bytes: 4 << 30,
@@ -196,13 +203,20 @@ impl Tables {
 
     /// Occupancy of voxel `l`.
     #[inline]
-    fn occupied(&self, l: usize, masks: &[MaskView], need: Option<usize>, thr: u8) -> bool {
+    fn occupied(
+        &self,
+        l: usize,
+        masks: &[MaskView],
+        need: Option<usize>,
+        thr: u8,
+        min_seen: usize,
+    ) -> bool {
         let n = self.grid.len();
         match need {
             // Every camera that sees the voxel must agree: one pass, out at
             // the first miss.
             None => {
-                let mut seen = false;
+                let mut seen = 0;
                 for (c, m) in masks.iter().enumerate() {
                     let p = self.lut[c * n + l];
                     if p == NOT_SEEN {
@@ -211,15 +225,15 @@ impl Tables {
                     if !Self::inside(p, m, thr) {
                         return false;
                     }
-                    seen = true;
+                    seen += 1;
                 }
-                seen
+                seen >= min_seen.max(1)
             }
             Some(k) => {
                 let seen = (0..self.cams)
                     .filter(|&c| self.lut[c * n + l] != NOT_SEEN)
                     .count();
-                if seen < k {
+                if seen < k.max(min_seen) {
                     return false;
                 }
                 let (mut hits, mut misses) = (0, 0);
@@ -429,6 +443,24 @@ pub struct Carver {
 }
 
 impl Carver {
+    /// Share of the grid's voxels that fewer than `k` cameras see (those
+    /// the default `min_seen = 2` leaves empty when `k = 2`).
+    pub fn share_seen_by_fewer_than(&self, k: usize) -> f64 {
+        let n = self.fine.grid.len();
+        if n == 0 {
+            return 0.0;
+        }
+        let few = (0..n)
+            .filter(|&l| {
+                (0..self.fine.cams)
+                    .filter(|&c| self.fine.lut[c * n + l] != NOT_SEEN)
+                    .count()
+                    < k
+            })
+            .count();
+        few as f64 / n as f64
+    }
+
     /// Builds the look-up tables for `cameras` over `grid`.
     pub fn new(
         cameras: &[Camera],
@@ -509,6 +541,7 @@ impl Carver {
         let g = self.fine.grid;
         let [nx, ny, _] = g.dims();
         let need = self.params.min_views;
+        let min_seen = self.params.min_seen.clamp(1, self.cameras.len());
         let thr = self.params.threshold;
         match &self.coarse {
             None => {
@@ -518,7 +551,7 @@ impl Carver {
                     .for_each(|(z, slab)| {
                         let base = z * nx * ny;
                         for (i, o) in slab.iter_mut().enumerate() {
-                            *o = self.fine.occupied(base + i, masks, need, thr) as u8;
+                            *o = self.fine.occupied(base + i, masks, need, thr, min_seen) as u8;
                         }
                     });
                 Ok(PointVolume::from_dense(&g, &occ).expect("buffer matches grid"))
@@ -535,6 +568,7 @@ impl Carver {
         let g = self.fine.grid;
         let [nx, ny, nz] = g.dims();
         let need = self.params.min_views;
+        let min_seen = self.params.min_seen.clamp(1, self.cameras.len());
         let thr = self.params.threshold;
         let needed = match need {
             None => 1,
@@ -565,7 +599,7 @@ impl Carver {
                                 for y in ky * CELL..((ky + 1) * CELL).min(ny) {
                                     for x in kx * CELL..((kx + 1) * CELL).min(nx) {
                                         let l = x + nx * (y + ny * z);
-                                        if self.fine.occupied(l, masks, need, thr) {
+                                        if self.fine.occupied(l, masks, need, thr, min_seen) {
                                             out.push(l);
                                         }
                                     }

@@ -583,3 +583,63 @@ fn carve_and_capture_from_the_command_line() {
         "mask of camera 'cam2': is 100x240",
     );
 }
+
+/// By default a voxel that fewer than two cameras see stays empty (one
+/// camera cannot place anything in depth); `min_seen = 1` keeps it. With
+/// every pixel foreground, the occupied share of the bounds is exactly the
+/// share seen by enough cameras, in both carving modes.
+#[test]
+fn voxels_seen_by_one_camera_are_carved_away_by_default() {
+    // Four narrow cameras around a 4 m cube: its corners are seen by one
+    // camera or none.
+    let cams = RingRig {
+        cameras: 4,
+        radius: 3500.0,
+        height: 0.0,
+        target: [0.0, 0.0, 0.0],
+        focal: 1400.0,
+        width: 320,
+        image_height: 320,
+        k1: 0.0,
+    }
+    .build();
+    let full = vec![255u8; 320 * 320];
+    let views: Vec<MaskView> = cams
+        .iter()
+        .map(|_| MaskView::packed(&full, 320, 320))
+        .collect();
+    let grid = VoxelGrid::from_bounds([-2000.0; 3], [2000.0; 3], 100.0).unwrap();
+    let total = grid.len() as f64;
+    for exhaustive in [false, true] {
+        let carve = |min_seen: usize| {
+            let params = CarveParams {
+                min_seen,
+                coarse_to_fine: !exhaustive,
+                ..CarveParams::default()
+            };
+            let carver = Carver::new(&cams, grid.clone(), params).unwrap();
+            let hull = carver.carve(&views).unwrap();
+            (
+                hull.len() as f64 / total,
+                carver.share_seen_by_fewer_than(1),
+                carver.share_seen_by_fewer_than(2),
+            )
+        };
+        let (two, none, fewer_than_two) = carve(CarveParams::default().min_seen);
+        let (one, _, _) = carve(1);
+        assert!(
+            fewer_than_two > none + 0.01,
+            "some voxels are seen by exactly one camera"
+        );
+        assert!(
+            (two - (1.0 - fewer_than_two)).abs() < 1e-12,
+            "default: {two} vs {}",
+            1.0 - fewer_than_two
+        );
+        assert!(
+            (one - (1.0 - none)).abs() < 1e-12,
+            "min_seen 1: {one} vs {}",
+            1.0 - none
+        );
+    }
+}

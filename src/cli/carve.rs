@@ -124,6 +124,10 @@ pub struct CarveArgs {
     /// Silhouette votes a voxel needs [default: every camera that sees it].
     #[arg(long, value_name = "K")]
     min_views: Option<usize>,
+    /// A voxel seen by fewer cameras than this stays empty (capped at the
+    /// rig's camera count); 1 keeps what a single camera sees.
+    #[arg(long, value_name = "N", default_value_t = 2)]
+    min_seen: usize,
     /// Foreground when the mask value is above this (OpenCV MOG2 marks shadows 127).
     #[arg(long, default_value_t = 127)]
     threshold: u8,
@@ -215,6 +219,7 @@ pub fn carve_all(
     let frames = mask_frames(&rig, &args.masks)?;
     let params = CarveParams {
         min_views: args.min_views,
+        min_seen: args.min_seen,
         threshold: args.threshold,
         coarse_to_fine: !args.exhaustive,
         ..CarveParams::default()
@@ -223,6 +228,18 @@ pub fn carve_all(
         .num_threads(args.threads)
         .build()?;
     let carver = pool.install(|| Carver::new(&rig.cameras, grid, params))?;
+    if !args.quiet {
+        let few = carver.share_seen_by_fewer_than(2);
+        eprintln!(
+            "{:.1}% of the bounds is seen by fewer than two cameras{}",
+            100.0 * few,
+            if args.min_seen >= 2 {
+                " and stays empty"
+            } else {
+                ""
+            }
+        );
+    }
     let n = frames[0].len();
     let pb = progress(n as u64, args.quiet, "carve");
     for t in 0..n {

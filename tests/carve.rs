@@ -617,7 +617,7 @@ fn voxels_seen_by_one_camera_are_carved_away_by_default() {
                 coarse_to_fine: !exhaustive,
                 ..CarveParams::default()
             };
-            let carver = Carver::new(&cams, grid.clone(), params).unwrap();
+            let carver = Carver::new(&cams, grid, params).unwrap();
             let hull = carver.carve(&views).unwrap();
             (
                 hull.len() as f64 / total,

@@ -155,7 +155,9 @@ enum voxkin_status voxkin_sequence_new(double fps, double cutoff_hz, struct voxk
 // normaliser's "new_track_cost", "min_support", "bandwidth",
 // "min_peak_mass", "min_joint_rotation_deg" (see `NormaliseParams`), and
 // "track" ("on" or "off", default on: pass 4, model-based tracking of
-// the frames' voxels). The sequence is unchanged when the
+// the frames' voxels), and "body_model" (the path of a body model written
+// by `voxkin_sequence_write_model` or `voxkin solve --model-out`, tracked
+// instead of acquiring one; "none" drops it). The sequence is unchanged when the
 // value is invalid.
 enum voxkin_status voxkin_sequence_set_option(struct voxkin_sequence *seq,
                                               const char *key,
@@ -169,11 +171,16 @@ enum voxkin_status voxkin_sequence_push(struct voxkin_sequence *seq,
 // Number of frames pushed (0 for NULL).
 size_t voxkin_sequence_frame_count(const struct voxkin_sequence *seq);
 
-// Runs the normaliser and motion passes and writes the BVH to `path`
+// Runs the normaliser, motion and tracking passes and writes the BVH to `path`
 // atomically, lengths in units of `mm_per_unit` mm (1 mm, 10 cm, 1000 m).
 enum voxkin_status voxkin_sequence_write_bvh(const struct voxkin_sequence *seq,
                                              const char *path,
                                              double mm_per_unit);
+
+// Runs the passes and writes the acquired body model (JSON) to `path`
+// atomically, to track other takes of the same subject with the
+// "body_model" option. Fails when tracking is off.
+enum voxkin_status voxkin_sequence_write_model(const struct voxkin_sequence *seq, const char *path);
 
 // Frees a sequence (NULL is a no-op).
 void voxkin_sequence_free(struct voxkin_sequence *seq);

@@ -9,8 +9,9 @@ use crate::motion::{fit, Motion};
 use crate::normalise::{normalise, CommonModel, NormaliseError, NormaliseParams};
 use crate::solver::{FrameSolution, NssSolver, SolveError};
 use crate::synth::Up;
+use crate::track::body::BodyModel;
 use crate::track::fit::FrameData;
-use crate::track::{acquire_and_track, surface_data, TrackParams, Tracked};
+use crate::track::{acquire_and_track, surface_data, track_with_model, TrackParams, Tracked};
 use crate::volume::PointVolume;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -53,6 +54,10 @@ pub struct SequenceParams {
     /// Pass 4 (model-based tracking, on by default); `None` stops at the
     /// paper's pass 3.
     pub track: Option<TrackParams>,
+    /// A body model acquired from another take (see
+    /// [`crate::track::ModelFile`]): pass 4 tracks it instead of acquiring
+    /// one (needs `track`).
+    pub body_model: Option<BodyModel>,
 }
 
 impl Default for SequenceParams {
@@ -63,6 +68,7 @@ impl Default for SequenceParams {
             cutoff_hz: Some(6.0),
             up: Up::Y,
             track: Some(TrackParams::default()),
+            body_model: None,
         }
     }
 }
@@ -87,6 +93,15 @@ impl SequenceParams {
         }
         if let Some(t) = &self.track {
             t.validate().map_err(SequenceError::BadParameter)?;
+        }
+        if let Some(m) = &self.body_model {
+            if self.track.is_none() {
+                return Err(SequenceError::BadParameter(
+                    "a body model needs tracking on".into(),
+                ));
+            }
+            m.validate()
+                .map_err(|e| SequenceError::BadParameter(format!("body model: {e}")))?;
         }
         self.normalise.validate()?;
         Ok(())
@@ -184,18 +199,27 @@ pub fn model_and_motion(
     let t1 = Instant::now();
     let initial = fit(&model, frame_models, params.fps);
     let t2 = Instant::now();
-    let tracked = params.track.as_ref().map(|tp| {
-        let refs: Vec<Option<&FrameData>> = data
-            .iter()
-            .map(|d| d.as_ref().filter(|d| !d.points.is_empty()))
-            .collect();
-        let trusted: Vec<bool> = initial
-            .quality
-            .iter()
-            .map(|q| q.missing_tracks.is_empty() && !q.unsolved)
-            .collect();
-        acquire_and_track(&initial, &refs, &trusted, model.reference_frame, tp)
-    });
+    let tracked = match params.track.as_ref() {
+        None => None,
+        Some(tp) => {
+            let refs: Vec<Option<&FrameData>> = data
+                .iter()
+                .map(|d| d.as_ref().filter(|d| !d.points.is_empty()))
+                .collect();
+            Some(match &params.body_model {
+                Some(m) => track_with_model(m, &refs, params.fps, tp)
+                    .map_err(|e| SequenceError::BadParameter(format!("body model: {e}")))?,
+                None => {
+                    let trusted: Vec<bool> = initial
+                        .quality
+                        .iter()
+                        .map(|q| q.missing_tracks.is_empty() && !q.unsolved)
+                        .collect();
+                    acquire_and_track(&initial, &refs, &trusted, model.reference_frame, tp)
+                }
+            })
+        }
+    };
     let raw = match &tracked {
         Some(t) => t.motion.clone(),
         None => initial.clone(),

@@ -210,6 +210,53 @@ fn solve_a_sequence_and_write_a_bvh_through_the_abi() {
             (0..3).all(|a| (got[a] - want[a]).abs() < 1e-2),
             "{got:?} vs {want:?}"
         );
+        // A body model: written from this take, tracked in its place; a
+        // missing or foreign file is refused with a message.
+        assert_eq!(set("up", "y"), voxkin_status::VOXKIN_STATUS_OK);
+        let mpath = d.path().join("actor.json");
+        let cm = CString::new(mpath.to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_sequence_write_model(seq, cm.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT,
+            "tracking is off"
+        );
+        assert!(last_error().contains("tracking is off"), "{}", last_error());
+        assert_eq!(set("track", "on"), voxkin_status::VOXKIN_STATUS_OK);
+        assert_eq!(
+            voxkin_sequence_write_model(seq, cm.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(
+            set("body_model", mpath.to_str().unwrap()),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let tracked = d.path().join("tracked.bvh");
+        let ct = CString::new(tracked.to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_sequence_write_bvh(seq, ct.as_ptr(), 10.0),
+            voxkin_status::VOXKIN_STATUS_OK,
+            "{}",
+            last_error()
+        );
+        assert_eq!(voxkin::bvh::Bvh::read(&tracked).unwrap().frame_count, 6);
+        assert_eq!(
+            set("body_model", d.path().join("absent.json").to_str().unwrap()),
+            voxkin_status::VOXKIN_STATUS_IO
+        );
+        assert!(last_error().contains("absent.json"), "{}", last_error());
+        assert_eq!(
+            set("body_model", path.to_str().unwrap()),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(
+            last_error().contains("not a voxkin body model"),
+            "{}",
+            last_error()
+        );
+        assert_eq!(
+            voxkin_sequence_write_model(seq, null()),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
         voxkin_sequence_free(seq);
         voxkin_solver_free(solver);
     }

@@ -424,3 +424,52 @@ fn tracking_a_real_walk_beats_the_per_frame_model() {
     let fits = &sol.tracked.as_ref().unwrap().fits;
     assert!(fits.iter().all(|f| !f.no_data && f.coverage > 0.6));
 }
+
+/// A body model acquired on one take tracks another take of the same
+/// subject (the usual range-of-motion take, then the performance); a model
+/// of another subject is refused with a message. The model survives its
+/// file format.
+#[test]
+fn a_saved_body_model_tracks_another_take_and_a_wrong_one_is_refused() {
+    use voxkin::track::ModelFile;
+    let s = preset("human_jumping_jacks", 100).unwrap();
+    let take_a: Vec<_> = (0..60).map(|t| s.scan(t, VS).unwrap()).collect();
+    let acquired = solve(&s, &take_a);
+    let model = acquired.tracked.as_ref().unwrap().model.clone();
+    let text = serde_json::to_string(&ModelFile::new(model.clone(), VS)).unwrap();
+    let back = ModelFile::parse(&text).unwrap();
+    assert_eq!(back.model, model);
+    let b = s.clone().resample(60, 1, Some(40)).unwrap();
+    let take_b: Vec<_> = (0..40).map(|t| b.scan(t, VS).unwrap()).collect();
+    let solver = NssParams::default().validate().unwrap();
+    let params = SequenceParams {
+        fps: s.fps,
+        body_model: Some(back.model),
+        ..SequenceParams::default()
+    };
+    let sol = solve_sequence(&take_b, &solver, &params).unwrap();
+    assert_eq!(sol.motion.joints.len(), model.joints.len());
+    for (leaf, e) in leaf_errors(&b, &sol) {
+        assert!(e < 1.5 * VS, "take B {leaf}: {:.2} voxels", e / VS);
+    }
+    // The hexapod's model on the human's take.
+    let hex = preset("hexapod_walker", 30).unwrap();
+    let hex_vols: Vec<_> = (0..30).map(|t| hex.scan(t, VS).unwrap()).collect();
+    let hex_model = solve(&hex, &hex_vols).tracked.unwrap().model;
+    let wrong = SequenceParams {
+        body_model: Some(hex_model),
+        ..params
+    };
+    let err = solve_sequence(&take_b, &solver, &wrong)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("body model"), "{err}");
+    // Nonsense files name the fault.
+    assert!(ModelFile::parse("{}")
+        .unwrap_err()
+        .contains("not a voxkin body model"));
+    let mut bad = ModelFile::new(model, VS);
+    bad.model.capsules[0].ra = f64::NAN;
+    let e = ModelFile::parse(&serde_json::to_string(&bad).unwrap_or_default());
+    assert!(e.is_err());
+}

@@ -13,7 +13,7 @@ use voxkin::sequence::{frame_data, model_and_motion, to_y_up, SequenceParams};
 use voxkin::solver::{FrameSolution, NssParams, SolveError};
 use voxkin::synth::Up;
 use voxkin::track::fit::FrameData;
-use voxkin::track::TrackParams;
+use voxkin::track::{ModelFile, TrackParams};
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum Units {
@@ -76,6 +76,13 @@ pub struct SolveArgs {
     /// Stop at the paper's pass 3: no model-based tracking (pass 4).
     #[arg(long)]
     no_track: bool,
+    /// Write the acquired body model (tree, offsets, capsules) to FILE, to
+    /// track other takes of the same subject with `--model`.
+    #[arg(long, value_name = "FILE")]
+    model_out: Option<PathBuf>,
+    /// Track this body model (from `--model-out`) instead of acquiring one.
+    #[arg(long, value_name = "FILE", conflicts_with = "no_track")]
+    model: Option<PathBuf>,
     /// No progress bar or summary.
     #[arg(long)]
     quiet: bool,
@@ -106,6 +113,25 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         up,
         track: (!args.no_track).then(TrackParams::default),
         ..SequenceParams::default()
+    };
+    let body_model = match &args.model {
+        None => None,
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| format!("{}: cannot read the body model: {e}", p.display()))?;
+            Some(
+                ModelFile::parse(&text)
+                    .map_err(|e| format!("{}: {e}", p.display()))?
+                    .model,
+            )
+        }
+    };
+    if args.model_out.is_some() && args.no_track {
+        return Err("--model-out needs tracking (drop --no-track)".into());
+    }
+    let params = SequenceParams {
+        body_model,
+        ..params
     };
     let solver = NssParams::default().validate()?;
     let t_start = Instant::now();
@@ -165,6 +191,12 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         let text = Bvh::from_motion(raw, mm).to_text();
         voxkin::fsutil::write_atomic(raw_path, text.as_bytes())
             .map_err(|e| format!("{}: {e}", raw_path.display()))?;
+    }
+    if let (Some(path), Some(tr)) = (&args.model_out, &out.tracked) {
+        let file = ModelFile::new(tr.model.clone(), first_size);
+        let bytes = serde_json::to_vec_pretty(&file)?;
+        voxkin::fsutil::write_atomic(path, &bytes)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
     }
     let report_path = args
         .report

@@ -485,7 +485,9 @@ pub unsafe extern "C" fn voxkin_sequence_new(
 /// normaliser's "new_track_cost", "min_support", "bandwidth",
 /// "min_peak_mass", "min_joint_rotation_deg" (see `NormaliseParams`), and
 /// "track" ("on" or "off", default on: pass 4, model-based tracking of
-/// the frames' voxels). The sequence is unchanged when the
+/// the frames' voxels), and "body_model" (the path of a body model written
+/// by `voxkin_sequence_write_model` or `voxkin solve --model-out`, tracked
+/// instead of acquiring one; "none" drops it). The sequence is unchanged when the
 /// value is invalid.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_set_option(
@@ -525,6 +527,19 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
             "bandwidth" => p.normalise.bandwidth = num(&v)?,
             "min_peak_mass" => p.normalise.min_peak_mass = num(&v)?,
             "min_joint_rotation_deg" => p.normalise.min_joint_rotation_deg = num(&v)?,
+            "body_model" => {
+                p.body_model = match v.trim() {
+                    "none" | "" => None,
+                    path => {
+                        let text = std::fs::read_to_string(path).map_err(|e| {
+                            (VOXKIN_STATUS_IO, format!("option body_model: {path}: {e}"))
+                        })?;
+                        let f = crate::track::ModelFile::parse(&text)
+                            .map_err(|e| invalid(format!("option body_model: {path}: {e}")))?;
+                        Some(f.model)
+                    }
+                }
+            }
             "track" => {
                 p.track = match v.trim() {
                     "on" | "1" | "true" => Some(p.track.unwrap_or_default()),
@@ -563,7 +578,45 @@ pub unsafe extern "C" fn voxkin_sequence_frame_count(seq: *const voxkin_sequence
     catch_unwind(|| seq.as_ref().map_or(0, |s| s.frames.len())).unwrap_or(0)
 }
 
-/// Runs the normaliser and motion passes and writes the BVH to `path`
+/// Frame models and surface voxels of a sequence, Y-up.
+type SequenceInputs = (Vec<Option<FrameModel>>, Vec<Option<FrameData>>);
+
+/// The pushed frames' models and surface voxels in the Y-up world; an
+/// error when no frame was solved.
+fn sequence_inputs(s: &voxkin_sequence) -> Result<SequenceInputs, (voxkin_status, String)> {
+    if s.frames.iter().all(|f| f.is_none()) {
+        return Err((
+            VOXKIN_STATUS_SOLVE,
+            "the sequence has no solved frame".into(),
+        ));
+    }
+    let up = s.params.up;
+    let frames: Vec<Option<FrameModel>> = s
+        .frames
+        .iter()
+        .map(|f| {
+            f.as_ref()
+                .map(|m| m.mapped(|p| crate::sequence::to_y_up(up, p)))
+        })
+        .collect();
+    let data: Vec<Option<FrameData>> = s
+        .data
+        .iter()
+        .map(|d| {
+            d.as_ref().map(|d| FrameData {
+                points: d
+                    .points
+                    .iter()
+                    .map(|p| crate::sequence::to_y_up(up, (*p).into()).into())
+                    .collect(),
+                voxel_size: d.voxel_size,
+            })
+        })
+        .collect();
+    Ok((frames, data))
+}
+
+/// Runs the normaliser, motion and tracking passes and writes the BVH to `path`
 /// atomically, lengths in units of `mm_per_unit` mm (1 mm, 10 cm, 1000 m).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_write_bvh(
@@ -579,40 +632,46 @@ pub unsafe extern "C" fn voxkin_sequence_write_bvh(
                 "mm_per_unit must be finite and > 0, got {mm_per_unit}"
             )));
         }
-        if s.frames.iter().all(|f| f.is_none()) {
-            return Err((
-                VOXKIN_STATUS_SOLVE,
-                "the sequence has no solved frame".into(),
-            ));
-        }
-        let up = s.params.up;
-        let frames: Vec<Option<FrameModel>> = s
-            .frames
-            .iter()
-            .map(|f| {
-                f.as_ref()
-                    .map(|m| m.mapped(|p| crate::sequence::to_y_up(up, p)))
-            })
-            .collect();
-        let data: Vec<Option<FrameData>> = s
-            .data
-            .iter()
-            .map(|d| {
-                d.as_ref().map(|d| FrameData {
-                    points: d
-                        .points
-                        .iter()
-                        .map(|p| crate::sequence::to_y_up(up, (*p).into()).into())
-                        .collect(),
-                    voxel_size: d.voxel_size,
-                })
-            })
-            .collect();
+        let (frames, data) = sequence_inputs(s)?;
         let motion = model_and_motion(&frames, &data, &s.params)
             .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?
             .motion;
         let text = crate::bvh::Bvh::from_motion(&motion, mm_per_unit).to_text();
         crate::fsutil::write_atomic(&p, text.as_bytes())
+            .map_err(|e| (VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
+        Ok(())
+    })
+}
+
+/// Runs the passes and writes the acquired body model (JSON) to `path`
+/// atomically, to track other takes of the same subject with the
+/// "body_model" option. Fails when tracking is off.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_write_model(
+    seq: *const voxkin_sequence,
+    path: *const c_char,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        let p = path_arg(path, "path")?;
+        if s.params.track.is_none() {
+            return Err(invalid(
+                "tracking is off (option track): no body model to write",
+            ));
+        }
+        let (frames, data) = sequence_inputs(s)?;
+        let out = model_and_motion(&frames, &data, &s.params)
+            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
+        let tr = out.tracked.expect("tracking is on");
+        let voxel = data
+            .iter()
+            .flatten()
+            .map(|d| d.voxel_size)
+            .next()
+            .unwrap_or(1.0);
+        let bytes = serde_json::to_vec_pretty(&crate::track::ModelFile::new(tr.model, voxel))
+            .map_err(|e| (VOXKIN_STATUS_IO, e.to_string()))?;
+        crate::fsutil::write_atomic(&p, &bytes)
             .map_err(|e| (VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
         Ok(())
     })

@@ -37,7 +37,8 @@ pub struct TrackParams {
     pub fit: FitParams,
     /// A joint whose links swing less than this (degrees, 90th percentile
     /// over the sequence, from their mean direction in the parent's frame)
-    /// is merged into its parent; default 12.
+    /// is merged into its parent; default 0 (off: on the real-motion
+    /// report 10 degrees merged little and cost accuracy).
     pub merge_below_deg: f64,
     /// Frames used to measure shapes at most (evenly spaced); default 60.
     pub shape_frames: usize,
@@ -615,6 +616,131 @@ pub fn acquire_and_track(
         motion,
         fits,
     }
+}
+
+/// The body-model file: an acquired model to track other takes of the
+/// same subject with (`voxkin solve --model-out`, `--model`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelFile {
+    /// Always `"voxkin body model"`.
+    pub format: String,
+    /// Format version (1).
+    pub version: u32,
+    /// Voxel size (mm) of the take the model was acquired from.
+    pub voxel_size_mm: f64,
+    /// The model (Y-up world, mm; its rest pose is the acquisition take's
+    /// reference posture).
+    pub model: BodyModel,
+}
+
+/// Format name in [`ModelFile::format`].
+pub const MODEL_FORMAT: &str = "voxkin body model";
+
+impl ModelFile {
+    /// Wraps a model.
+    pub fn new(model: BodyModel, voxel_size_mm: f64) -> ModelFile {
+        ModelFile {
+            format: MODEL_FORMAT.into(),
+            version: 1,
+            voxel_size_mm,
+            model,
+        }
+    }
+
+    /// Parses and validates a model file's text; the message names what
+    /// is wrong.
+    pub fn parse(text: &str) -> Result<ModelFile, String> {
+        let f: ModelFile =
+            serde_json::from_str(text).map_err(|e| format!("not a voxkin body model: {e}"))?;
+        if f.format != MODEL_FORMAT {
+            return Err(format!(
+                "format is '{}', expected '{MODEL_FORMAT}'",
+                f.format
+            ));
+        }
+        if f.version != 1 {
+            return Err(format!("version {} is not supported (1 is)", f.version));
+        }
+        if !(f.voxel_size_mm.is_finite() && f.voxel_size_mm > 0.0) {
+            return Err(format!(
+                "voxel_size_mm must be finite and > 0, got {}",
+                f.voxel_size_mm
+            ));
+        }
+        f.model.validate()?;
+        Ok(f)
+    }
+}
+
+/// Tracks a given model (acquired from another take) through `data`: the
+/// first frame with voxels is fitted from the model's rest posture placed
+/// on the voxels' centroid and turned about the up (Y) axis in steps of
+/// 45 degrees, keeping the lowest cost; the others are tracked forward
+/// and backward from it. Fails with a message when the model explains
+/// less than half of the take's surface voxels (another subject, another
+/// unit, a wrong file).
+pub fn track_with_model(
+    model: &BodyModel,
+    data: &[Option<&FrameData>],
+    fps: f64,
+    params: &TrackParams,
+) -> Result<Tracked, String> {
+    model.validate()?;
+    let nt = data.len();
+    let Some(anchor) = (0..nt).find(|&t| data[t].is_some()) else {
+        return Err("the take has no voxels to track".into());
+    };
+    let d = data[anchor].expect("anchor has data");
+    let centroid = d.points.iter().sum::<Vector3<f64>>() / d.points.len().max(1) as f64;
+    let rest = Pose::rest(model.joint_count(), Vector3::zeros());
+    let w = model.world(&rest);
+    let axes = model.capsule_axes(&w);
+    let body_centre = axes
+        .iter()
+        .map(|(a, b)| (a + b) * 0.5)
+        .sum::<Vector3<f64>>()
+        / axes.len().max(1) as f64;
+    let chains = model.chains();
+    let mut best: Option<fit::FitResult> = None;
+    for k in 0..8 {
+        let yaw = UnitQuaternion::from_axis_angle(
+            &Vector3::y_axis(),
+            k as f64 * std::f64::consts::FRAC_PI_4,
+        );
+        let mut start = rest.clone();
+        start.local[0] = yaw;
+        start.root = centroid - yaw * body_centre;
+        let r = fit_pose(model, &chains, d, &start, None, &params.fit);
+        if best.as_ref().is_none_or(|b| r.cost < b.cost) {
+            best = Some(r);
+        }
+    }
+    let first = best.expect("eight starts");
+    let mut seeds: Vec<Option<Pose>> = vec![None; nt];
+    seeds[anchor] = Some(first.pose);
+    let (poses, fits) = track_poses(model, data, &seeds, anchor, &params.fit);
+    let with_data: Vec<&FrameFit> = fits.iter().filter(|f| !f.no_data).collect();
+    let coverage =
+        with_data.iter().map(|f| f.coverage).sum::<f64>() / with_data.len().max(1) as f64;
+    if coverage < 0.5 {
+        return Err(format!(
+            "the model explains only {:.0}% of the take's surface voxels (at least 50% expected): another subject, unit or up axis?",
+            100.0 * coverage
+        ));
+    }
+    let missing = unsupported_tracks(model, data, &poses, 0.25);
+    let quality = (0..nt)
+        .map(|t| FrameQuality {
+            unsolved: fits[t].no_data,
+            missing_tracks: missing[t].clone(),
+            ..FrameQuality::default()
+        })
+        .collect();
+    Ok(Tracked {
+        model: model.clone(),
+        motion: motion_of(model, &poses, fps, quality),
+        fits,
+    })
 }
 
 /// Re-gauges `model` and `poses` so that frame `r`'s posture is the rest

@@ -30,7 +30,8 @@ fn main() {
         let bvh = Bvh::read(std::path::Path::new(&a[1])).unwrap();
         subject_from_bvh(&bvh, "bvh", BvhUnits::Auto).unwrap().0
     } else {
-        voxkin::synth::presets::preset(&a[1], 240).unwrap()
+        voxkin::synth::presets::preset(&a[1], a.get(4).and_then(|s| s.parse().ok()).unwrap_or(240))
+            .unwrap()
     };
     let start: f64 = a.get(2).and_then(|s| s.parse().ok()).unwrap_or(0.0);
     let step: usize = a.get(3).and_then(|s| s.parse().ok()).unwrap_or(1);

@@ -87,7 +87,7 @@ impl Default for NormaliseParams {
     fn default() -> Self {
         NormaliseParams {
             new_track_cost: 2.0,
-            min_support: 0.5,
+            min_support: 0.3,
             bandwidth: 0.05,
             min_peak_mass: 0.1,
             min_joint_rotation_deg: 15.0,
@@ -580,18 +580,21 @@ pub fn normalise(
                 .and_then(|(p, _)| *p)
         })
         .collect();
-    // The majority topology: no more leaf tracks than the most common
-    // per-frame leaf count. A branch seen in just over half the frames (a
-    // contact loop, a limb seen twice) beside the true limbs goes, the
-    // least-supported first.
-    let mut counts = std::collections::HashMap::<usize, usize>::new();
-    for f in frames.iter().filter(|f| !f.branches.is_empty()) {
-        *counts.entry(f.leaf_count()).or_insert(0) += 1;
-    }
-    if let Some((&mode, _)) = counts
+    // The persistent topology: no more leaf tracks than the largest leaf
+    // count that at least `min_support` of the frames show (at least that
+    // many leaves). A branch seen now and then beside the true limbs (a
+    // contact loop, a limb seen twice) goes, the least-supported first; a
+    // limb hidden against the body in most frames but seen apart in a good
+    // share of them stays.
+    let solved: Vec<usize> = frames
         .iter()
-        .max_by_key(|(c, n)| (**n, std::cmp::Reverse(**c)))
-    {
+        .filter(|f| !f.branches.is_empty())
+        .map(|f| f.leaf_count())
+        .collect();
+    let persistent = (1..=solved.iter().copied().max().unwrap_or(0))
+        .rev()
+        .find(|&c| solved.iter().filter(|&&n| n >= c).count() >= need);
+    if let Some(mode) = persistent {
         loop {
             let has_child = |k: usize| (0..nt).any(|c| keep[c] && c != k && voted[c] == Some(k));
             let leaves: Vec<usize> = (0..nt).filter(|&k| keep[k] && !has_child(k)).collect();

@@ -77,10 +77,14 @@ pub fn run(args: SynthArgs) -> Result<(), CliError> {
     };
     let subject: Subject = match (&args.preset, &args.bvh) {
         (Some(name), _) => {
-            if !PRESET_NAMES.contains(&name.as_str()) {
+            if !PRESET_NAMES.contains(&name.as_str())
+                && !presets::CONTACT_PRESET_NAMES.contains(&name.as_str())
+            {
                 return Err(format!(
                     "unknown preset '{name}'; known presets: {}",
-                    PRESET_NAMES.join(", ")
+                    [PRESET_NAMES, presets::CONTACT_PRESET_NAMES]
+                        .concat()
+                        .join(", ")
                 )
                 .into());
             }

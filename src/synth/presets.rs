@@ -26,6 +26,12 @@ pub const PRESET_NAMES: &[&str] = &[
     "tripod_tail",
 ];
 
+/// Presets with self-contact: limbs that touch the body for part of the
+/// sequence (no model-free per-frame skeleton gets their topology right
+/// in those frames). `human_arms_down` lowers its raised arms until they
+/// hang against the torso, hands by the thighs, for the second half.
+pub const CONTACT_PRESET_NAMES: &[&str] = &["human_arms_down"];
+
 /// Default number of frames of a preset (one or two full motion cycles).
 pub const DEFAULT_FRAMES: usize = 60;
 
@@ -42,12 +48,13 @@ pub fn preset(name: &str, frames: usize) -> Result<Subject, SynthError> {
     match name {
         "human_waving" => Ok(human(Motion::Waving, frames)),
         "human_jumping_jacks" => Ok(human(Motion::JumpingJacks, frames)),
+        "human_arms_down" => Ok(human(Motion::ArmsDown, frames)),
         "hexapod_walker" => Ok(hexapod(frames)),
         "chain5" => Ok(chain(frames)),
         "tripod_tail" => Ok(tripod_tail(frames)),
         _ => Err(SynthError::UnknownPreset(
             name.into(),
-            PRESET_NAMES.join(", "),
+            [PRESET_NAMES, CONTACT_PRESET_NAMES].concat().join(", "),
         )),
     }
 }
@@ -170,6 +177,7 @@ fn ry(deg: f64) -> UnitQuaternion<f64> {
 enum Motion {
     Waving,
     JumpingJacks,
+    ArmsDown,
 }
 
 /// Joint indices of the preset human, in tree order.
@@ -225,6 +233,28 @@ fn human(motion: Motion, frames: usize) -> Subject {
             q[rknee] = rx(8.0 + 6.0 * (0.5 * w).sin().max(0.0));
             (Vector3::new(0.0, 950.0, 0.0), q)
         }),
+        Motion::ArmsDown => {
+            let total = frames.max(2) as f64 / PRESET_FPS;
+            r.animate("human_arms_down", frames, move |t| {
+                // Arms raised 70 degrees from the body, lowered over the
+                // second quarter to hang 3 degrees inward (against the
+                // torso) for the second half; stepping in place throughout.
+                let u = ((t / total - 0.25) / 0.25).clamp(0.0, 1.0);
+                let ease = 0.5 - 0.5 * (PI * u).cos();
+                let arm = 70.0 - 73.0 * ease;
+                let w = 2.0 * PI * 1.0 * t;
+                let mut q = vec![UnitQuaternion::identity(); n];
+                q[lsh] = rz(arm - 90.0);
+                q[rsh] = rz(90.0 - arm);
+                q[lel] = ry(-12.0);
+                q[rel] = ry(12.0);
+                q[lhip] = rx(-25.0 * w.sin().max(0.0));
+                q[rhip] = rx(-25.0 * (-w.sin()).max(0.0));
+                q[lknee] = rx(40.0 * w.sin().max(0.0));
+                q[rknee] = rx(40.0 * (-w.sin()).max(0.0));
+                (Vector3::new(0.0, 950.0, 0.0), q)
+            })
+        }
         Motion::JumpingJacks => r.animate("human_jumping_jacks", frames, move |t| {
             let w = 2.0 * PI * 1.0 * t;
             let phase = 0.5 - 0.5 * w.cos(); // 0 closed .. 1 open
@@ -362,6 +392,7 @@ mod tests {
             ("hexapod_walker", 6, 19),
             ("chain5", 2, 6),
             ("tripod_tail", 4, 13),
+            ("human_arms_down", 5, 15),
         ];
         for (name, leaves, joints) in expect {
             let s = preset(name, 10).unwrap();

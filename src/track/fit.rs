@@ -392,7 +392,7 @@ pub fn fit_pose(
                     hints = trial_hints;
                     (h, b, cost) = (th, tb, trial_cost);
                     mu = (mu / 3.0).max(1e-7);
-                    if gain < 1e-3 * cost.max(1e-9) || step.norm() < 1e-6 {
+                    if gain < 1e-4 * cost.max(1e-9) || step.norm() < 1e-6 {
                         break;
                     }
                 } else {

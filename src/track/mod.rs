@@ -577,13 +577,7 @@ pub fn acquire_and_track(
     } else {
         (0..nt).find(|&t| data[t].is_some()).unwrap_or(0)
     };
-    // A first, cheaper track only poses the frames for merging and shape
-    // refinement.
-    let rough = FitParams {
-        max_iterations: params.fit.max_iterations.min(6),
-        ..params.fit
-    };
-    let (mut poses, _) = track_poses(&model, data, &seeds, anchor, &rough);
+    let (mut poses, _) = track_poses(&model, data, &seeds, anchor, &params.fit);
     // Joints the body never bends at go; shapes are re-measured on the
     // tracked frames and the sequence re-tracked.
     let mut seeds = seeds;

@@ -44,6 +44,11 @@ pub struct TrackParams {
     pub shape_frames: usize,
     /// Capsules along every link (each fitted on its own); default 2.
     pub pieces_per_link: usize,
+    /// Track twice: a first track poses every frame to re-measure the
+    /// shapes on (the pass-3 poses measure them first); default on. Off
+    /// halves the pass's cost; on the real-motion report it raised the
+    /// mean leaf error from 3.99 to 4.29 voxels.
+    pub refine_shapes: bool,
 }
 
 impl Default for TrackParams {
@@ -53,6 +58,7 @@ impl Default for TrackParams {
             merge_below_deg: 0.0,
             shape_frames: 60,
             pieces_per_link: 2,
+            refine_shapes: true,
         }
     }
 }
@@ -577,22 +583,24 @@ pub fn acquire_and_track(
     } else {
         (0..nt).find(|&t| data[t].is_some()).unwrap_or(0)
     };
-    let (mut poses, _) = track_poses(&model, data, &seeds, anchor, &params.fit);
-    // Joints the body never bends at go; shapes are re-measured on the
-    // tracked frames and the sequence re-tracked.
     let mut seeds = seeds;
-    let before = model.joint_count();
-    merge_still_joints(&mut model, &mut poses, params.merge_below_deg);
-    if model.joint_count() != before {
-        // Re-seed from the merged initial poses too.
-        let mut init = initial_poses.clone();
-        merge_like(&initial.joints, &model, &mut init);
-        seeds = (0..nt)
-            .map(|t| seeds[t].as_ref().map(|_| init[t].clone()))
-            .collect();
+    if params.refine_shapes || params.merge_below_deg > 0.0 {
+        let (mut poses, _) = track_poses(&model, data, &seeds, anchor, &params.fit);
+        // Joints the body never bends at go; shapes are re-measured on the
+        // tracked frames and the sequence re-tracked.
+        let before = model.joint_count();
+        merge_still_joints(&mut model, &mut poses, params.merge_below_deg);
+        if model.joint_count() != before {
+            // Re-seed from the merged initial poses too.
+            let mut init = initial_poses.clone();
+            merge_like(&initial.joints, &model, &mut init);
+            seeds = (0..nt)
+                .map(|t| seeds[t].as_ref().map(|_| init[t].clone()))
+                .collect();
+        }
+        let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
+        measure_shapes(&mut model, data, &poses, &spaced(&all, params.shape_frames));
     }
-    let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
-    measure_shapes(&mut model, data, &poses, &spaced(&all, params.shape_frames));
     let (poses, fits) = track_poses(&model, data, &seeds, anchor, &params.fit);
     let mut poses = poses;
     rebase(&mut model, &mut poses, anchor);

@@ -257,16 +257,21 @@ fn linearise(
         for &j in &chains[ax[c].joint] {
             blocks.push((3 + 3 * j, n.cross(&(q - world.positions[j])) * inv));
         }
+        // Upper block triangle of w J^T J, straight into the column-major
+        // storage (blocks come in increasing parameter order).
+        let hs = h.as_mut_slice();
         for (bi, &(i0, ji)) in blocks.iter().enumerate() {
-            for k in 0..3 {
-                b[i0 + k] -= w * ji[k] * r;
-            }
+            let wj = ji * w;
+            b[i0] -= wj.x * r;
+            b[i0 + 1] -= wj.y * r;
+            b[i0 + 2] -= wj.z * r;
             for &(k0, jk) in &blocks[bi..] {
-                let m = ji * jk.transpose() * w;
-                for u in 0..3 {
-                    for v in 0..3 {
-                        h[(i0 + u, k0 + v)] += m[(u, v)];
-                    }
+                for v in 0..3 {
+                    let col = (k0 + v) * np + i0;
+                    let c = jk[v];
+                    hs[col] += wj.x * c;
+                    hs[col + 1] += wj.y * c;
+                    hs[col + 2] += wj.z * c;
                 }
             }
         }

@@ -56,13 +56,15 @@ fn bench(c: &mut Criterion) {
             let trusted = vec![true; n];
             g.bench_function("tracking_pass_60_frames_20mm_1core", |b| {
                 b.iter(|| {
-                    acquire_and_track(
-                        black_box(&sol.initial),
-                        &refs,
-                        &trusted,
-                        sol.model.reference_frame,
-                        &TrackParams::default(),
-                    )
+                    one.install(|| {
+                        acquire_and_track(
+                            black_box(&sol.initial),
+                            &refs,
+                            &trusted,
+                            sol.model.reference_frame,
+                            &TrackParams::default(),
+                        )
+                    })
                 })
             });
         }

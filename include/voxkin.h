@@ -74,6 +74,12 @@ typedef struct voxkin_mask {
 extern "C" {
 #endif // __cplusplus
 
+// Sets the process-wide memory limit in bytes (> 0): a call whose estimated
+// allocation is larger fails with a message giving both figures instead of
+// allocating. The default is 8 GiB or the VOXKIN_MEMORY_LIMIT environment
+// variable.
+enum voxkin_status voxkin_set_memory_limit(uint64_t bytes);
+
 // Copies the calling thread's last error message (NUL-terminated, cut to
 // fit) into `buf` of `len` bytes, and returns the full message length
 // (without the NUL). `buf` may be NULL to ask for the length.

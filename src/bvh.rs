@@ -110,9 +110,41 @@ pub struct Bvh {
     pub frame_count: usize,
 }
 
+/// Whitespace-separated words of the text, with the byte position reached.
+struct Words<'a> {
+    text: &'a str,
+    pos: usize,
+}
+
+impl<'a> Words<'a> {
+    fn span(&self) -> Option<(usize, usize)> {
+        let b = self.text.as_bytes();
+        let mut i = self.pos;
+        while i < b.len() && b[i].is_ascii_whitespace() {
+            i += 1;
+        }
+        if i == b.len() {
+            return None;
+        }
+        let mut j = i;
+        while j < b.len() && !b[j].is_ascii_whitespace() {
+            j += 1;
+        }
+        Some((i, j))
+    }
+    fn peek(&self) -> Option<&'a str> {
+        self.span().map(|(i, j)| &self.text[i..j])
+    }
+    fn next(&mut self) -> Option<&'a str> {
+        let (i, j) = self.span()?;
+        self.pos = j;
+        Some(&self.text[i..j])
+    }
+}
+
 struct Tokens<'a> {
     path: &'a Path,
-    words: std::iter::Peekable<std::str::SplitAsciiWhitespace<'a>>,
+    words: Words<'a>,
 }
 
 impl<'a> Tokens<'a> {
@@ -150,6 +182,9 @@ impl<'a> Tokens<'a> {
     }
 }
 
+/// Most frames a BVH file may declare (about 23 hours at 120 fps).
+pub const MAX_FRAMES: usize = 10_000_000;
+
 impl Bvh {
     /// Reads and parses a BVH file.
     pub fn read(path: &Path) -> Result<Self, BvhError> {
@@ -165,7 +200,7 @@ impl Bvh {
     pub fn parse(path: &Path, text: &str) -> Result<Self, BvhError> {
         let mut t = Tokens {
             path,
-            words: text.split_ascii_whitespace().peekable(),
+            words: Words { text, pos: 0 },
         };
         t.expect("HIERARCHY")?;
         t.expect("ROOT")?;
@@ -183,7 +218,7 @@ impl Bvh {
                 let mut channels = Vec::new();
                 if t.words
                     .peek()
-                    .is_some_and(|w| w.eq_ignore_ascii_case("CHANNELS"))
+                    .is_some_and(|w: &str| w.eq_ignore_ascii_case("CHANNELS"))
                 {
                     t.next("CHANNELS")?;
                     let n = t.number(&format!("channel count of joint '{name}'"))?;
@@ -258,7 +293,19 @@ impl Bvh {
         t.expect("Time:")?;
         let frame_time = t.number("Frame Time")?;
         if frame_time <= 0.0 {
-            return Err(t.err(format!("Frame Time must be > 0, got {frame_time}")));
+            return Err(t.err(format!(
+                "Frame Time must be > 0, got {}",
+                crate::text::num(frame_time)
+            )));
+        }
+        if channel_count == 0 {
+            return Err(t.err("the hierarchy declares no channels, so there is no motion to read"));
+        }
+        if frames > MAX_FRAMES as f64 {
+            return Err(t.err(format!(
+                "{} frames is more than the limit of {MAX_FRAMES}",
+                crate::text::num(frames)
+            )));
         }
         let frame_count = frames as usize;
         let total = frame_count
@@ -269,28 +316,68 @@ impl Bvh {
                     "{frame_count} frames of {channel_count} channels cannot fit in the file"
                 ))
             })?;
+        crate::limits::check("the BVH motion", &[total as u64, 8])
+            .map_err(|e| t.err(e.to_string()))?;
+        // Frame rows are lines: each holds exactly one value per channel, so
+        // a row with a value too many or too few is an error, not a shift of
+        // every later frame.
+        let rest = &text[t.words.pos..];
+        let rest = match rest.split_once('\n') {
+            Some((head, tail)) if head.trim().is_empty() => tail,
+            // Values on the Frame Time line itself are the first row.
+            _ => rest,
+        };
         let mut motion = Vec::with_capacity(total);
-        for k in 0..total {
-            let v = t.words.next().ok_or_else(|| {
-                t.err(format!(
-                    "MOTION holds {} of {} frames (truncated)",
-                    k / channel_count.max(1),
-                    frame_count
-                ))
-            })?;
-            let x: f64 = v.parse().map_err(|_| {
-                t.err(format!(
-                    "frame {}: '{v}' is not a number",
-                    k / channel_count.max(1)
-                ))
-            })?;
-            if !x.is_finite() {
+        let mut rows = 0usize;
+        let mut lines = rest
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty())
+            .peekable();
+        while let Some(line) = lines.next() {
+            if rows == frame_count {
                 return Err(t.err(format!(
-                    "frame {}: '{v}' is not finite",
-                    k / channel_count.max(1)
+                    "MOTION holds more rows than the {frame_count} frames it declares"
                 )));
             }
-            motion.push(x);
+            let before = motion.len();
+            for v in line.split_ascii_whitespace() {
+                let x: f64 = v.parse().map_err(|_| {
+                    t.err(format!(
+                        "frame {rows}: '{}' is not a number",
+                        crate::text::escape(v)
+                    ))
+                })?;
+                if !x.is_finite() {
+                    return Err(t.err(format!(
+                        "frame {rows}: '{}' is not finite",
+                        crate::text::escape(v)
+                    )));
+                }
+                if motion.len() - before == channel_count {
+                    return Err(t.err(format!(
+                        "frame {rows} holds more than the {channel_count} values of the hierarchy's channels"
+                    )));
+                }
+                motion.push(x);
+            }
+            let got = motion.len() - before;
+            if got < channel_count && lines.peek().is_none() {
+                return Err(t.err(format!(
+                    "MOTION is truncated: frame {rows} holds {got} of {channel_count} values"
+                )));
+            }
+            if got != channel_count {
+                return Err(t.err(format!(
+                    "frame {rows} holds {got} values, not the {channel_count} of the hierarchy's channels"
+                )));
+            }
+            rows += 1;
+        }
+        if rows < frame_count {
+            return Err(t.err(format!(
+                "MOTION holds {rows} of {frame_count} frames (truncated)"
+            )));
         }
         Ok(Bvh {
             joints,
@@ -576,7 +663,7 @@ mod tests {
     fn rotation_order_is_as_listed() {
         // Z then X (intrinsic): Rz(90) * Rx(90) applied to +y.
         let txt = "HIERARCHY ROOT a { OFFSET 0 0 0 CHANNELS 3 Zrotation Xrotation Yrotation \
-                   JOINT b { OFFSET 0 1 0 End Site { OFFSET 0 1 0 } } } MOTION Frames: 1 Frame Time: 0.1 90 90 0 0 0 0";
+                   JOINT b { OFFSET 0 1 0 End Site { OFFSET 0 1 0 } } } MOTION Frames: 1 Frame Time: 0.1 90 90 0";
         let txt = txt.replace(
             "JOINT b { OFFSET 0 1 0",
             "JOINT b { OFFSET 0 1 0 CHANNELS 0",
@@ -608,5 +695,31 @@ mod tests {
             .contains("Qrotation"));
         let nan = TWO_LINK.replace("-90 0 0\n", "nan 0 0\n");
         assert!(Bvh::parse(Path::new("a"), &nan).is_err());
+        // A row with one value too many is refused, not shifted into the next frame.
+        let extra = TWO_LINK.replace("1 2 3 0 0 0 0 0 0", "1 2 3 0 0 0 0 0 0 7");
+        let e = Bvh::parse(Path::new("a"), &extra).unwrap_err().to_string();
+        assert!(e.contains("frame 0 holds more than the 9 values"), "{e}");
+        let short = TWO_LINK.replace("1 2 3 0 0 0 0 0 0", "1 2 3 0 0 0 0 0");
+        let e = Bvh::parse(Path::new("a"), &short).unwrap_err().to_string();
+        assert!(e.contains("frame 0 holds 8 values, not the 9"), "{e}");
+        let more = format!("{TWO_LINK}0 0 0 0 0 0 0 0 0\n");
+        let e = Bvh::parse(Path::new("a"), &more).unwrap_err().to_string();
+        assert!(e.contains("more rows than the 2 frames"), "{e}");
+    }
+
+    #[test]
+    fn declared_sizes_are_bounded_before_allocation() {
+        // No channels at all but ten trillion frames: refused, not allocated.
+        let no_channels = "HIERARCHY\nROOT a\n{\n OFFSET 0 0 0\n CHANNELS 0\n End Site\n {\n  OFFSET 0 1 0\n }\n}\nMOTION\nFrames: 10000000000000\nFrame Time: 0.01\n";
+        let e = Bvh::parse(Path::new("a"), no_channels)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no channels"), "{e}");
+        let huge = TWO_LINK.replace("Frames: 2", "Frames: 10000000000000");
+        let e = Bvh::parse(Path::new("a"), &huge).unwrap_err().to_string();
+        assert!(e.contains("more than the limit"), "{e}");
+        let big = TWO_LINK.replace("Frames: 2", "Frames: 1000000");
+        let e = Bvh::parse(Path::new("a"), &big).unwrap_err().to_string();
+        assert!(e.contains("cannot fit in the file"), "{e}");
     }
 }

@@ -113,7 +113,10 @@ impl Ctx<'_> {
 
 fn finite(ctx: &Ctx, field: &str, v: &[f64]) -> Result<(), CalibError> {
     if let Some(x) = v.iter().find(|x| !x.is_finite()) {
-        return Err(ctx.field(field, format!("value {x} is not finite")));
+        return Err(ctx.field(
+            field,
+            format!("value {} is not finite", crate::text::num(*x)),
+        ));
     }
     Ok(())
 }
@@ -140,7 +143,10 @@ fn pinhole(
     {
         return Err(ctx.field(
             "size",
-            format!("must be two whole numbers in 1..=65536, got {size:?}"),
+            format!(
+                "must be two whole numbers in 1..=65536, got {}",
+                crate::text::nums(&size)
+            ),
         ));
     }
     let km = Matrix3::from_row_slice(&k);
@@ -152,7 +158,10 @@ fn pinhole(
     {
         return Err(ctx.field(
             "matrix",
-            format!("must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {k:?}"),
+            format!(
+                "must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {}",
+                crate::text::nums(&k)
+            ),
         ));
     }
     if !matches!(dist.len(), 0 | 4 | 5 | 8 | 12 | 14) {
@@ -211,6 +220,7 @@ fn read_text(path: &Path) -> Result<String, CalibError> {
 /// Loads a rig from `path`; `mm_per_unit` overrides the format's default
 /// unit of translation (`--calib-units`).
 pub fn load_rig(path: &Path, mm_per_unit: Option<f64>) -> Result<Rig, CalibError> {
+    check_units(path, mm_per_unit)?;
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().to_ascii_lowercase())
@@ -222,6 +232,20 @@ pub fn load_rig(path: &Path, mm_per_unit: Option<f64>) -> Result<Rig, CalibError
         return load_middlebury(path, mm_per_unit);
     }
     load_toml(path, mm_per_unit)
+}
+
+/// Refuses a unit override that is not a finite, positive length.
+fn check_units(path: &Path, mm_per_unit: Option<f64>) -> Result<(), CalibError> {
+    match mm_per_unit {
+        Some(mm) if !(mm.is_finite() && mm > 0.0) => Err(CalibError::Format {
+            path: path.to_path_buf(),
+            problem: format!(
+                "millimetres per calibration unit must be finite and > 0, got {}",
+                crate::text::num(mm)
+            ),
+        }),
+        _ => Ok(()),
+    }
 }
 
 fn num(v: &toml::Value) -> Option<f64> {
@@ -270,7 +294,17 @@ fn nums(
 }
 
 fn load_toml(path: &Path, mm_per_unit: Option<f64>) -> Result<Rig, CalibError> {
-    let text = read_text(path)?;
+    parse_toml_rig(path, &read_text(path)?, mm_per_unit)
+}
+
+/// Parses an anipose, FreeMoCap or Pose2Sim TOML calibration held in `text`
+/// (`path` names it in errors).
+pub fn parse_toml_rig(
+    path: &Path,
+    text: &str,
+    mm_per_unit: Option<f64>,
+) -> Result<Rig, CalibError> {
+    check_units(path, mm_per_unit)?;
     let doc: toml::Table = text
         .parse()
         .map_err(|e: toml::de::Error| CalibError::Format {
@@ -417,6 +451,17 @@ fn parse_opencv_yaml(path: &Path, text: &str) -> Result<(Vec<String>, YamlMatric
             let (Some(r), Some(c)) = (rows, cols) else {
                 return Err(ferr(i, &format!("matrix '{key}' lacks rows or cols")));
             };
+            // A calibration matrix is small; a declared size is checked before
+            // it is trusted (rows × cols must not wrap, nor be absurd).
+            const MAX_MATRIX_VALUES: usize = 1 << 16;
+            if r.checked_mul(c).is_none_or(|n| n > MAX_MATRIX_VALUES) {
+                return Err(ferr(
+                    i,
+                    &format!(
+                        "matrix '{key}' declares {r}x{c} values, more than the {MAX_MATRIX_VALUES} a calibration matrix may hold"
+                    ),
+                ));
+            }
             let inner = data.trim().trim_start_matches('[').trim_end_matches(']');
             let vals: Result<Vec<f64>, _> = inner
                 .split(',')
@@ -458,8 +503,24 @@ fn load_easymocap(path: &Path, mm_per_unit: Option<f64>) -> Result<Rig, CalibErr
     };
     let intri_path = dir.join("intri.yml");
     let extri_path = dir.join("extri.yml");
-    let (names, intri) = parse_opencv_yaml(&intri_path, &read_text(&intri_path)?)?;
-    let (_, extri) = parse_opencv_yaml(&extri_path, &read_text(&extri_path)?)?;
+    parse_easymocap_rig(
+        (&intri_path, &read_text(&intri_path)?),
+        (&extri_path, &read_text(&extri_path)?),
+        mm_per_unit,
+    )
+}
+
+/// Parses an EasyMocap `intri.yml` / `extri.yml` pair, each given as
+/// (path for errors, text).
+pub fn parse_easymocap_rig(
+    intri: (&Path, &str),
+    extri: (&Path, &str),
+    mm_per_unit: Option<f64>,
+) -> Result<Rig, CalibError> {
+    let (intri_path, extri_path) = (intri.0.to_path_buf(), extri.0.to_path_buf());
+    check_units(&intri_path, mm_per_unit)?;
+    let (names, intri) = parse_opencv_yaml(&intri_path, intri.1)?;
+    let (_, extri) = parse_opencv_yaml(&extri_path, extri.1)?;
     if names.is_empty() {
         return Err(CalibError::Format {
             path: intri_path,
@@ -484,14 +545,13 @@ fn load_easymocap(path: &Path, mm_per_unit: Option<f64>) -> Result<Rig, CalibErr
         }
         let dist = get(&intri, &format!("dist_{n}"), &ctx)?;
         // Image size: H_/W_ when present, else twice the principal point.
-        let w = intri
-            .get(&format!("W_{n}"))
-            .map(|x| x.2[0])
-            .unwrap_or((2.0 * k[2]).round());
-        let h = intri
-            .get(&format!("H_{n}"))
-            .map(|x| x.2[0])
-            .unwrap_or((2.0 * k[5]).round());
+        let scalar = |key: String, fallback: f64| match intri.get(&key) {
+            None => Ok(fallback),
+            Some((_, _, v)) if v.len() == 1 => Ok(v[0]),
+            Some(_) => Err(ctx.field(&key, "must hold exactly one number")),
+        };
+        let w = scalar(format!("W_{n}"), (2.0 * k[2]).round())?;
+        let h = scalar(format!("H_{n}"), (2.0 * k[5]).round())?;
         let ectx = Ctx {
             path: &extri_path,
             camera: n.clone(),
@@ -529,7 +589,22 @@ fn load_easymocap(path: &Path, mm_per_unit: Option<f64>) -> Result<Rig, CalibErr
 }
 
 fn load_middlebury(path: &Path, mm_per_unit: Option<f64>) -> Result<Rig, CalibError> {
-    let text = read_text(path)?;
+    let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+    parse_middlebury_rig(path, &read_text(path)?, mm_per_unit, |file| {
+        let img = dir.join(file);
+        image::image_dimensions(&img).map_err(|e| format!("{}: {e}", img.display()))
+    })
+}
+
+/// Parses a Middlebury `*_par.txt` held in `text`; `image_size` gives the
+/// (width, height) of the image a line names.
+pub fn parse_middlebury_rig(
+    path: &Path,
+    text: &str,
+    mm_per_unit: Option<f64>,
+    image_size: impl Fn(&str) -> Result<(u32, u32), String>,
+) -> Result<Rig, CalibError> {
+    check_units(path, mm_per_unit)?;
     let mm = mm_per_unit.unwrap_or(CalibFormat::Middlebury.default_mm_per_unit());
     let ferr = |p: String| CalibError::Format {
         path: path.to_path_buf(),
@@ -557,9 +632,7 @@ fn load_middlebury(path: &Path, mm_per_unit: Option<f64>) -> Result<Rig, CalibEr
             path,
             camera: name.clone(),
         };
-        let img = path.parent().unwrap_or(Path::new(".")).join(w[0]);
-        let (iw, ih) = image::image_dimensions(&img)
-            .map_err(|e| ctx.field("image", format!("{}: {e}", img.display())))?;
+        let (iw, ih) = image_size(w[0]).map_err(|e| ctx.field("image", e))?;
         let r = Matrix3::from_row_slice(&v[9..18]);
         cameras.push(pinhole(
             &ctx,

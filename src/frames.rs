@@ -24,7 +24,7 @@ pub enum FramesError {
     #[error(transparent)]
     Ply(#[from] PlyError),
     /// Frames disagree on the voxel size.
-    #[error("{path}: voxel size {got} mm differs from {expected} mm of the first frame")]
+    #[error("{path}: voxel size {} mm differs from {} mm of the first frame", crate::text::num(*.got), crate::text::num(*.expected))]
     MixedVoxelSize {
         /// Offending frame.
         path: PathBuf,

@@ -16,10 +16,10 @@ use thiserror::Error;
 #[derive(Debug, Error, PartialEq)]
 pub enum GridError {
     /// The voxel size was zero, negative or not finite.
-    #[error("voxel_size must be finite and > 0, got {0}")]
+    #[error("voxel_size must be finite and > 0, got {}", crate::text::num(*.0))]
     BadVoxelSize(f64),
     /// The origin had a NaN or infinite coordinate.
-    #[error("grid origin must be finite, got {0:?}")]
+    #[error("grid origin must be finite, got {}", crate::text::nums(.0))]
     BadOrigin([f64; 3]),
     /// One of the dimensions was zero.
     #[error("grid dimensions must all be >= 1, got {0:?}")]
@@ -35,7 +35,7 @@ pub enum GridError {
         limit: u64,
     },
     /// Bounds with min > max or non-finite values.
-    #[error("bounds must be finite with min < max on every axis, got min {min:?} max {max:?}")]
+    #[error("bounds must be finite with min < max on every axis, got min {} max {}", crate::text::nums(.min), crate::text::nums(.max))]
     BadBounds {
         /// Requested minimum corner.
         min: [f64; 3],

@@ -10,6 +10,7 @@
 //! | volumes (section 2) | [`grid`], [`volume`], [`graph`], [`ply`], [`frames`] |
 //! | synthetic subjects (section 2) | [`synth`], [`bvh`] |
 //! | per-frame NSS (sections 3, 3.1, 4) | [`geodesic`], [`embedding`], [`shells`], [`skeleton`], [`model`], [`solver`] |
+//! | limits, messages, files | [`limits`], [`text`], [`fsutil`] |
 //! | sequence: model and motion (section 4) | [`normalise`], [`motion`], [`sequence`], BVH writing in [`bvh`] |
 //! | model-based tracking (beyond the paper) | [`track`] |
 //!
@@ -28,6 +29,7 @@ pub mod fsutil;
 pub mod geodesic;
 pub mod graph;
 pub mod grid;
+pub mod limits;
 pub mod model;
 pub mod motion;
 pub mod normalise;
@@ -38,5 +40,6 @@ pub mod shells;
 pub mod skeleton;
 pub mod solver;
 pub mod synth;
+pub mod text;
 pub mod track;
 pub mod volume;

@@ -11,6 +11,10 @@ mod cli;
 #[derive(Parser)]
 #[command(name = "voxkin", version, about, long_about = None)]
 struct Cli {
+    /// Largest estimated allocation allowed, e.g. 512M or 16G [default: 8G,
+    /// or VOXKIN_MEMORY_LIMIT].
+    #[arg(long, global = true, value_name = "SIZE", value_parser = voxkin::limits::parse_bytes)]
+    memory_limit: Option<u64>,
     #[command(subcommand)]
     command: Command,
 }
@@ -47,10 +51,16 @@ fn main() -> ExitCode {
             let text = e.render().to_string();
             let first = text.lines().next().unwrap_or("invalid arguments");
             let first = first.strip_prefix("error: ").unwrap_or(first);
-            eprintln!("voxkin: error: {first} (see 'voxkin --help')");
+            eprintln!(
+                "voxkin: error: {} (see 'voxkin --help')",
+                voxkin::text::escape_message(first)
+            );
             return ExitCode::from(2);
         }
     };
+    if let Some(limit) = cli.memory_limit {
+        voxkin::limits::set_memory_limit(limit);
+    }
     let result = match cli.command {
         Command::Synth(args) => cli::synth::run(args),
         Command::Skeleton(args) => cli::skeleton::run(args),
@@ -63,7 +73,11 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("voxkin: error: {e}");
+            // Messages quote file contents: control bytes are escaped.
+            eprintln!(
+                "voxkin: error: {}",
+                voxkin::text::escape_message(&e.to_string())
+            );
             ExitCode::FAILURE
         }
     }

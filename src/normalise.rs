@@ -102,31 +102,31 @@ impl NormaliseParams {
         if !(self.new_track_cost.is_finite() && self.new_track_cost > 0.0) {
             return bad(format!(
                 "new_track_cost must be finite and > 0, got {}",
-                self.new_track_cost
+                crate::text::num(self.new_track_cost)
             ));
         }
         if !(0.0..=1.0).contains(&self.min_support) {
             return bad(format!(
                 "min_support must be in [0, 1], got {}",
-                self.min_support
+                crate::text::num(self.min_support)
             ));
         }
         if !(self.bandwidth > 0.0 && self.bandwidth < 1.0) {
             return bad(format!(
                 "bandwidth must be in (0, 1), got {}",
-                self.bandwidth
+                crate::text::num(self.bandwidth)
             ));
         }
         if !(0.0..=1.0).contains(&self.min_peak_mass) {
             return bad(format!(
                 "min_peak_mass must be in [0, 1], got {}",
-                self.min_peak_mass
+                crate::text::num(self.min_peak_mass)
             ));
         }
         if !(self.min_joint_rotation_deg >= 0.0 && self.min_joint_rotation_deg < 180.0) {
             return bad(format!(
                 "min_joint_rotation_deg must be in [0, 180), got {}",
-                self.min_joint_rotation_deg
+                crate::text::num(self.min_joint_rotation_deg)
             ));
         }
         Ok(())

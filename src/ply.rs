@@ -488,7 +488,23 @@ pub fn infer_voxel_size(points: &[[f64; 3]]) -> Option<f64> {
 /// `comment voxel_size`, else `voxel_size_override`, else inferred from the
 /// point spacing; a file with no points is an error.
 pub fn read_volume(path: &Path, voxel_size_override: Option<f64>) -> Result<PointVolume, PlyError> {
-    let cloud = read_ply(path)?;
+    volume_of(path, read_ply(path)?, voxel_size_override)
+}
+
+/// [`read_volume`] of PLY bytes held in memory (`path` names them in errors).
+pub fn parse_volume(
+    path: &Path,
+    bytes: &[u8],
+    voxel_size_override: Option<f64>,
+) -> Result<PointVolume, PlyError> {
+    volume_of(path, parse_ply(path, bytes)?, voxel_size_override)
+}
+
+fn volume_of(
+    path: &Path,
+    cloud: PlyCloud,
+    voxel_size_override: Option<f64>,
+) -> Result<PointVolume, PlyError> {
     if cloud.points.is_empty() {
         return Err(format_err(path, "file holds no points"));
     }
@@ -516,7 +532,7 @@ pub fn read_volume_allow_empty(
 ) -> Result<PointVolume, PlyError> {
     let cloud = read_ply(path)?;
     if !cloud.points.is_empty() {
-        return read_volume(path, voxel_size_override);
+        return volume_of(path, cloud, voxel_size_override);
     }
     let size = cloud.voxel_size.or(voxel_size_override).ok_or_else(|| {
         format_err(

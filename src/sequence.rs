@@ -79,15 +79,16 @@ impl SequenceParams {
         if !(self.fps.is_finite() && self.fps > 0.0) {
             return Err(SequenceError::BadParameter(format!(
                 "fps must be finite and > 0, got {}",
-                self.fps
+                crate::text::num(self.fps)
             )));
         }
         if let Some(c) = self.cutoff_hz {
             if !(c.is_finite() && c > 0.0 && c < 0.5 * self.fps) {
                 return Err(SequenceError::BadParameter(format!(
-                    "cut-off must be finite, > 0 and below the Nyquist frequency ({} Hz at {} fps), got {c}",
-                    0.5 * self.fps,
-                    self.fps
+                    "cut-off must be finite, > 0 and below the Nyquist frequency ({} Hz at {} fps), got {}",
+                    crate::text::num(0.5 * self.fps),
+                    crate::text::num(self.fps),
+                    crate::text::num(c)
                 )));
             }
         }

@@ -143,20 +143,21 @@ impl NssParams {
         if !(self.min_shell_width_voxels.is_finite() && self.min_shell_width_voxels > 0.0) {
             return bad(format!(
                 "min_shell_width_voxels must be finite and > 0, got {}",
-                self.min_shell_width_voxels
+                crate::text::num(self.min_shell_width_voxels)
             ));
         }
         if let ClusterMethod::SweepAndPrune { gap_voxels } = self.cluster {
             if !(gap_voxels.is_finite() && gap_voxels > 0.0) {
                 return bad(format!(
-                    "sweep-and-prune gap must be finite and > 0 voxels, got {gap_voxels}"
+                    "sweep-and-prune gap must be finite and > 0 voxels, got {}",
+                    crate::text::num(gap_voxels)
                 ));
             }
         }
         if !(self.bridge_gap_voxels.is_finite() && (0.0..=2.83).contains(&self.bridge_gap_voxels)) {
             return bad(format!(
                 "bridge_gap_voxels must be in [0, 2.83], got {}",
-                self.bridge_gap_voxels
+                crate::text::num(self.bridge_gap_voxels)
             ));
         }
         if let Connectivity::Nearest(k) = self.connectivity {
@@ -172,7 +173,7 @@ impl NssParams {
         {
             return bad(format!(
                 "limb_bridge_gap_voxels must be in [0, {longest:.2}], got {}",
-                self.limb_bridge_gap_voxels
+                crate::text::num(self.limb_bridge_gap_voxels)
             ));
         }
         if self.min_branch_shells >= self.shells {
@@ -184,7 +185,7 @@ impl NssParams {
         if !(self.skew_threshold.is_finite() && self.skew_threshold > 0.0) {
             return bad(format!(
                 "skew_threshold must be finite and > 0, got {}",
-                self.skew_threshold
+                crate::text::num(self.skew_threshold)
             ));
         }
         Ok(NssSolver { params: self })

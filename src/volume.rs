@@ -13,7 +13,7 @@ use thiserror::Error;
 #[derive(Debug, Error, PartialEq)]
 pub enum VolumeError {
     /// The voxel size was zero, negative or not finite.
-    #[error("voxel_size must be finite and > 0, got {0}")]
+    #[error("voxel_size must be finite and > 0, got {}", crate::text::num(*.0))]
     BadVoxelSize(f64),
     /// A point had a NaN or infinite coordinate.
     #[error("point {index} has a non-finite coordinate {point:?}")]

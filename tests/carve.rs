@@ -7,9 +7,7 @@ use voxkin::grid::VoxelGrid;
 use voxkin::synth::presets::preset;
 use voxkin::synth::render::RingRig;
 
-fn shared() -> &'static Path {
-    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data"))
-}
+mod common;
 
 #[test]
 fn real_calibrations_load_with_cameras_facing_the_rig() {
@@ -23,7 +21,10 @@ fn real_calibrations_load_with_cameras_facing_the_rig() {
         ("calib/easymocap/intri.yml", 6),
         ("multiview/middlebury_dinoSparseRing/dinoSR_par.txt", 16),
     ] {
-        let rig = load_rig(&shared().join(rel), None).unwrap();
+        let Some(path) = common::data(rel) else {
+            continue;
+        };
+        let rig = load_rig(&path, None).unwrap();
         assert_eq!(rig.cameras.len(), n, "{rel}");
         // Every camera looks towards the middle of the rig (the capture volume).
         let poses: Vec<_> = rig.cameras.iter().map(|c| c.pose()).collect();
@@ -42,7 +43,11 @@ fn real_calibrations_load_with_cameras_facing_the_rig() {
         }
     }
     // Units: Pose2Sim is in metres, so its cameras are metres (thousands of mm) apart.
-    let p2s = load_rig(&shared().join("calib/pose2sim/Calib_scene.toml"), None).unwrap();
+    let p2s = load_rig(
+        &common::data("calib/pose2sim/Calib_scene.toml").unwrap(),
+        None,
+    )
+    .unwrap();
     let c = p2s.cameras[0].pose().centre;
     assert!((c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt() > 1000.0);
 }
@@ -50,7 +55,10 @@ fn real_calibrations_load_with_cameras_facing_the_rig() {
 #[test]
 fn calibration_errors_name_file_camera_and_field() {
     let d = tempfile::tempdir().unwrap();
-    let good = std::fs::read_to_string(shared().join("calib/anipose/calibration.toml")).unwrap();
+    let Some(anipose) = common::data("calib/anipose/calibration.toml") else {
+        return;
+    };
+    let good = std::fs::read_to_string(anipose).unwrap();
     let cases = [
         (
             good.replacen("769.8864926727645, 0.0, 639.5", "nan, 0.0, 639.5", 1),
@@ -381,7 +389,9 @@ fn strided_masks_and_bad_masks() {
 #[test]
 fn middlebury_dino_hull_matches_the_documented_bounding_box() {
     use voxkin::segment::morph;
-    let dir = shared().join("multiview/middlebury_dinoSparseRing");
+    let Some(dir) = common::data("multiview/middlebury_dinoSparseRing") else {
+        return;
+    };
     let rig = load_rig(&dir.join("dinoSR_par.txt"), None).unwrap();
     let good: Vec<String> = std::fs::read_to_string(dir.join("dinoSR_good_silhouette_images.txt"))
         .unwrap()

@@ -11,23 +11,27 @@ use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
 use voxkin::synth::presets::{preset, PRESET_NAMES};
 use voxkin::volume::PointVolume;
 
-fn motions_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/motions")
-}
+mod common;
 
+/// The real motions: all of `../shared/data/motions` (at least ten), or
+/// the four excerpts of `tests/data/motions` in a plain clone.
 fn motion_files() -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(motions_dir())
-        .expect("../shared/data/motions must exist")
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "bvh"))
-        .collect();
-    v.sort();
+    let v = common::motion_files();
+    let full = v.iter().all(|p| common::is_full(p));
+    let want = if full { 10 } else { 4 };
     assert!(
-        v.len() >= 6,
-        "at least six real motions in shared/data/motions, found {}",
+        v.len() >= want,
+        "at least {want} real motions, found {}",
         v.len()
     );
     v
+}
+
+/// A motion file and whether it is the full file (not an excerpt).
+fn motion(name: &str) -> (PathBuf, bool) {
+    let p = common::data(&format!("motions/{name}")).expect("an excerpt is kept in tests/data");
+    let full = common::is_full(&p);
+    (p, full)
 }
 
 #[test]
@@ -354,8 +358,9 @@ fn bvh_units_are_detected() {
 
 #[test]
 fn rotation_orders_and_line_endings_of_real_files() {
-    let hop = Bvh::read(&motions_dir().join("cmu_131_03_hop.bvh")).unwrap();
-    assert_eq!(hop.frame_count, 1102);
+    let (hop, full) = motion("cmu_131_03_hop.bvh");
+    let hop = Bvh::read(&hop).unwrap();
+    assert_eq!(hop.frame_count, if full { 1102 } else { 30 });
     assert_eq!(hop.joints.len(), 31);
     let zxy = hop
         .joints
@@ -363,15 +368,17 @@ fn rotation_orders_and_line_endings_of_real_files() {
         .filter(|j| j.channels.len() == 3 && j.channels[1] == Channel::Xrotation)
         .count();
     assert_eq!(zxy, 12, "12 arm and hand joints use ZXY");
-    let wave = Bvh::read(&motions_dir().join("cmu_13_26_wave.bvh")).unwrap();
+    let (wave, full) = motion("cmu_13_26_wave.bvh");
+    let wave = Bvh::read(&wave).unwrap();
     assert_eq!(
         (wave.frame_count, wave.joints.len(), wave.channel_count()),
-        (3029, 31, 96)
+        (if full { 3029 } else { 30 }, 31, 96)
     );
-    let run = Bvh::read(&motions_dir().join("cmu_16_36_run.bvh")).unwrap();
+    let (run, full) = motion("cmu_16_36_run.bvh");
+    let run = Bvh::read(&run).unwrap();
     assert_eq!(
         (run.frame_count, run.joints.len(), run.channel_count()),
-        (190, 43, 132)
+        (if full { 190 } else { 30 }, 43, 132)
     );
     assert!((run.frame_time - 0.00833333).abs() < 1e-12);
 }

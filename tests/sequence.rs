@@ -1,5 +1,7 @@
 //! Acceptance tests of the sequence passes (normaliser, motion, BVH).
 
+mod common;
+
 use nalgebra::Vector3;
 use std::path::Path;
 use voxkin::bvh::Bvh;
@@ -284,8 +286,7 @@ fn single_frame_and_missing_branches() {
 #[test]
 fn real_walk_limbs_keep_their_identities() {
     use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/motions/cmu_02_01_walk.bvh");
+    let path = common::data("motions/cmu_02_01_walk.bvh").unwrap();
     let bvh = Bvh::read(&path).unwrap();
     let (s, _) = subject_from_bvh(&bvh, "walk", BvhUnits::Auto).unwrap();
     let s = s.resample(0, 1, Some(240)).unwrap();
@@ -384,12 +385,7 @@ fn noisy_stars_keep_their_true_joint_counts() {
 #[test]
 fn tracking_a_real_walk_beats_the_per_frame_model() {
     use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/motions/cmu_02_01_walk.bvh");
-    if !path.exists() {
-        eprintln!("skipped: {} not found", path.display());
-        return;
-    }
+    let path = common::data("motions/cmu_02_01_walk.bvh").unwrap();
     let bvh = Bvh::read(&path).unwrap();
     let (subject, _) = subject_from_bvh(&bvh, "bvh", BvhUnits::Auto).unwrap();
     let s = subject.resample(0, 1, Some(240)).unwrap();

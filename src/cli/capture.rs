@@ -41,12 +41,28 @@ pub struct CaptureCmd {
 
 pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     if !(cmd.fps.is_finite() && cmd.fps > 0.0) {
-        return Err(format!("--fps must be finite and > 0, got {}", cmd.fps).into());
+        return Err(format!(
+            "--fps must be finite and > 0, got {}",
+            voxkin::text::num(cmd.fps)
+        )
+        .into());
     }
     let up = match cmd.up {
         super::solve::UpArg::Y => Up::Y,
         super::solve::UpArg::Z => Up::Z,
     };
+    let params = SequenceParams {
+        fps: cmd.fps,
+        cutoff_hz: (!cmd.no_filter).then_some(cmd.cutoff),
+        track: (!cmd.no_track).then(voxkin::track::TrackParams::default),
+        up,
+        ..SequenceParams::default()
+    };
+    // Every parameter and the output path are checked before any carving.
+    params
+        .validate()
+        .map_err(|e| format!("--cutoff/--fps: {e}"))?;
+    let mut outputs = voxkin::fsutil::OutputFiles::new(&[("--out", &cmd.out)])?;
     let solver = NssParams::default().validate()?;
     let mut models: Vec<Option<FrameModel>> = Vec::new();
     let mut data: Vec<Option<FrameData>> = Vec::new();
@@ -59,17 +75,10 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     if models.iter().all(|m| m.is_none()) {
         return Err("no carved frame could be solved (empty or degenerate volumes); check bounds, masks and calibration".into());
     }
-    let params = SequenceParams {
-        fps: cmd.fps,
-        cutoff_hz: (!cmd.no_filter).then_some(cmd.cutoff),
-        track: (!cmd.no_track).then(voxkin::track::TrackParams::default),
-        up,
-        ..SequenceParams::default()
-    };
     let motion = model_and_motion(&models, &data, &params)?.motion;
     let text = Bvh::from_motion(&motion, cmd.units.mm_per_unit()).to_text();
-    voxkin::fsutil::write_atomic(&cmd.out, text.as_bytes())
-        .map_err(|e| format!("{}: {e}", cmd.out.display()))?;
+    outputs.write(0, text.as_bytes())?;
+    outputs.commit()?;
     if !cmd.carve.quiet {
         eprintln!(
             "captured {n} frames -> {} joints; wrote {}",

@@ -225,7 +225,7 @@ pub fn carve_all(
         ..CarveParams::default()
     };
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads)
+        .num_threads(voxkin::limits::check_threads(args.threads)?)
         .build()?;
     let carver = pool.install(|| Carver::new(&rig.cameras, grid, params))?;
     if !args.quiet {
@@ -264,15 +264,20 @@ pub fn carve_all(
 }
 
 pub fn run_carve(cmd: CarveCmd) -> Result<(), CliError> {
-    std::fs::create_dir_all(&cmd.out)
-        .map_err(|e| format!("{}: cannot create directory: {e}", cmd.out.display()))?;
-    let out = cmd.out.clone();
+    // Frames go to a temporary folder that replaces --out only when every
+    // frame is carved: an error leaves the old folder (or none) behind.
+    let out_dir = voxkin::fsutil::OutputDir::create(&cmd.out)?;
+    let out = out_dir.path().to_path_buf();
     let mut total = 0usize;
     let n = carve_all(&cmd.carve, |t, vol| {
         total += vol.len();
         voxkin::ply::write_volume(&out.join(format!("frame_{t:04}.ply")), &vol)?;
         Ok(())
     })?;
+    out_dir
+        .commit("carve")
+        .map_err(|e| format!("{}: {e}", cmd.out.display()))?;
+    let out = cmd.out.clone();
     if !cmd.carve.quiet {
         eprintln!(
             "carved {n} frames ({:.0} voxels a frame) into {}",
@@ -344,6 +349,7 @@ pub fn run_segment(cmd: SegmentCmd) -> Result<(), CliError> {
             .map(|i| i.to_rgb8())
             .map_err(|e| format!("{}: {e}", p.display()))
     };
+    let out_dir = voxkin::fsutil::OutputDir::create(&cmd.out)?;
     for cam in &cams {
         let name = cam.file_name().unwrap();
         let files = images_in(cam)?;
@@ -357,7 +363,7 @@ pub fn run_segment(cmd: SegmentCmd) -> Result<(), CliError> {
         };
         let bg = Background::median(&bg_frames)
             .map_err(|e| format!("camera {}: {e}", name.to_string_lossy()))?;
-        let out = cmd.out.join(name);
+        let out = out_dir.path().join(name);
         std::fs::create_dir_all(&out)?;
         for (f, img) in files.iter().zip(&frames) {
             let m = bg
@@ -365,12 +371,12 @@ pub fn run_segment(cmd: SegmentCmd) -> Result<(), CliError> {
                 .map_err(|e| format!("{}: {e}", f.display()))?;
             let mask = image::GrayImage::from_raw(img.width(), img.height(), m).unwrap();
             let target = out.join(f.with_extension("png").file_name().unwrap());
-            let tmp = voxkin::fsutil::temp_sibling(&target);
-            let tmp = tmp.with_extension("png");
-            mask.save(&tmp)
+            mask.save(&target)
                 .map_err(|e| format!("{}: {e}", target.display()))?;
-            std::fs::rename(&tmp, &target)?;
         }
     }
+    out_dir
+        .commit("segment")
+        .map_err(|e| format!("{}: {e}", cmd.out.display()))?;
     Ok(())
 }

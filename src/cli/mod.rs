@@ -23,7 +23,7 @@ pub fn parse_numbers(s: &str) -> Result<Vec<f64>, String> {
         })
         .collect::<Result<_, _>>()?;
     if let Some(x) = v.iter().find(|x| !x.is_finite()) {
-        return Err(format!("{x} is not finite"));
+        return Err(format!("{} is not finite", voxkin::text::num(*x)));
     }
     Ok(v)
 }
@@ -40,7 +40,9 @@ pub fn parse_bounds(s: &str) -> Result<([f64; 3], [f64; 3]), String> {
     let (lo, hi) = ([v[0], v[1], v[2]], [v[3], v[4], v[5]]);
     if (0..3).any(|a| lo[a] >= hi[a]) {
         return Err(format!(
-            "bounds need min < max on every axis, got min {lo:?} max {hi:?}"
+            "bounds need min < max on every axis, got min {} max {}",
+            voxkin::text::nums(&lo),
+            voxkin::text::nums(&hi)
         ));
     }
     Ok((lo, hi))
@@ -53,7 +55,10 @@ pub fn parse_positive_mm(s: &str) -> Result<f64, String> {
         .parse()
         .map_err(|_| format!("'{s}' is not a number"))?;
     if !(v.is_finite() && v > 0.0) {
-        return Err(format!("must be finite and > 0, got {s}"));
+        return Err(format!(
+            "must be finite and > 0, got {}",
+            voxkin::text::escape(s)
+        ));
     }
     Ok(v)
 }

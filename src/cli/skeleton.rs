@@ -75,7 +75,7 @@ pub fn run(args: SkeletonArgs) -> Result<(), CliError> {
     let solver = params.validate()?;
     let files = list_frames(&args.voldir)?;
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads)
+        .num_threads(voxkin::limits::check_threads(args.threads)?)
         .build()?;
     let pb = progress(files.len() as u64, args.quiet, "skeleton");
     let frames: Vec<FrameOut> = pool.install(|| {

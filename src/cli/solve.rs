@@ -96,9 +96,30 @@ fn skeleton_json(sol: &FrameSolution) -> serde_json::Value {
     })
 }
 
+/// True when `a` and `b` name the same existing or future file.
+fn identity_eq(a: &std::path::Path, b: &std::path::Path) -> bool {
+    let norm = |p: &std::path::Path| {
+        let dir = p
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."));
+        dir.canonicalize()
+            .ok()
+            .map(|d| d.join(p.file_name().unwrap_or_default()))
+    };
+    match (norm(a), norm(b)) {
+        (Some(x), Some(y)) => x == y,
+        _ => a == b,
+    }
+}
+
 pub fn run(args: SolveArgs) -> Result<(), CliError> {
     if !(args.fps.is_finite() && args.fps > 0.0) {
-        return Err(format!("--fps must be finite and > 0, got {}", args.fps).into());
+        return Err(format!(
+            "--fps must be finite and > 0, got {}",
+            voxkin::text::num(args.fps)
+        )
+        .into());
     }
     if !(args.cutoff.is_finite() && args.cutoff > 0.0) {
         return Err(format!("--cutoff must be finite and > 0 Hz, got {}", args.cutoff).into());
@@ -134,10 +155,35 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         ..params
     };
     let solver = NssParams::default().validate()?;
+    let threads = voxkin::limits::check_threads(args.threads)?;
+    // Every output is checked now, written under a temporary name, and
+    // renamed only when all of them are written (the BVH last).
+    let report_path = args
+        .report
+        .clone()
+        .unwrap_or_else(|| args.out.with_extension("json"));
+    let mut targets: Vec<(&str, &std::path::Path)> =
+        vec![("--out", &args.out), ("--report", &report_path)];
+    if let Some(p) = &args.raw_out {
+        targets.push(("--raw-out", p));
+    }
+    if let Some(p) = &args.model_out {
+        targets.push(("--model-out", p));
+    }
+    if let Some(p) = &args.model {
+        for (label, t) in &targets {
+            if identity_eq(p, t) {
+                return Err(
+                    format!("{label} would overwrite the --model file {}", p.display()).into(),
+                );
+            }
+        }
+    }
+    let mut outputs = voxkin::fsutil::OutputFiles::new(&targets)?;
     let t_start = Instant::now();
     let files = list_frames(&args.voldir)?;
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads)
+        .num_threads(threads)
         .build()?;
     let pb = progress(files.len() as u64, args.quiet, "solve");
     // Pass 1, streaming: each worker reads and solves its frame.
@@ -151,8 +197,8 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
                     return Err(format!(
                         "{}: voxel size {} mm differs from {} mm of the first frame",
                         f.display(),
-                        v.voxel_size(),
-                        first_size
+                        voxkin::text::num(v.voxel_size()),
+                        voxkin::text::num(first_size)
                     )
                     .into());
                 }
@@ -185,23 +231,21 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
     let t_write0 = Instant::now();
     let mm = args.units.mm_per_unit();
     let bvh = Bvh::from_motion(motion, mm);
-    voxkin::fsutil::write_atomic(&args.out, bvh.to_text().as_bytes())
-        .map_err(|e| format!("{}: {e}", args.out.display()))?;
-    if let Some(raw_path) = &args.raw_out {
+    outputs.write(0, bvh.to_text().as_bytes())?;
+    let mut next = 2;
+    if args.raw_out.is_some() {
         let text = Bvh::from_motion(raw, mm).to_text();
-        voxkin::fsutil::write_atomic(raw_path, text.as_bytes())
-            .map_err(|e| format!("{}: {e}", raw_path.display()))?;
+        outputs.write(next, text.as_bytes())?;
+        next += 1;
     }
-    if let (Some(path), Some(tr)) = (&args.model_out, &out.tracked) {
+    if args.model_out.is_some() {
+        let tr = out
+            .tracked
+            .as_ref()
+            .ok_or("--model-out: tracking produced no model")?;
         let file = ModelFile::new(tr.model.clone(), first_size);
-        let bytes = serde_json::to_vec_pretty(&file)?;
-        voxkin::fsutil::write_atomic(path, &bytes)
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+        outputs.write(next, &serde_json::to_vec_pretty(&file)?)?;
     }
-    let report_path = args
-        .report
-        .clone()
-        .unwrap_or_else(|| args.out.with_extension("json"));
     let frames_json: Vec<serde_json::Value> = files
         .iter()
         .zip(&results)
@@ -271,9 +315,8 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         "frames": frames_json,
         "timings_s": {"pass1_per_frame_total": t_pass1, "pass2_normalise": t_norm, "pass3_motion": t_motion, "pass4_track": t_track, "write": t_write0.elapsed().as_secs_f64()},
     });
-    let bytes = serde_json::to_vec_pretty(&report)?;
-    voxkin::fsutil::write_atomic(&report_path, &bytes)
-        .map_err(|e| format!("{}: {e}", report_path.display()))?;
+    outputs.write(1, &serde_json::to_vec_pretty(&report)?)?;
+    outputs.commit()?;
     if !args.quiet {
         let unsolved = results.iter().filter(|r| r.is_err()).count();
         let interp = motion

@@ -50,7 +50,8 @@ pub struct SynthArgs {
     /// Keep only voxels inside x0,y0,z0,x1,y1,z1 (mm), like a capture volume.
     #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", allow_hyphen_values = true, value_parser = parse_bounds)]
     bounds: Option<([f64; 3], [f64; 3])>,
-    /// Output directory (created if missing).
+    /// Output directory: created if missing; an existing one must be empty
+    /// or written by voxkin, and is replaced as a whole when the run succeeds.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// No progress bar.
@@ -70,7 +71,16 @@ fn crop(v: &PointVolume, lo: [f64; 3], hi: [f64; 3]) -> PointVolume {
     v.select(&keep)
 }
 
+/// Most source frames a preset motion is built for (about 14 hours at 30 fps).
+const MAX_SOURCE_FRAMES: usize = 1_500_000;
+
 pub fn run(args: SynthArgs) -> Result<(), CliError> {
+    if args.step == 0 {
+        return Err("--step must be >= 1".into());
+    }
+    if args.frames == Some(0) {
+        return Err("--frames must be >= 1".into());
+    }
     let up = match args.up {
         UpArg::Y => Up::Y,
         UpArg::Z => Up::Z,
@@ -88,9 +98,21 @@ pub fn run(args: SynthArgs) -> Result<(), CliError> {
                 )
                 .into());
             }
-            let n = args.start
-                + args.step * (args.frames.unwrap_or(presets::DEFAULT_FRAMES).max(1) - 1)
-                + 1;
+            // The preset is built up to the last frame asked for: checked and
+            // bounded before anything is allocated.
+            let count = args.frames.unwrap_or(presets::DEFAULT_FRAMES).max(1);
+            let n = args
+                .step
+                .checked_mul(count - 1)
+                .and_then(|x| x.checked_add(args.start))
+                .and_then(|x| x.checked_add(1))
+                .filter(|&n| n <= MAX_SOURCE_FRAMES)
+                .ok_or_else(|| {
+                    format!(
+                        "--start {} --step {} --frames {count} reaches past frame {MAX_SOURCE_FRAMES}, the most a preset is built for",
+                        args.start, args.step
+                    )
+                })?;
             presets::preset(name, n)?
         }
         (None, Some(path)) => {
@@ -106,11 +128,14 @@ pub fn run(args: SynthArgs) -> Result<(), CliError> {
     if args.frames == Some(0) {
         return Err("--frames must be >= 1".into());
     }
+    if args.step == 0 {
+        return Err("--step must be >= 1".into());
+    }
     let subject = subject
         .resample(args.start, args.step, args.frames)?
         .with_up(up);
-    std::fs::create_dir_all(&args.out)
-        .map_err(|e| format!("{}: cannot create directory: {e}", args.out.display()))?;
+    let out = voxkin::fsutil::OutputDir::create(&args.out)?;
+    let dir = out.path().to_path_buf();
     let n = subject.frame_count();
     let width = n.to_string().len().max(4);
     let pb = progress(n as u64, args.quiet, "synth");
@@ -123,7 +148,7 @@ pub fn run(args: SynthArgs) -> Result<(), CliError> {
                 vol = crop(&vol, lo, hi);
             }
             let file = format!("frame_{t:0width$}.ply");
-            voxkin::ply::write_volume(&args.out.join(&file), &vol)?;
+            voxkin::ply::write_volume(&dir.join(&file), &vol)?;
             pb.inc(1);
             let closest = subject.closest_pair(t);
             let clearance = closest.map_or(f64::INFINITY, |c| c.0);
@@ -141,8 +166,10 @@ pub fn run(args: SynthArgs) -> Result<(), CliError> {
     let mut truth = GroundTruth::new(&subject, args.voxel_size, up);
     truth.frames = frames;
     let json = serde_json::to_vec_pretty(&truth)?;
-    let path = args.out.join("truth.json");
+    let path = dir.join("truth.json");
     voxkin::fsutil::write_atomic(&path, &json).map_err(|e| format!("{}: {e}", path.display()))?;
+    out.commit("synth")
+        .map_err(|e| format!("{}: {e}", args.out.display()))?;
     if !args.quiet {
         eprintln!("wrote {n} frames and truth.json to {}", args.out.display());
     }

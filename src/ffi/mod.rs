@@ -54,15 +54,46 @@ use voxkin_status::*;
 
 thread_local! {
     static LAST_ERROR: RefCell<String> = const { RefCell::new(String::new()) };
+    /// Set while this thread runs inside a voxkin entry point: a panic there
+    /// becomes a status and a message, and prints nothing on the host's stderr.
+    static IN_CALL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    /// Where the last contained panic happened.
+    static PANIC_AT: RefCell<String> = const { RefCell::new(String::new()) };
+}
+
+/// Installs (once) a panic hook that stays silent for panics inside voxkin
+/// calls and hands every other panic to the hook that was there before, so a
+/// Rust host keeps its own reporting.
+fn install_quiet_panic_hook() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if IN_CALL.with(|c| c.get()) {
+                let at = info
+                    .location()
+                    .map(|l| format!(" at {}:{}", l.file(), l.line()))
+                    .unwrap_or_default();
+                PANIC_AT.with(|p| *p.borrow_mut() = at);
+            } else {
+                previous(info);
+            }
+        }));
+    });
 }
 
 type Failure = (voxkin_status, String);
 
 fn run(f: impl FnOnce() -> Result<(), Failure>) -> voxkin_status {
-    match catch_unwind(AssertUnwindSafe(f)) {
+    install_quiet_panic_hook();
+    let outer = IN_CALL.with(|c| c.replace(true));
+    let result = catch_unwind(AssertUnwindSafe(f));
+    IN_CALL.with(|c| c.set(outer));
+    match result {
         Ok(Ok(())) => VOXKIN_STATUS_OK,
         Ok(Err((code, msg))) => {
-            LAST_ERROR.with(|e| *e.borrow_mut() = msg);
+            // Messages quote file contents: control bytes are escaped.
+            LAST_ERROR.with(|e| *e.borrow_mut() = crate::text::escape_message(&msg));
             code
         }
         Err(p) => {
@@ -71,10 +102,44 @@ fn run(f: impl FnOnce() -> Result<(), Failure>) -> voxkin_status {
                 .map(|s| s.to_string())
                 .or_else(|| p.downcast_ref::<String>().cloned())
                 .unwrap_or_else(|| "unknown panic".into());
-            LAST_ERROR.with(|e| *e.borrow_mut() = format!("internal error: {msg}"));
+            let at = PANIC_AT.with(|p| std::mem::take(&mut *p.borrow_mut()));
+            LAST_ERROR.with(|e| {
+                *e.borrow_mut() = crate::text::escape_message(&format!("internal error: {msg}{at}"))
+            });
             VOXKIN_STATUS_PANIC
         }
     }
+}
+
+/// `count` items of `size` bytes from a caller's pointer: refused when the
+/// span could not be a real buffer (over `isize::MAX` bytes), as
+/// `slice::from_raw_parts` requires.
+fn check_span(what: &str, count: usize, size: usize) -> Result<(), Failure> {
+    match count.checked_mul(size) {
+        Some(b) if b <= isize::MAX as usize => Ok(()),
+        _ => Err(invalid(format!(
+            "{what}: {count} items cannot be a buffer in memory"
+        ))),
+    }
+}
+
+fn limit_error(e: crate::limits::LimitError) -> Failure {
+    (VOXKIN_STATUS_INVALID_ARGUMENT, e.to_string())
+}
+
+/// Sets the process-wide memory limit in bytes (> 0): a call whose estimated
+/// allocation is larger fails with a message giving both figures instead of
+/// allocating. The default is 8 GiB or the VOXKIN_MEMORY_LIMIT environment
+/// variable.
+#[no_mangle]
+pub extern "C" fn voxkin_set_memory_limit(bytes: u64) -> voxkin_status {
+    run(|| {
+        if bytes == 0 {
+            return Err(invalid("the memory limit must be > 0 bytes"));
+        }
+        crate::limits::set_memory_limit(bytes);
+        Ok(())
+    })
 }
 
 fn null(what: &str) -> Failure {
@@ -189,14 +254,17 @@ pub unsafe extern "C" fn voxkin_volume_from_points(
                 c.checked_mul(stride).and_then(|v| v.checked_add(3))
             })
             .ok_or_else(|| invalid("count * stride overflows"))?;
+        check_span("xyz", total, std::mem::size_of::<f64>())?;
         let data = if count == 0 {
             &[][..]
         } else {
             std::slice::from_raw_parts(xyz, total)
         };
-        let pts: Vec<[f64; 3]> = (0..count)
-            .map(|i| [data[i * stride], data[i * stride + 1], data[i * stride + 2]])
-            .collect();
+        let mut pts: Vec<[f64; 3]> =
+            crate::limits::try_vec("the volume's points", count).map_err(limit_error)?;
+        pts.extend(
+            (0..count).map(|i| [data[i * stride], data[i * stride + 1], data[i * stride + 2]]),
+        );
         let v = PointVolume::from_world_points(&pts, voxel_size, None)
             .map_err(|e| invalid(e.to_string()))?;
         put(out, voxkin_volume { inner: v });
@@ -457,9 +525,6 @@ pub unsafe extern "C" fn voxkin_sequence_new(
         if out.is_null() {
             return Err(null("out"));
         }
-        if !(fps.is_finite() && fps > 0.0) {
-            return Err(invalid(format!("fps must be finite and > 0, got {fps}")));
-        }
         if cutoff_hz.is_nan() {
             return Err(invalid("cutoff_hz is NaN"));
         }
@@ -468,6 +533,8 @@ pub unsafe extern "C" fn voxkin_sequence_new(
             cutoff_hz: (cutoff_hz > 0.0).then_some(cutoff_hz),
             ..SequenceParams::default()
         };
+        // One rule set for every parameter: the same as set_option's.
+        params.validate().map_err(|e| invalid(e.to_string()))?;
         put(
             out,
             voxkin_sequence {
@@ -549,7 +616,7 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
             }
             _ => return Err(invalid(format!("unknown option '{k}'"))),
         }
-        p.normalise.validate().map_err(|e| invalid(e.to_string()))?;
+        p.validate().map_err(|e| invalid(e.to_string()))?;
         s.params = p;
         Ok(())
     })
@@ -565,6 +632,23 @@ pub unsafe extern "C" fn voxkin_sequence_push(
     run(|| {
         let s = seq.as_mut().ok_or_else(|| null("seq"))?;
         let f = frame.as_ref();
+        if let (Some(f), Some(first)) = (f, s.data.iter().flatten().next()) {
+            let (e, g) = (first.voxel_size, f.inner.volume.voxel_size());
+            if (e - g).abs() > 1e-9 * e {
+                return Err(invalid(format!(
+                    "frame {}: voxel size {} mm differs from {} mm of the first frame",
+                    s.frames.len(),
+                    crate::text::num(g),
+                    crate::text::num(e)
+                )));
+            }
+        }
+        s.frames
+            .try_reserve(1)
+            .map_err(|_| invalid("out of memory"))?;
+        s.data
+            .try_reserve(1)
+            .map_err(|_| invalid("out of memory"))?;
         s.frames.push(f.map(|f| f.inner.model.clone()));
         s.data
             .push(f.map(|f| crate::track::surface_data(&f.inner.volume, |p| p)));
@@ -629,7 +713,8 @@ pub unsafe extern "C" fn voxkin_sequence_write_bvh(
         let p = path_arg(path, "path")?;
         if !(mm_per_unit.is_finite() && mm_per_unit > 0.0) {
             return Err(invalid(format!(
-                "mm_per_unit must be finite and > 0, got {mm_per_unit}"
+                "mm_per_unit must be finite and > 0, got {}",
+                crate::text::num(mm_per_unit)
             )));
         }
         let (frames, data) = sequence_inputs(s)?;
@@ -703,6 +788,12 @@ pub unsafe extern "C" fn voxkin_rig_load(
             return Err(null("out"));
         }
         let p = path_arg(path, "path")?;
+        if mm_per_unit.is_nan() || mm_per_unit == f64::INFINITY {
+            return Err(invalid(format!(
+                "mm_per_unit must be finite (or <= 0 for the format's unit), got {}",
+                crate::text::num(mm_per_unit)
+            )));
+        }
         let rig = load_rig(&p, (mm_per_unit > 0.0).then_some(mm_per_unit))
             .map_err(|e| (VOXKIN_STATUS_IO, e.to_string()))?;
         put(out, voxkin_rig { inner: rig });
@@ -785,6 +876,10 @@ pub unsafe extern "C" fn voxkin_carver_carve(
         if masks.is_null() || out.is_null() {
             return Err(null("masks or out"));
         }
+        let cameras = c.inner.cameras().len();
+        if count != cameras {
+            return Err(invalid(format!("got {count} masks for {cameras} cameras")));
+        }
         let ms = std::slice::from_raw_parts(masks, count);
         let mut views = Vec::with_capacity(count);
         for (i, m) in ms.iter().enumerate() {
@@ -800,6 +895,7 @@ pub unsafe extern "C" fn voxkin_carver_carve(
                 .checked_mul(m.stride)
                 .and_then(|v| v.checked_add(m.width))
                 .ok_or_else(|| invalid(format!("masks[{i}]: size overflows")))?;
+            check_span(&format!("masks[{i}]"), len, 1)?;
             views.push(MaskView {
                 data: std::slice::from_raw_parts(m.data, len),
                 width: m.width,

@@ -292,13 +292,47 @@ impl Subject {
     pub fn scan(&self, t: usize, voxel_size: f64) -> Result<PointVolume, SynthError> {
         if !(voxel_size.is_finite() && voxel_size > 0.0) {
             return Err(SynthError::BadParameter(format!(
-                "voxel_size must be finite and > 0, got {voxel_size}"
+                "voxel_size must be finite and > 0, got {}",
+                crate::text::num(voxel_size)
             )));
         }
         let segs: Vec<_> = (0..self.bodies.len())
             .map(|b| self.body_segment(t, b))
             .collect();
         let s = voxel_size;
+        // The grid is sized in floating point first, so that a tiny voxel
+        // cannot overflow the integer arithmetic below, then checked against
+        // the memory limit for one grid per worker thread.
+        let mut span = [f64::INFINITY, f64::NEG_INFINITY];
+        let mut extent = [0.0f64; 3];
+        for a in 0..3 {
+            let (mut mn, mut mx) = (f64::INFINITY, f64::NEG_INFINITY);
+            for ((p, q), b) in segs.iter().zip(&self.bodies) {
+                mn = mn.min(p[a].min(q[a]) - b.radius);
+                mx = mx.max(p[a].max(q[a]) + b.radius);
+            }
+            extent[a] = if self.bodies.is_empty() {
+                0.0
+            } else {
+                (mx - mn) / s + 3.0
+            };
+            span = [span[0].min(mn / s), span[1].max(mx / s)];
+        }
+        let cells_f = extent.iter().product::<f64>();
+        if !self.bodies.is_empty() {
+            let reach = span[0].abs().max(span[1].abs());
+            if !(cells_f.is_finite() && reach.is_finite() && reach < i32::MAX as f64 / 2.0) {
+                return Err(SynthError::BadParameter(format!(
+                    "{} mm voxels are too small for this subject: its lattice indices overflow",
+                    crate::text::num(s)
+                )));
+            }
+            crate::limits::check(
+                &format!("scanning at {} mm voxels", crate::text::num(s)),
+                &[cells_f.ceil() as u64, rayon::current_num_threads() as u64],
+            )
+            .map_err(|e| SynthError::BadParameter(e.to_string()))?;
+        }
         let mut lo = [i64::MAX; 3];
         let mut hi = [i64::MIN; 3];
         let boxes: Vec<([i64; 3], [i64; 3])> = segs
@@ -325,9 +359,11 @@ impl Subject {
         let cells = dims[0]
             .checked_mul(dims[1])
             .and_then(|v| v.checked_mul(dims[2]))
-            .filter(|&c| c <= 1 << 31)
             .ok_or_else(|| {
-                SynthError::BadParameter(format!("scan grid {dims:?} at {s} mm is too large"))
+                SynthError::BadParameter(format!(
+                    "scan grid {dims:?} at {} mm is too large",
+                    crate::text::num(s)
+                ))
             })?;
         let mut occ = vec![0u8; cells];
         for (((p, q), body), (l, h)) in segs.iter().zip(&self.bodies).zip(&boxes) {

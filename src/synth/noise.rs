@@ -48,6 +48,12 @@ impl Default for NoiseSpec {
     }
 }
 
+/// Most ghosts or holes per frame a spec may ask for.
+pub const MAX_ARTEFACTS: usize = 1000;
+
+/// Most voxels the ghosts and holes of one frame may touch together.
+pub const MAX_ARTEFACT_VOXELS: f64 = 2e7;
+
 impl NoiseSpec {
     /// No noise at all.
     pub fn none() -> Self {
@@ -72,10 +78,19 @@ impl NoiseSpec {
         }
         let mut spec = Self::none();
         for part in s.split(',') {
-            let (k, v) = part
-                .split_once('=')
-                .ok_or_else(|| format!("noise item '{part}' is not key=value"))?;
-            let bad = |what: &str| format!("noise {k}={v}: {what}");
+            let (k, v) = part.split_once('=').ok_or_else(|| {
+                format!(
+                    "noise item '{}' is not key=value",
+                    crate::text::escape(part)
+                )
+            })?;
+            let bad = |what: &str| {
+                format!(
+                    "noise {}={}: {what}",
+                    crate::text::escape(k),
+                    crate::text::escape(v)
+                )
+            };
             match k.trim() {
                 "flip" => {
                     spec.flip = v.trim().parse().map_err(|_| bad("not a number"))?;
@@ -83,8 +98,17 @@ impl NoiseSpec {
                         return Err(bad("must be between 0 and 1"));
                     }
                 }
-                "ghosts" => spec.ghosts = v.trim().parse().map_err(|_| bad("not a whole number"))?,
-                "holes" => spec.holes = v.trim().parse().map_err(|_| bad("not a whole number"))?,
+                "ghosts" | "holes" => {
+                    let n: usize = v.trim().parse().map_err(|_| bad("not a whole number"))?;
+                    if n > MAX_ARTEFACTS {
+                        return Err(bad(&format!("at most {MAX_ARTEFACTS} per frame")));
+                    }
+                    if k.trim() == "ghosts" {
+                        spec.ghosts = n;
+                    } else {
+                        spec.holes = n;
+                    }
+                }
                 "seed" => spec.seed = v.trim().parse().map_err(|_| bad("not a whole number"))?,
                 "ghost_radius" | "hole_radius" => {
                     let r: f64 = v.trim().parse().map_err(|_| bad("not a number"))?;
@@ -99,10 +123,23 @@ impl NoiseSpec {
                 }
                 other => {
                     return Err(format!(
-                        "unknown noise key '{other}'; use flip, ghosts, ghost_radius, holes, hole_radius, seed"
+                        "unknown noise key '{}'; use flip, ghosts, ghost_radius, holes, hole_radius, seed",
+                        crate::text::escape(other)
                     ))
                 }
             }
+        }
+        let ball =
+            |n: usize, r: f64| n as f64 * 4.0 / 3.0 * std::f64::consts::PI * (r + 1.0).powi(3);
+        let touched = ball(spec.ghosts, spec.ghost_radius) + ball(spec.holes, spec.hole_radius);
+        if touched > MAX_ARTEFACT_VOXELS {
+            return Err(format!(
+                "noise of {} ghosts and {} holes touches about {} voxels per frame, more than the limit of {}",
+                spec.ghosts,
+                spec.holes,
+                crate::text::num(touched),
+                crate::text::num(MAX_ARTEFACT_VOXELS)
+            ));
         }
         Ok(spec)
     }

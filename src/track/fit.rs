@@ -71,7 +71,7 @@ impl FitParams {
         if !pos(self.sigma_voxels) {
             return Err(format!(
                 "sigma must be finite and > 0 voxels, got {}",
-                self.sigma_voxels
+                crate::text::num(self.sigma_voxels)
             ));
         }
         if !nonneg(self.rotation_prior) || !nonneg(self.translation_prior) {

@@ -70,7 +70,7 @@ impl TrackParams {
         if !(self.merge_below_deg.is_finite() && (0.0..180.0).contains(&self.merge_below_deg)) {
             return Err(format!(
                 "merge_below_deg must be in [0, 180), got {}",
-                self.merge_below_deg
+                crate::text::num(self.merge_below_deg)
             ));
         }
         if !(1..=8).contains(&self.pieces_per_link) {
@@ -666,7 +666,7 @@ impl ModelFile {
         if !(f.voxel_size_mm.is_finite() && f.voxel_size_mm > 0.0) {
             return Err(format!(
                 "voxel_size_mm must be finite and > 0, got {}",
-                f.voxel_size_mm
+                crate::text::num(f.voxel_size_mm)
             ));
         }
         f.model.validate()?;

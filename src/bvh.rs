@@ -182,6 +182,26 @@ impl<'a> Tokens<'a> {
     }
 }
 
+/// The BVH's `Zrotation Yrotation Xrotation` angles `[z, y, x]` (degrees)
+/// of `q`, with `q = Rz(z) Ry(y) Rx(x)`.
+///
+/// From the matrix `R` of `q`: `y = atan2(-r20, hypot(r00, r10))`,
+/// `z = atan2(r10, r00)`, `x = atan2(r21, r22)`. In gimbal lock
+/// (`|y| = 90°`, `cos y < 1e-9`) only `z ∓ x` is defined: `x = 0` and
+/// `z = atan2(-r01, r11)`. (nalgebra's `euler_angles` returns a rotation
+/// 180° away from `q` close to that lock, so it is not used.)
+pub fn euler_zyx_degrees(q: &UnitQuaternion<f64>) -> [f64; 3] {
+    let r = q.to_rotation_matrix().into_inner();
+    let c = r[(0, 0)].hypot(r[(1, 0)]);
+    let y = (-r[(2, 0)]).atan2(c);
+    let (z, x) = if c > 1e-9 {
+        (r[(1, 0)].atan2(r[(0, 0)]), r[(2, 1)].atan2(r[(2, 2)]))
+    } else {
+        ((-r[(0, 1)]).atan2(r[(1, 1)]), 0.0)
+    };
+    [z.to_degrees(), y.to_degrees(), x.to_degrees()]
+}
+
 /// Most frames a BVH file may declare (about 23 hours at 120 fps).
 pub const MAX_FRAMES: usize = 10_000_000;
 
@@ -546,8 +566,7 @@ impl Bvh {
                 if motion.joints[j].parent.is_none() {
                     motion_data.extend(motion.root_positions[t].map(|v| v / mm_per_unit));
                 }
-                let (roll, pitch, yaw) = motion.rotations[t][j].euler_angles();
-                let mut e = [yaw.to_degrees(), pitch.to_degrees(), roll.to_degrees()];
+                let mut e = euler_zyx_degrees(&motion.rotations[t][j]);
                 if t > 0 {
                     // Unwrap: stay within 180 degrees of the previous frame.
                     for (k, v) in e.iter_mut().enumerate() {
@@ -705,6 +724,28 @@ mod tests {
         let more = format!("{TWO_LINK}0 0 0 0 0 0 0 0 0\n");
         let e = Bvh::parse(Path::new("a"), &more).unwrap_err().to_string();
         assert!(e.contains("more rows than the 2 frames"), "{e}");
+    }
+
+    #[test]
+    fn euler_angles_hold_close_to_gimbal_lock() {
+        // nalgebra's euler_angles() gives (0, 90°, 180°) here: 180° off.
+        let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            0.7071067785716071,
+            6.0811874482424866e-5,
+            0.7071067785716071,
+            -6.0811874482424866e-5,
+        ));
+        for q in [
+            q,
+            q.inverse(),
+            UnitQuaternion::from_euler_angles(0.3, -std::f64::consts::FRAC_PI_2, 1.2),
+        ] {
+            let [z, y, x] = euler_zyx_degrees(&q);
+            let back = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), z.to_radians())
+                * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), y.to_radians())
+                * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), x.to_radians());
+            assert!(back.angle_to(&q) < 1e-7, "{} rad off", back.angle_to(&q));
+        }
     }
 
     #[test]

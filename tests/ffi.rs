@@ -331,3 +331,142 @@ fn carve_through_the_abi_with_padded_masks() {
         voxkin_rig_free(rig);
     }
 }
+
+/// Hardening findings at the C boundary: values the CLI refuses are refused
+/// here too, with a status and a message.
+#[test]
+fn the_abi_refuses_what_the_tool_refuses() {
+    unsafe {
+        let mut s = null_mut();
+        assert_eq!(
+            voxkin_sequence_new(30.0, f64::INFINITY, &mut s),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("cut-off"), "{}", last_error());
+        assert_eq!(
+            voxkin_sequence_new(30.0, 20.0, &mut s),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("Nyquist"), "{}", last_error());
+        assert!(s.is_null());
+        // Frames of mixed voxel sizes cannot share one sequence.
+        assert_eq!(
+            voxkin_sequence_new(30.0, 6.0, &mut s),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let mut solver = null_mut();
+        assert_eq!(
+            voxkin_solver_new(&mut solver),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let body = preset("chain5", 1).unwrap();
+        let mut frames = Vec::new();
+        for size in [30.0, 40.0] {
+            let c: Vec<f64> = body
+                .scan(0, size)
+                .unwrap()
+                .centres()
+                .into_iter()
+                .flatten()
+                .collect();
+            let mut v = null_mut();
+            assert_eq!(
+                voxkin_volume_from_points(c.as_ptr(), c.len() / 3, 3, size, &mut v),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            let mut f = null_mut();
+            assert_eq!(
+                voxkin_solver_solve(solver, v, &mut f),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            voxkin_volume_free(v);
+            frames.push(f);
+        }
+        assert_eq!(
+            voxkin_sequence_push(s, frames[0]),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(
+            voxkin_sequence_push(s, frames[1]),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(
+            last_error().contains("voxel size 40 mm differs from 30 mm"),
+            "{}",
+            last_error()
+        );
+        assert_eq!(
+            voxkin_sequence_frame_count(s),
+            1,
+            "the refused frame is not kept"
+        );
+        for f in frames {
+            voxkin_frame_free(f);
+        }
+        voxkin_solver_free(solver);
+        voxkin_sequence_free(s);
+        // A unit of infinite or NaN millimetres is not "the format's unit".
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("rig.toml");
+        let cams = RingRig {
+            cameras: 3,
+            radius: 3000.0,
+            height: 1000.0,
+            target: [0.0, 900.0, 0.0],
+            focal: 300.0,
+            width: 64,
+            image_height: 48,
+            k1: 0.0,
+        }
+        .build();
+        std::fs::write(&path, voxkin::calibration::to_anipose_toml(&cams)).unwrap();
+        let cpath = CString::new(path.to_str().unwrap()).unwrap();
+        let mut rig = null_mut();
+        for mm in [f64::INFINITY, f64::NAN] {
+            assert_eq!(
+                voxkin_rig_load(cpath.as_ptr(), mm, &mut rig),
+                voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+            );
+            assert!(
+                last_error().contains("mm_per_unit must be finite"),
+                "{}",
+                last_error()
+            );
+        }
+        assert_eq!(
+            voxkin_rig_load(cpath.as_ptr(), 1.0, &mut rig),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        // Mask count must match the rig before any mask is read.
+        let bounds = [-500.0, 0.0, -500.0, 500.0, 1800.0, 500.0];
+        let mut carver = null_mut();
+        assert_eq!(
+            voxkin_carver_new(rig, bounds.as_ptr(), 50.0, 0, 127, &mut carver),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let mut v = null_mut();
+        assert_eq!(
+            voxkin_carver_carve(carver, [].as_ptr(), 0, &mut v),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(
+            last_error().contains("got 0 masks for 3 cameras"),
+            "{}",
+            last_error()
+        );
+        voxkin_carver_free(carver);
+        voxkin_rig_free(rig);
+        // Messages escape control bytes coming from input.
+        let evil = d.path().join("evil\u{1b}[2J.ply");
+        let cevil = CString::new(evil.to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_volume_read_ply(cevil.as_ptr(), 0.0, &mut v),
+            voxkin_status::VOXKIN_STATUS_IO
+        );
+        let e = last_error();
+        assert!(
+            !e.contains('\u{1b}') && e.contains("evil\\x1b[2J.ply"),
+            "{e:?}"
+        );
+    }
+}

@@ -135,6 +135,28 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         track: (!args.no_track).then(TrackParams::default),
         ..SequenceParams::default()
     };
+    let report_path = args
+        .report
+        .clone()
+        .unwrap_or_else(|| args.out.with_extension("json"));
+    if let Some(p) = &args.model {
+        let outs = [
+            Some(&args.out),
+            Some(&report_path),
+            args.raw_out.as_ref(),
+            args.model_out.as_ref(),
+        ];
+        for (label, t) in ["--out", "--report", "--raw-out", "--model-out"]
+            .iter()
+            .zip(outs)
+        {
+            if t.is_some_and(|t| identity_eq(p, t)) {
+                return Err(
+                    format!("{label} would overwrite the --model file {}", p.display()).into(),
+                );
+            }
+        }
+    }
     let body_model = match &args.model {
         None => None,
         Some(p) => {
@@ -158,10 +180,6 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
     let threads = voxkin::limits::check_threads(args.threads)?;
     // Every output is checked now, written under a temporary name, and
     // renamed only when all of them are written (the BVH last).
-    let report_path = args
-        .report
-        .clone()
-        .unwrap_or_else(|| args.out.with_extension("json"));
     let mut targets: Vec<(&str, &std::path::Path)> =
         vec![("--out", &args.out), ("--report", &report_path)];
     if let Some(p) = &args.raw_out {
@@ -169,15 +187,6 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
     }
     if let Some(p) = &args.model_out {
         targets.push(("--model-out", p));
-    }
-    if let Some(p) = &args.model {
-        for (label, t) in &targets {
-            if identity_eq(p, t) {
-                return Err(
-                    format!("{label} would overwrite the --model file {}", p.display()).into(),
-                );
-            }
-        }
     }
     let mut outputs = voxkin::fsutil::OutputFiles::new(&targets)?;
     let t_start = Instant::now();

@@ -96,7 +96,7 @@ mod tests {
         assert_eq!(num(20.0), "20");
         assert_eq!(num(0.1 + 0.2), "0.3");
         assert_eq!(num(123456.7), "123457");
-        assert_eq!(num(3.14159265), "3.14159");
+        assert_eq!(num(1.23456789), "1.23457");
         assert_eq!(num(0.00012345678), "0.000123457");
         assert_eq!(num(f64::NAN), "NaN");
         assert_eq!(num(f64::NEG_INFINITY), "-inf");

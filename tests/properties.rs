@@ -187,7 +187,7 @@ proptest! {
         let params = CarveParams { min_seen: 1, ..CarveParams::default() };
         let carve = |keep: &[usize], min_views: Option<usize>| {
             let rig: Vec<Camera> = keep.iter().map(|&i| cams[i].clone()).collect();
-            let c = Carver::new(&rig, grid.clone(), CarveParams { min_views, ..params.clone() }).unwrap();
+            let c = Carver::new(&rig, grid, CarveParams { min_views, ..params.clone() }).unwrap();
             let views: Vec<MaskView> = keep.iter().map(|&i| MaskView::packed(&masks[i], 200, 160)).collect();
             let v = c.carve(&views).unwrap();
             v.voxels().iter().map(|&x| v.centre_of(x).map(|c| c.round() as i64)).collect::<std::collections::HashSet<[i64; 3]>>()

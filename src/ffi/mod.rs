@@ -914,3 +914,159 @@ pub unsafe extern "C" fn voxkin_carver_carve(
 pub unsafe extern "C" fn voxkin_carver_free(carver: *mut voxkin_carver) {
     free_box(carver)
 }
+
+/// Tests of the pointer handling itself: small enough to run under Miri
+/// (`cargo +nightly miri test --lib ffi::tests`), which checks every raw
+/// read and write against the buffers' real bounds.
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::ptr::{null, null_mut};
+
+    fn message() -> String {
+        let mut buf = [0 as c_char; 96];
+        let n = unsafe { voxkin_last_error(buf.as_mut_ptr(), buf.len()) };
+        let bytes: Vec<u8> = buf
+            .iter()
+            .take_while(|&&b| b != 0)
+            .map(|&b| b as u8)
+            .collect();
+        assert!(bytes.len() <= n);
+        String::from_utf8(bytes).unwrap()
+    }
+
+    #[test]
+    fn last_error_cuts_to_the_buffer_and_reports_the_full_length() {
+        unsafe {
+            assert_eq!(voxkin_volume_len(null()), 0);
+            assert_eq!(
+                voxkin_volume_from_points(null(), 2, 3, 1.0, null_mut()),
+                VOXKIN_STATUS_NULL_POINTER
+            );
+            let full = voxkin_last_error(null_mut(), 0);
+            assert_eq!(full, "out is NULL".len());
+            let mut tiny = [1 as c_char; 4];
+            assert_eq!(voxkin_last_error(tiny.as_mut_ptr(), tiny.len()), full);
+            assert_eq!(tiny[3], 0, "NUL-terminated within the buffer");
+            assert_eq!(message(), "out is NULL");
+        }
+    }
+
+    #[test]
+    fn strided_points_are_read_within_the_buffer() {
+        unsafe {
+            // Three points, stride 5, the buffer exactly as long as the span.
+            let xyz = [
+                0.0, 0.0, 0.0, 9.0, 9.0, 10.0, 0.0, 0.0, 9.0, 9.0, 20.0, 0.0, 0.0,
+            ];
+            let mut v = null_mut();
+            assert_eq!(
+                voxkin_volume_from_points(xyz.as_ptr(), 3, 5, 10.0, &mut v),
+                VOXKIN_STATUS_OK
+            );
+            assert_eq!(voxkin_volume_len(v), 3);
+            let mut out = [0.0f64; 9];
+            let mut written = 0usize;
+            assert_eq!(
+                voxkin_volume_centres(v, out.as_mut_ptr(), 2, &mut written),
+                VOXKIN_STATUS_BUFFER_TOO_SMALL
+            );
+            assert_eq!(
+                voxkin_volume_centres(v, out.as_mut_ptr(), 3, &mut written),
+                VOXKIN_STATUS_OK
+            );
+            assert_eq!(written, 3);
+            assert!(out.iter().all(|x| x.is_finite()));
+            voxkin_volume_free(v);
+            // A span that cannot be a buffer is refused before it is read.
+            let mut v = null_mut();
+            assert_eq!(
+                voxkin_volume_from_points(xyz.as_ptr(), usize::MAX / 4, 3, 10.0, &mut v),
+                VOXKIN_STATUS_INVALID_ARGUMENT
+            );
+            assert!(v.is_null());
+        }
+    }
+
+    #[test]
+    fn padded_masks_are_read_within_their_strides() {
+        unsafe {
+            let cams = crate::synth::render::RingRig {
+                cameras: 2,
+                radius: 2000.0,
+                height: 0.0,
+                target: [0.0; 3],
+                focal: 20.0,
+                width: 8,
+                image_height: 6,
+                k1: 0.0,
+            }
+            .build();
+            let rig = Box::into_raw(Box::new(voxkin_rig {
+                inner: Rig {
+                    cameras: cams,
+                    format: crate::calibration::CalibFormat::Anipose,
+                    mm_per_unit: 1.0,
+                },
+            }));
+            assert_eq!(voxkin_rig_camera_count(rig), 2);
+            let bounds = [-100.0, -100.0, -100.0, 100.0, 100.0, 100.0];
+            let mut carver = null_mut();
+            assert_eq!(
+                voxkin_carver_new(rig, bounds.as_ptr(), 50.0, 0, 127, &mut carver),
+                VOXKIN_STATUS_OK
+            );
+            // Rows of 8 pixels, 3 bytes of padding: the last row has none.
+            let stride = 11;
+            let buf = vec![255u8; stride * 5 + 8];
+            let m = voxkin_mask {
+                data: buf.as_ptr(),
+                width: 8,
+                height: 6,
+                stride,
+            };
+            let masks = [m, m];
+            let mut v = null_mut();
+            assert_eq!(
+                voxkin_carver_carve(carver, masks.as_ptr(), 2, &mut v),
+                VOXKIN_STATUS_OK
+            );
+            assert!(voxkin_volume_len(v) > 0);
+            voxkin_volume_free(v);
+            let bad = [voxkin_mask { stride: 4, ..m }, m];
+            assert_eq!(
+                voxkin_carver_carve(carver, bad.as_ptr(), 2, &mut v),
+                VOXKIN_STATUS_INVALID_ARGUMENT
+            );
+            assert!(message().contains("stride >= width"));
+            voxkin_carver_free(carver);
+            voxkin_rig_free(rig);
+        }
+    }
+
+    #[test]
+    fn options_take_strings_and_report_bad_ones() {
+        unsafe {
+            let mut s = null_mut();
+            assert_eq!(voxkin_sequence_new(30.0, 6.0, &mut s), VOXKIN_STATUS_OK);
+            let k = c"cutoff_hz";
+            let bad = c"14.9999";
+            assert_eq!(
+                voxkin_sequence_set_option(s, k.as_ptr(), bad.as_ptr()),
+                VOXKIN_STATUS_OK
+            );
+            let too_high = c"15";
+            assert_eq!(
+                voxkin_sequence_set_option(s, k.as_ptr(), too_high.as_ptr()),
+                VOXKIN_STATUS_INVALID_ARGUMENT
+            );
+            assert_eq!(
+                voxkin_sequence_set_option(s, null(), too_high.as_ptr()),
+                VOXKIN_STATUS_NULL_POINTER
+            );
+            assert_eq!(voxkin_sequence_push(s, null()), VOXKIN_STATUS_OK);
+            assert_eq!(voxkin_sequence_frame_count(s), 1);
+            voxkin_sequence_free(s);
+        }
+    }
+}

@@ -312,9 +312,11 @@ impl Bvh {
         t.expect("Frame")?;
         t.expect("Time:")?;
         let frame_time = t.number("Frame Time")?;
-        if frame_time <= 0.0 {
+        // 1 µs to 10000 s a frame: what a capture can mean, and what the
+        // writer's 8 decimals keep.
+        if !(1e-6..=1e4).contains(&frame_time) {
             return Err(t.err(format!(
-                "Frame Time must be > 0, got {}",
+                "Frame Time must be between 1e-6 and 10000 s, got {}",
                 crate::text::num(frame_time)
             )));
         }
@@ -724,6 +726,12 @@ mod tests {
         let more = format!("{TWO_LINK}0 0 0 0 0 0 0 0 0\n");
         let e = Bvh::parse(Path::new("a"), &more).unwrap_err().to_string();
         assert!(e.contains("more rows than the 2 frames"), "{e}");
+        // Found by fuzzing: a frame time too small for the writer to keep.
+        for ft in ["1e-12", "0", "-1", "1e300"] {
+            let odd = TWO_LINK.replace("Frame Time: .0333333", &format!("Frame Time: {ft}"));
+            let e = Bvh::parse(Path::new("a"), &odd).unwrap_err().to_string();
+            assert!(e.contains("Frame Time must be between"), "{e}");
+        }
     }
 
     #[test]

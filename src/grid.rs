@@ -34,6 +34,16 @@ pub enum GridError {
         /// Largest supported cell count.
         limit: u64,
     },
+    /// Bounds that need more cells than the limit at this voxel size.
+    #[error("bounds span {} x {} x {} voxels of {} mm, more than the limit of {limit} cells; use larger voxels or smaller bounds", crate::text::num(.span[0]), crate::text::num(.span[1]), crate::text::num(.span[2]), crate::text::num(*.voxel_size))]
+    BoundsTooLarge {
+        /// Voxels along each axis.
+        span: [f64; 3],
+        /// The voxel size (mm).
+        voxel_size: f64,
+        /// The most cells allowed.
+        limit: u64,
+    },
     /// Bounds with min > max or non-finite values.
     #[error("bounds must be finite with min < max on every axis, got min {} max {}", crate::text::nums(.min), crate::text::nums(.max))]
     BadBounds {
@@ -93,18 +103,17 @@ impl VoxelGrid {
         if bad {
             return Err(GridError::BadBounds { min, max });
         }
-        let mut dims = [0usize; 3];
-        for a in 0..3 {
-            let n = ((max[a] - min[a]) / voxel_size - 1e-9).ceil().max(1.0);
-            if n > MAX_GRID_CELLS as f64 {
-                return Err(GridError::TooLarge {
-                    dims: [usize::MAX; 3],
-                    cells: u128::MAX,
-                    limit: MAX_GRID_CELLS,
-                });
-            }
-            dims[a] = n as usize;
+        let span: [f64; 3] =
+            std::array::from_fn(|a| ((max[a] - min[a]) / voxel_size - 1e-9).ceil().max(1.0));
+        let cells = span.iter().product::<f64>();
+        if cells.is_nan() || cells > MAX_GRID_CELLS as f64 {
+            return Err(GridError::BoundsTooLarge {
+                span,
+                voxel_size,
+                limit: MAX_GRID_CELLS,
+            });
         }
+        let dims = span.map(|n| n as usize);
         Self::new(min, voxel_size, dims)
     }
 

@@ -76,9 +76,9 @@ impl Default for SequenceParams {
 impl SequenceParams {
     /// Checks every parameter; the error names the first bad one.
     pub fn validate(&self) -> Result<(), SequenceError> {
-        if !(self.fps.is_finite() && self.fps > 0.0) {
+        if !(self.fps.is_finite() && self.fps > 0.0 && self.fps <= 1e6) {
             return Err(SequenceError::BadParameter(format!(
-                "fps must be finite and > 0, got {}",
+                "fps must be in (0, 1e6] (a BVH frame time of at least 1 µs), got {}",
                 crate::text::num(self.fps)
             )));
         }

@@ -610,3 +610,131 @@ fn easymocap_matrices_with_bad_sizes_are_refused() {
     assert_eq!(st, voxkin::ffi::voxkin_status::VOXKIN_STATUS_IO);
     assert!(rig.is_null());
 }
+
+/// Every numeric option fed absurd numbers: a one-line error each, no
+/// panic or hang, and no number printed with dozens of digits.
+#[test]
+fn absurd_numbers_in_every_option_get_one_short_line() {
+    let d = tempfile::tempdir().unwrap();
+    let seq = synth_seq(d.path(), "3");
+    let s = seq.to_str().unwrap();
+    let rig = d.path().join("rig.toml");
+    std::fs::write(
+        &rig,
+        voxkin::calibration::to_anipose_toml(
+            &RingRig {
+                cameras: 2,
+                radius: 3000.0,
+                height: 1000.0,
+                target: [0.0, 900.0, 0.0],
+                focal: 300.0,
+                width: 64,
+                image_height: 48,
+                k1: 0.0,
+            }
+            .build(),
+        ),
+    )
+    .unwrap();
+    let r = rig.to_str().unwrap();
+    let o = d.path().join("out");
+    let o = o.to_str().unwrap();
+    let b = d.path().join("m.bvh");
+    let b = b.to_str().unwrap();
+    let mut tried = 0;
+    for v in [
+        "1e300",
+        "-1e300",
+        "nan",
+        "inf",
+        "1e-300",
+        "18446744073709551616",
+    ] {
+        let bounds = format!("0,0,0,1000,1000,{v}");
+        let flip = format!("flip={v}");
+        let cases: Vec<Vec<&str>> = vec![
+            vec![
+                "synth",
+                "--preset",
+                "chain5",
+                "--voxel-size",
+                v,
+                "--frames",
+                "2",
+                "--out",
+                o,
+            ],
+            vec![
+                "synth",
+                "--preset",
+                "chain5",
+                "--voxel-size",
+                "40",
+                "--noise",
+                &flip,
+                "--out",
+                o,
+            ],
+            vec!["solve", s, "--out", b, "--fps", v],
+            vec!["solve", s, "--out", b, "--cutoff", v],
+            vec!["solve", s, "--out", b, "--voxel-size", v],
+            vec!["calib", "show", r, "--calib-units", v],
+            vec![
+                "carve",
+                "--calib",
+                r,
+                "--masks",
+                o,
+                "--voxel-size",
+                v,
+                "--bounds",
+                "0,0,0,1,1,1",
+                "--out",
+                o,
+            ],
+            vec![
+                "carve",
+                "--calib",
+                r,
+                "--masks",
+                o,
+                "--voxel-size",
+                "10",
+                "--bounds",
+                &bounds,
+                "--out",
+                o,
+            ],
+            vec![
+                "--memory-limit",
+                v,
+                "synth",
+                "--preset",
+                "chain5",
+                "--voxel-size",
+                "40",
+                "--out",
+                o,
+            ],
+        ];
+        for args in cases {
+            let (ok, err) = voxkin_within(30, &args);
+            if ok {
+                continue; // e.g. --voxel-size for files that state theirs
+            }
+            tried += 1;
+            assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+            assert!(
+                !err.contains("panicked") && err.len() < 400,
+                "{args:?}: {err}"
+            );
+            let longest_digits = err
+                .split(|c: char| !c.is_ascii_digit())
+                .map(str::len)
+                .max()
+                .unwrap_or(0);
+            assert!(longest_digits <= 20, "{args:?}: {err}");
+        }
+    }
+    assert!(tried >= 40, "only {tried} runs were refused");
+}

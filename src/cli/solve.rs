@@ -122,7 +122,11 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         .into());
     }
     if !(args.cutoff.is_finite() && args.cutoff > 0.0) {
-        return Err(format!("--cutoff must be finite and > 0 Hz, got {}", args.cutoff).into());
+        return Err(format!(
+            "--cutoff must be finite and > 0 Hz, got {}",
+            voxkin::text::num(args.cutoff)
+        )
+        .into());
     }
     let up = match args.up {
         UpArg::Y => Up::Y,
@@ -176,6 +180,7 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         body_model,
         ..params
     };
+    params.validate()?;
     let solver = NssParams::default().validate()?;
     let threads = voxkin::limits::check_threads(args.threads)?;
     // Every output is checked now, written under a temporary name, and

@@ -486,12 +486,13 @@ impl Carver {
         // 4 bytes a voxel and camera, plus 8 per 2x2x2 cell with coarse-to-fine.
         let per_voxel = if params.coarse_to_fine { 5 } else { 4 };
         let needed = grid.len() as u128 * cameras.len() as u128 * per_voxel;
-        if needed > params.max_table_bytes as u128 {
+        let limit = params.max_table_bytes.min(crate::limits::memory_limit());
+        if needed > limit as u128 {
             return Err(CarveError::TooLarge {
                 voxels: grid.len(),
                 cameras: cameras.len(),
                 needed,
-                limit: params.max_table_bytes,
+                limit,
             });
         }
         let fine = Tables::build(cameras, grid);

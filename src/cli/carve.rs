@@ -353,6 +353,20 @@ pub fn run_segment(cmd: SegmentCmd) -> Result<(), CliError> {
     for cam in &cams {
         let name = cam.file_name().unwrap();
         let files = images_in(cam)?;
+        // The median background holds every frame of a camera (twice with
+        // its copy): estimated and checked before anything is decoded.
+        if let Some(first) = files.first() {
+            let (w, h) =
+                image::image_dimensions(first).map_err(|e| format!("{}: {e}", first.display()))?;
+            voxkin::limits::check(
+                &format!(
+                    "segmenting {} frames of camera {}",
+                    files.len(),
+                    name.to_string_lossy()
+                ),
+                &[files.len() as u64, w as u64, h as u64, 3, 2],
+            )?;
+        }
         let frames: Vec<image::RgbImage> = files.iter().map(load).collect::<Result<_, _>>()?;
         let bg_frames = match &cmd.background {
             Some(b) => images_in(&b.join(name))?

@@ -9,7 +9,7 @@ mod cli;
 ///
 /// Lengths are millimetres; the world is Y-up unless `--up z` is given.
 #[derive(Parser)]
-#[command(name = "voxkin", version, about, long_about = None)]
+#[command(name = "voxkin", version, about, long_about = None, arg_required_else_help = true)]
 struct Cli {
     /// Largest estimated allocation allowed, e.g. 512M or 16G [default: 8G,
     /// or VOXKIN_MEMORY_LIMIT].
@@ -46,14 +46,33 @@ fn main() -> ExitCode {
             let _ = e.print();
             return ExitCode::SUCCESS;
         }
+        Err(e) if e.kind() == clap::error::ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            // Bare `voxkin` (or `voxkin calib`): the help, on stdout, exit 2.
+            let _ = e.print();
+            return ExitCode::from(2);
+        }
         Err(e) => {
-            // One line: clap's first line, then a pointer to --help.
+            // One line: clap's message with its details (the missing
+            // arguments, "a similar argument exists") but not its usage block.
             let text = e.render().to_string();
-            let first = text.lines().next().unwrap_or("invalid arguments");
-            let first = first.strip_prefix("error: ").unwrap_or(first);
+            let mut parts: Vec<String> = Vec::new();
+            for line in text.lines() {
+                let l = line.trim();
+                if l.starts_with("Usage:") || l.starts_with("For more information") {
+                    break;
+                }
+                if !l.is_empty() {
+                    parts.push(l.strip_prefix("error: ").unwrap_or(l).to_string());
+                }
+            }
+            let msg = if parts.is_empty() {
+                "invalid arguments".to_string()
+            } else {
+                parts.join(" ")
+            };
             eprintln!(
                 "voxkin: error: {} (see 'voxkin --help')",
-                voxkin::text::escape_message(first)
+                voxkin::text::escape_message(&msg)
             );
             return ExitCode::from(2);
         }

@@ -454,3 +454,62 @@ fn solve_flags_frames_where_the_subject_left_the_volume() {
     }
     assert_eq!(voxkin::bvh::Bvh::read(&out).unwrap().frame_count, 12);
 }
+
+/// `solve` takes the frame rate `synth` recorded (120 fps for a CMU motion)
+/// unless `--fps` is given; clap's errors keep their details on one line.
+#[test]
+fn solve_uses_the_recorded_frame_rate_and_errors_keep_their_details() {
+    let d = tempfile::tempdir().unwrap();
+    let bvh = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/motions/cmu_16_36_run.bvh");
+    let seq = d.path().join("run");
+    let (ok, _, err) = run(&[
+        "synth",
+        "--bvh",
+        bvh.to_str().unwrap(),
+        "--voxel-size",
+        "40",
+        "--frames",
+        "12",
+        "--out",
+        seq.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    let out = d.path().join("run.bvh");
+    let (ok, _, err) = run(&[
+        "solve",
+        seq.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    let b = voxkin::bvh::Bvh::read(&out).unwrap();
+    assert!(
+        (1.0 / b.frame_time - 120.0).abs() < 1e-3,
+        "{} fps",
+        1.0 / b.frame_time
+    );
+    let (ok, _, err) = run(&[
+        "solve",
+        seq.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--fps",
+        "60",
+    ]);
+    assert!(
+        ok && err.contains("differs from the 120 fps recorded"),
+        "{err}"
+    );
+    let (ok, _, err) = run(&["solve"]);
+    assert!(
+        !ok && err.contains("--out <FILE>") && err.lines().count() == 1,
+        "{err}"
+    );
+    let (ok, out, err) = run(&[]);
+    assert!(
+        !ok && (out + &err).contains("Commands:"),
+        "bare voxkin shows the help"
+    );
+}

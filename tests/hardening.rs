@@ -551,7 +551,10 @@ fn segment_writes_every_camera_or_nothing() {
                     img.put_pixel(x, y, image::Rgb([250, 250, 250]));
                 }
             }
-            img.save(images.join(cam).join(format!("{t}.png"))).unwrap();
+            // Camera a's images are JPEG (the format segment --help offers).
+            let ext = if cam == "a" { "jpg" } else { "png" };
+            img.save(images.join(cam).join(format!("{t}.{ext}")))
+                .unwrap();
         }
     }
     let out = d.path().join("masks");
@@ -569,6 +572,7 @@ fn segment_writes_every_camera_or_nothing() {
     let (ok, err) = run();
     assert!(ok, "{err}");
     assert_eq!(names(&out.join("b")).len(), 3);
+    assert_eq!(names(&out.join("a")), vec!["0.png", "1.png", "2.png"]);
     std::fs::write(images.join("b/2.png"), b"broken").unwrap();
     std::fs::remove_dir_all(&out).unwrap();
     let (ok, err) = run();

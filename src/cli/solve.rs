@@ -46,9 +46,10 @@ pub struct SolveArgs {
     /// Output BVH file.
     #[arg(long, value_name = "FILE")]
     out: PathBuf,
-    /// Frames per second of the sequence (sets Frame Time = 1/fps).
-    #[arg(long, default_value_t = 30.0)]
-    fps: f64,
+    /// Frames per second of the sequence (sets Frame Time = 1/fps)
+    /// [default: the fps of the folder's truth.json when `synth` wrote one, else 30].
+    #[arg(long)]
+    fps: Option<f64>,
     /// Sidecar JSON [default: the BVH path with .json].
     #[arg(long, value_name = "FILE")]
     report: Option<PathBuf>,
@@ -113,11 +114,34 @@ fn identity_eq(a: &std::path::Path, b: &std::path::Path) -> bool {
     }
 }
 
-pub fn run(args: SolveArgs) -> Result<(), CliError> {
-    if !(args.fps.is_finite() && args.fps > 0.0) {
+/// The frame rate `synth` recorded in the folder's truth.json, if any.
+fn recorded_fps(dir: &std::path::Path) -> Option<f64> {
+    let text = std::fs::read(dir.join("truth.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&text).ok()?;
+    v["fps"].as_f64().filter(|f| f.is_finite() && *f > 0.0)
+}
+
+pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
+    let recorded = recorded_fps(&args.voldir);
+    let mut note = None;
+    let fps = match (args.fps, recorded) {
+        (Some(f), Some(r)) if (f - r).abs() > 1e-6 * r && !args.quiet => {
+            note = Some(format!(
+                "note: --fps {} differs from the {} fps recorded in truth.json",
+                voxkin::text::num(f),
+                voxkin::text::num(r)
+            ));
+            f
+        }
+        (Some(f), _) => f,
+        (None, Some(r)) => r,
+        (None, None) => 30.0,
+    };
+    args.fps = Some(fps);
+    if !(fps.is_finite() && fps > 0.0) {
         return Err(format!(
             "--fps must be finite and > 0, got {}",
-            voxkin::text::num(args.fps)
+            voxkin::text::num(fps)
         )
         .into());
     }
@@ -133,7 +157,7 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         UpArg::Z => Up::Z,
     };
     let params = SequenceParams {
-        fps: args.fps,
+        fps,
         cutoff_hz: (!args.no_filter).then_some(args.cutoff),
         up,
         track: (!args.no_track).then(TrackParams::default),
@@ -181,6 +205,9 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         ..params
     };
     params.validate()?;
+    if let Some(n) = note {
+        eprintln!("{n}");
+    }
     let solver = NssParams::default().validate()?;
     let threads = voxkin::limits::check_threads(args.threads)?;
     // Every output is checked now, written under a temporary name, and
@@ -304,7 +331,7 @@ pub fn run(args: SolveArgs) -> Result<(), CliError> {
         "bvh_units": match args.units { Units::Mm => "mm", Units::Cm => "cm", Units::M => "m" },
         "input_up": match up { Up::Y => "y", Up::Z => "z" },
         "output_up": "y",
-        "fps": args.fps,
+        "fps": fps,
         "filter": if args.no_filter { json!(null) } else { json!({"type": "butterworth zero-phase", "order": 4, "cutoff_hz": args.cutoff}) },
         "rotation_channels": "Zrotation Yrotation Xrotation: intrinsic R = Rz*Ry*Rx, degrees, relative to the parent joint frame; rest pose = reference frame posture",
         "skeleton": {

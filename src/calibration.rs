@@ -305,12 +305,29 @@ pub fn parse_toml_rig(
     mm_per_unit: Option<f64>,
 ) -> Result<Rig, CalibError> {
     check_units(path, mm_per_unit)?;
-    let doc: toml::Table = text
-        .parse()
-        .map_err(|e: toml::de::Error| CalibError::Format {
+    let head = text.trim_start();
+    let lower = path.to_string_lossy().to_ascii_lowercase();
+    if lower.ends_with(".qca.txt") || lower.ends_with(".qca") || head.starts_with("<?xml") {
+        return Err(CalibError::Format {
             path: path.to_path_buf(),
-            problem: format!("not a TOML calibration: {}", e.message()),
-        })?;
+            problem: "a Qualisys QTM (XML) calibration is not read; convert it to a Pose2Sim TOML (Pose2Sim's calibration step does) and pass that".into(),
+        });
+    }
+    let doc: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+        let at = e
+            .span()
+            .map(|sp| {
+                let upto = &text[..sp.start.min(text.len())];
+                let line = upto.matches('\n').count() + 1;
+                let col = upto.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+                format!("line {line}, column {col}: ")
+            })
+            .unwrap_or_default();
+        CalibError::Format {
+            path: path.to_path_buf(),
+            problem: format!("not a TOML calibration: {at}{}", e.message().trim_end()),
+        }
+    })?;
     let meta = doc.get("metadata").and_then(|m| m.as_table());
     let mut format = CalibFormat::Anipose;
     if meta.is_some_and(|m| m.contains_key("charuco_square_size")) {

@@ -29,7 +29,7 @@ pub enum LimitError {
         what: String,
     },
     /// The estimate is over the limit.
-    #[error("{what} needs about {}, more than the memory limit of {} (set VOXKIN_MEMORY_LIMIT or --memory-limit to change it)", bytes_text(*.bytes), bytes_text(*.limit))]
+    #[error("{what} would need about {}, more than the memory limit of {} (set VOXKIN_MEMORY_LIMIT or --memory-limit to change it)", bytes_text(*.bytes), bytes_text(*.limit))]
     TooLarge {
         /// What was being sized.
         what: String,
@@ -174,7 +174,7 @@ mod tests {
         let e = check("grid", &[DEFAULT_MEMORY_LIMIT.max(memory_limit()), 2]).unwrap_err();
         let msg = e.to_string();
         assert!(
-            msg.contains("grid needs about") && msg.contains("GiB"),
+            msg.contains("grid would need about") && msg.contains("GiB"),
             "{msg}"
         );
         assert_eq!(check("small", &[10, 8]).unwrap(), 80);

@@ -742,3 +742,60 @@ fn absurd_numbers_in_every_option_get_one_short_line() {
     }
     assert!(tried >= 40, "only {tried} runs were refused");
 }
+
+/// `calib show` says what a user should know: a duplicated camera, a Z-up
+/// rig; a broken TOML gets its line number, a Qualisys file its own message.
+#[test]
+fn calib_show_warns_and_points_at_the_line() {
+    let d = tempfile::tempdir().unwrap();
+    let mut cams = RingRig {
+        cameras: 3,
+        radius: 3000.0,
+        height: 1000.0,
+        target: [0.0, 900.0, 0.0],
+        focal: 300.0,
+        width: 64,
+        image_height: 48,
+        k1: 0.0,
+    }
+    .build();
+    let mut copy = cams[1].clone();
+    copy.name = "copy".into();
+    cams.push(copy);
+    let rig = d.path().join("rig.toml");
+    std::fs::write(&rig, voxkin::calibration::to_anipose_toml(&cams)).unwrap();
+    let (ok, err) = voxkin(&["calib", "show", rig.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("cameras 'cam1' and 'copy' are identical"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("image 'up'"),
+        "a Y-up rig needs no note: {err}"
+    );
+    // The same rig in a Z-up world: rotate every camera by -90° about X.
+    let rx = nalgebra::Rotation3::from_axis_angle(
+        &nalgebra::Vector3::x_axis(),
+        std::f64::consts::FRAC_PI_2,
+    );
+    for c in &mut cams {
+        if let voxkin::camera::Projection::Pinhole { r, .. } = &mut c.projection {
+            *r *= rx.inverse().into_inner();
+        }
+    }
+    std::fs::write(&rig, voxkin::calibration::to_anipose_toml(&cams)).unwrap();
+    let (ok, err) = voxkin(&["calib", "show", rig.to_str().unwrap()]);
+    assert!(ok && err.contains("+Z; pass --up z"), "{err}");
+    std::fs::write(&rig, "[cam_0]\nname = \"a\"\nsize = [ 1, 2\nmatrix = 3\n").unwrap();
+    refused(
+        &["calib", "show", rig.to_str().unwrap()],
+        "line 4, column 1",
+    );
+    let qca = d.path().join("Calib.qca.txt");
+    std::fs::write(&qca, "<?xml version=\"1.0\"?>\n<calibration/>\n").unwrap();
+    refused(
+        &["calib", "show", qca.to_str().unwrap()],
+        "Qualisys QTM (XML) calibration is not read",
+    );
+}

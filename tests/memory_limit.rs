@@ -24,7 +24,7 @@ fn a_call_over_the_memory_limit_fails_with_the_estimate() {
         let n = voxkin_last_error(buf.as_mut_ptr() as *mut _, buf.len());
         let msg = String::from_utf8_lossy(&buf[..n]).into_owned();
         assert!(
-            msg.contains("needs about 2400 bytes, more than the memory limit of 1000 bytes"),
+            msg.contains("would need about 2.3 KiB, more than the memory limit of 1000 bytes"),
             "{msg}"
         );
         assert!(v.is_null());

@@ -40,9 +40,75 @@ fn parse_point(s: &str) -> Result<[f64; 3], String> {
     Ok([v[0], v[1], v[2]])
 }
 
+/// What a user should know about a rig: duplicated cameras, and the world's
+/// up axis as the cameras' image "up" directions suggest.
+fn rig_warnings(rig: &Rig) -> Vec<String> {
+    use voxkin::camera::Projection;
+    let mut out = Vec::new();
+    for (i, a) in rig.cameras.iter().enumerate() {
+        for b in &rig.cameras[i + 1..] {
+            if let (
+                Projection::Pinhole {
+                    k: ka,
+                    dist: da,
+                    r: ra,
+                    t: ta,
+                },
+                Projection::Pinhole {
+                    k: kb,
+                    dist: db,
+                    r: rb,
+                    t: tb,
+                },
+            ) = (&a.projection, &b.projection)
+            {
+                let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * (1.0 + x.abs().max(y.abs()));
+                let same = ka.iter().zip(kb.iter()).all(|(x, y)| close(*x, *y))
+                    && da.iter().zip(db.iter()).all(|(x, y)| close(*x, *y))
+                    && ra.iter().zip(rb.iter()).all(|(x, y)| close(*x, *y))
+                    && ta.iter().zip(tb.iter()).all(|(x, y)| close(*x, *y));
+                if same {
+                    out.push(format!(
+                        "warning: cameras '{}' and '{}' are identical (same intrinsics and pose); one is probably a copy, and carving gains nothing from it",
+                        voxkin::text::escape(&a.name),
+                        voxkin::text::escape(&b.name)
+                    ));
+                }
+            }
+        }
+    }
+    // Image rows grow downwards: minus the mean camera y axis is the world's up.
+    let mut up = nalgebra::Vector3::zeros();
+    for c in &rig.cameras {
+        if let Projection::Pinhole { r, .. } = &c.projection {
+            up -= r.row(1).transpose();
+        }
+    }
+    if up.norm() > 0.5 * rig.cameras.len() as f64 {
+        let u = up.normalize();
+        let (axis, v) = [("x", u.x), ("y", u.y), ("z", u.z)]
+            .into_iter()
+            .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+            .unwrap_or(("y", 1.0));
+        if axis != "y" || v < 0.0 {
+            let sign = if v < 0.0 { "-" } else { "+" };
+            let hint = match (axis, sign) {
+                ("z", "+") => "; pass --up z to solve and capture",
+                _ => "; solve and capture assume +Y or +Z up",
+            };
+            out.push(format!(
+                "note: the cameras' image 'up' points along {sign}{}{hint}",
+                axis.to_uppercase()
+            ));
+        }
+    }
+    out
+}
+
 pub fn run_calib(cmd: CalibCommand) -> Result<(), CliError> {
     let CalibCommand::Show(args) = cmd;
     let rig = load_rig(&args.file, args.calib_units)?;
+    let warnings = rig_warnings(&rig);
     let points: Vec<[f64; 3]> = args
         .project
         .iter()
@@ -63,7 +129,7 @@ pub fn run_calib(cmd: CalibCommand) -> Result<(), CliError> {
         println!(
             "{}",
             serde_json::to_string_pretty(
-                &json!({"format": rig.format, "mm_per_unit": rig.mm_per_unit, "cameras": cams})
+                &json!({"format": rig.format, "mm_per_unit": rig.mm_per_unit, "cameras": cams, "warnings": warnings})
             )?
         );
         return Ok(());
@@ -99,6 +165,9 @@ pub fn run_calib(cmd: CalibCommand) -> Result<(), CliError> {
                 None => println!("    {x:?} -> behind the camera"),
             }
         }
+    }
+    for w in &warnings {
+        eprintln!("{w}");
     }
     Ok(())
 }

@@ -57,8 +57,8 @@ impl RingRig {
                     target.z + self.radius * a.sin(),
                 );
                 let z = (target - c).normalize();
-                // Image y points down: camera y is world -Y projected.
-                let x = z.cross(&-Vector3::y()).normalize();
+                // Image rows grow downwards: the camera y axis is world -Y projected.
+                let x = z.cross(&Vector3::y()).normalize();
                 let y = z.cross(&x);
                 let r = Matrix3::from_rows(&[x.transpose(), y.transpose(), z.transpose()]);
                 Camera {

@@ -12,6 +12,13 @@ targets=("$@")
 [ -d corpus ] || ./seed.sh
 for t in "${targets[@]}"; do
   mkdir -p "corpus/$t" "artifacts/$t"
+  # Every crash found so far is replayed first (its root cause also has a
+  # unit test in the main crate).
+  if [ -d "regressions/$t" ]; then
+    echo "== $t: replaying $(ls "regressions/$t" | wc -l) past crashes"
+    cargo +nightly fuzz run -O "$t" regressions/"$t"/* -- -runs=1 >/dev/null 2>&1 \
+      || { echo "a past crash of $t is back"; exit 1; }
+  fi
   echo "== $t for ${secs}s"
   cargo +nightly fuzz run -O "$t" "corpus/$t" -- \
     -max_total_time="$secs" -rss_limit_mb=4096 -max_len=65536 -timeout=20 \

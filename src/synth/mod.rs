@@ -327,9 +327,22 @@ impl Subject {
                     crate::text::num(s)
                 )));
             }
+            // Per worker: the occupancy grid (1 byte a cell) and, per occupied
+            // voxel, its indices, the volume, the noisy and cropped copies
+            // and the PLY bytes (about 64 bytes together).
+            let occupied: f64 = segs
+                .iter()
+                .zip(&self.bodies)
+                .map(|((p, q), b)| {
+                    let r = b.radius;
+                    std::f64::consts::PI * r * r * ((q - p).norm() + 4.0 / 3.0 * r)
+                })
+                .sum::<f64>()
+                / (s * s * s);
+            let bytes = cells_f + 64.0 * occupied;
             crate::limits::check(
                 &format!("scanning at {} mm voxels", crate::text::num(s)),
-                &[cells_f.ceil() as u64, rayon::current_num_threads() as u64],
+                &[bytes.ceil() as u64, rayon::current_num_threads() as u64],
             )
             .map_err(|e| SynthError::BadParameter(e.to_string()))?;
         }

@@ -122,6 +122,8 @@ fn synth_sizes_are_checked_before_allocation() {
     ];
     let e = refused(&tiny, "more than the memory limit of 1 GiB");
     assert!(e.contains("GiB"), "{e}");
+    // At the default limit too: 0.7 mm voxels need over 8 GiB a frame.
+    refused(&tiny[..10], "more than the memory limit of 8 GiB");
     let e = refused(
         &[
             "synth",

@@ -953,6 +953,24 @@ mod tests {
     }
 
     #[test]
+    fn a_panic_inside_a_call_is_a_status_and_prints_nothing() {
+        let line = line!() + 1;
+        let st = run(|| panic!("boom"));
+        assert_eq!(st, VOXKIN_STATUS_PANIC);
+        // The message names the panic and where it happened: both were
+        // recorded by the quiet branch of the hook, which prints nothing.
+        let mut buf = [0 as c_char; 200];
+        let n = unsafe { voxkin_last_error(buf.as_mut_ptr(), buf.len()) };
+        let msg: String = buf[..n.min(199)].iter().map(|&b| b as u8 as char).collect();
+        assert_eq!(
+            msg,
+            format!("internal error: boom at src/ffi/mod.rs:{line}")
+        );
+        // Outside a call, panics reach the previous hook again.
+        assert!(!IN_CALL.with(|c| c.get()));
+    }
+
+    #[test]
     fn strided_points_are_read_within_the_buffer() {
         unsafe {
             // Three points, stride 5, the buffer exactly as long as the span.

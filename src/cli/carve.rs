@@ -377,6 +377,9 @@ pub struct SegmentCmd {
     /// Output masks: DIR/<camera>/<frame>.png.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
+    /// No progress bar or summary.
+    #[arg(long)]
+    quiet: bool,
 }
 
 pub fn run_segment(cmd: SegmentCmd) -> Result<(), CliError> {
@@ -419,6 +422,8 @@ pub fn run_segment(cmd: SegmentCmd) -> Result<(), CliError> {
             .map_err(|e| format!("{}: {e}", p.display()))
     };
     let out_dir = voxkin::fsutil::OutputDir::create(&cmd.out)?;
+    let pb = progress(cams.len() as u64, cmd.quiet, "segment");
+    let mut written = 0usize;
     for cam in &cams {
         let name = cam.file_name().unwrap();
         let files = images_in(cam)?;
@@ -456,10 +461,20 @@ pub fn run_segment(cmd: SegmentCmd) -> Result<(), CliError> {
             let target = out.join(f.with_extension("png").file_name().unwrap());
             mask.save(&target)
                 .map_err(|e| format!("{}: {e}", target.display()))?;
+            written += 1;
         }
+        pb.inc(1);
     }
+    pb.finish_and_clear();
     out_dir
         .commit("segment")
         .map_err(|e| format!("{}: {e}", cmd.out.display()))?;
+    if !cmd.quiet {
+        eprintln!(
+            "segmented {written} images of {} cameras into {}",
+            cams.len(),
+            cmd.out.display()
+        );
+    }
     Ok(())
 }

@@ -659,14 +659,7 @@ pub fn normalise(
             row
         })
         .collect();
-    let reference_frame = (0..frames.len())
-        .max_by_key(|&t| {
-            (
-                branch_of[t].iter().filter(|b| b.is_some()).count(),
-                std::cmp::Reverse(t),
-            )
-        })
-        .unwrap();
+    let reference_frame = reference_frame(frames, &branch_of);
     // ---- 3. Joints per track.
     let mut tracks: Vec<Track> = Vec::with_capacity(kept.len());
     for (ki, &k) in kept.iter().enumerate() {
@@ -806,6 +799,51 @@ pub fn normalise(
         branch_of,
         reference_frame,
     })
+}
+
+/// The frame the common model's geometry is taken from: the one whose
+/// branches best agree with their tracks. Each track seen in frame `t`
+/// scores `exp(-(ln(l_t / l̃))² / (2·0.15²))`, `l̃` the track's median
+/// length, so a frame where every track is seen at its usual length scores
+/// the track count, and one where a limb's track holds a stub (the limb
+/// itself left unassigned, or merged into the body) scores less. Ties go to
+/// the earliest frame.
+fn reference_frame(frames: &[FrameModel], branch_of: &[Vec<Option<usize>>]) -> usize {
+    let tracks = branch_of.first().map_or(0, Vec::len);
+    let median: Vec<f64> = (0..tracks)
+        .map(|k| {
+            let mut l: Vec<f64> = branch_of
+                .iter()
+                .enumerate()
+                .filter_map(|(t, row)| row[k].map(|b| frames[t].branches[b].length))
+                .collect();
+            if l.is_empty() {
+                return 0.0;
+            }
+            percentile(&mut l, 0.5)
+        })
+        .collect();
+    let score = |t: usize| -> f64 {
+        branch_of[t]
+            .iter()
+            .enumerate()
+            .filter_map(|(k, b)| {
+                let l = frames[t].branches[(*b)?].length;
+                (l > 0.0 && median[k] > 0.0).then(|| {
+                    let r = (l / median[k]).ln() / 0.15;
+                    (-0.5 * r * r).exp()
+                })
+            })
+            .sum()
+    };
+    let mut best = (0, f64::NEG_INFINITY);
+    for t in 0..frames.len() {
+        let s = score(t);
+        if s > best.1 + 1e-9 {
+            best = (t, s);
+        }
+    }
+    best.0
 }
 
 /// Each joint moved to the bend of the curve between its neighbours: per

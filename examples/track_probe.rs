@@ -80,6 +80,9 @@ fn main() {
             c.rb
         );
     }
+    if let Some(t) = std::env::var("VK_POS").ok().and_then(|v| v.parse().ok()) {
+        dump_positions(&s, &sol.raw, t);
+    }
     let (mut e0, mut e1) = (0.0, 0.0);
     for t in 0..n {
         let truth = s.joint_positions(t);
@@ -119,5 +122,30 @@ fn main() {
             a / n as f64,
             b / n as f64
         );
+    }
+}
+
+/// With `VK_POS=t`: the truth's joints and the tracked motion's joints and
+/// End Sites at frame `t` (mm, Y up), to see where a wrong model attaches.
+#[allow(dead_code)]
+fn dump_positions(s: &voxkin::synth::Subject, m: &Motion, t: usize) {
+    let truth = s.joint_positions(t);
+    for (j, p) in s.joints.iter().zip(&truth) {
+        println!(
+            "  truth {:>12} {:7.0} {:7.0} {:7.0}",
+            j.name, p[0], p[1], p[2]
+        );
+    }
+    let (pos, ends) = m.world_positions(t);
+    for (i, j) in m.joints.iter().enumerate() {
+        let p = pos[i];
+        print!(
+            "  model {:>12} {:7.0} {:7.0} {:7.0}",
+            j.name, p[0], p[1], p[2]
+        );
+        if let Some(e) = ends[i] {
+            print!("  end {:7.0} {:7.0} {:7.0}", e[0], e[1], e[2]);
+        }
+        println!();
     }
 }

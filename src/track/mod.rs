@@ -22,6 +22,7 @@
 
 pub mod body;
 pub mod fit;
+pub mod limbs;
 
 use crate::motion::{FrameQuality, Motion, MotionJoint};
 use crate::volume::PointVolume;
@@ -49,6 +50,16 @@ pub struct TrackParams {
     /// halves the pass's cost; on the real-motion report it raised the
     /// mean leaf error from 3.99 to 4.29 voxels.
     pub refine_shapes: bool,
+    /// A limb (leaf chain) whose capsules uniquely explain less than this
+    /// share of their own surface in the median frame of the first track
+    /// is removed ([`limbs`]); default 0.15, 0 keeps every limb. Needs
+    /// `refine_shapes`.
+    #[serde(default = "default_min_limb_share")]
+    pub min_limb_share: f64,
+}
+
+fn default_min_limb_share() -> f64 {
+    0.15
 }
 
 impl Default for TrackParams {
@@ -59,6 +70,7 @@ impl Default for TrackParams {
             shape_frames: 60,
             pieces_per_link: 2,
             refine_shapes: true,
+            min_limb_share: default_min_limb_share(),
         }
     }
 }
@@ -77,6 +89,12 @@ impl TrackParams {
             return Err(format!(
                 "pieces_per_link must be in 1..=8, got {}",
                 self.pieces_per_link
+            ));
+        }
+        if !(self.min_limb_share.is_finite() && (0.0..=1.0).contains(&self.min_limb_share)) {
+            return Err(format!(
+                "min_limb_share must be in [0, 1], got {}",
+                crate::text::num(self.min_limb_share)
             ));
         }
         if self.shape_frames == 0 {
@@ -586,17 +604,44 @@ pub fn acquire_and_track(
     let mut seeds = seeds;
     if params.refine_shapes || params.merge_below_deg > 0.0 {
         let (mut poses, _) = track_poses(&model, data, &seeds, anchor, &params.fit);
+        // Limbs the voxels do not need (copies, ghosts) go first.
+        if params.min_limb_share > 0.0 {
+            let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
+            let sample = spaced(&all, params.shape_frames);
+            if std::env::var_os("VOXKIN_DEBUG_LIMBS").is_some() {
+                let ls = limbs::limbs(&model);
+                let sh = limbs::limb_shares(&model, &ls, data, &poses, &sample);
+                for (l, s) in ls.iter().zip(&sh) {
+                    eprintln!(
+                        "limb {:?}: share {s:.3}",
+                        l.joints
+                            .iter()
+                            .map(|&j| model.joints[j].name.as_str())
+                            .collect::<Vec<_>>()
+                    );
+                }
+            }
+            limbs::drop_unneeded_limbs(
+                &mut model,
+                &mut poses,
+                &mut seeds,
+                data,
+                &sample,
+                params.min_limb_share,
+            );
+        }
         // Joints the body never bends at go; shapes are re-measured on the
         // tracked frames and the sequence re-tracked.
-        let before = model.joint_count();
+        let before = model.joints.clone();
         merge_still_joints(&mut model, &mut poses, params.merge_below_deg);
-        if model.joint_count() != before {
+        if model.joint_count() != before.len() {
             // Re-seed from the merged initial poses too.
-            let mut init = initial_poses.clone();
-            merge_like(&initial.joints, &model, &mut init);
-            seeds = (0..nt)
-                .map(|t| seeds[t].as_ref().map(|_| init[t].clone()))
-                .collect();
+            let mut init: Vec<Pose> = seeds.iter().flatten().cloned().collect();
+            merge_like(&before, &model, &mut init);
+            let mut init = init.into_iter();
+            for s in seeds.iter_mut().flatten() {
+                *s = init.next().expect("one merged pose per seed");
+            }
         }
         let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
         measure_shapes(&mut model, data, &poses, &spaced(&all, params.shape_frames));

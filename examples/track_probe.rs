@@ -83,6 +83,9 @@ fn main() {
     if let Some(t) = std::env::var("VK_POS").ok().and_then(|v| v.parse().ok()) {
         dump_positions(&s, &sol.raw, t);
     }
+    if let Some(t) = std::env::var("VK_ARM").ok().and_then(|v| v.parse().ok()) {
+        dump_arm(&s, tr, t, vs);
+    }
     let (mut e0, mut e1) = (0.0, 0.0);
     for t in 0..n {
         let truth = s.joint_positions(t);
@@ -147,5 +150,56 @@ fn dump_positions(s: &voxkin::synth::Subject, m: &Motion, t: usize) {
             print!("  end {:7.0} {:7.0} {:7.0}", e[0], e[1], e[2]);
         }
         println!();
+    }
+}
+
+/// With `VK_ARM=t`: the surface voxels within 70 mm of the truth's
+/// `lShldr`–`lForeArm`–`lHand` chain at frame `t`, by the tracked joint
+/// whose capsule surface is nearest, with the mean signed distance (voxels).
+#[allow(dead_code)]
+fn dump_arm(s: &voxkin::synth::Subject, tr: &voxkin::track::Tracked, t: usize, vs: f64) {
+    use voxkin::track::body::{segment_parameter, BodyModel};
+    let truth = s.joint_positions(t);
+    let idx = |n: &str| s.joints.iter().position(|j| j.name == n);
+    let (Some(a), Some(b), Some(c)) = (idx("lShldr"), idx("lForeArm"), idx("lHand")) else {
+        return;
+    };
+    let segs = [(truth[a], truth[b]), (truth[b], truth[c])];
+    let vol = s.scan(t, vs).unwrap();
+    let data = voxkin::track::surface_data(&vol, |x| x);
+    let pose = BodyModel::pose_of(&tr.motion, t);
+    let world = tr.model.world(&pose);
+    let axes = tr.model.capsule_axes(&world);
+    let mut by: std::collections::BTreeMap<String, (usize, f64)> = Default::default();
+    for x in &data.points {
+        let near_arm = segs.iter().any(|(p, q)| {
+            let (p, q) = (Vector3::from(*p), Vector3::from(*q));
+            let pq = q - p;
+            let u = segment_parameter(x, &p, &pq, pq.norm_squared());
+            (x - (p + pq * u)).norm() < 70.0
+        });
+        if !near_arm {
+            continue;
+        }
+        let mut best = (f64::INFINITY, 0usize);
+        for ((p, q), cap) in axes.iter().zip(&tr.model.capsules) {
+            let pq = q - p;
+            let u = segment_parameter(x, p, &pq, pq.norm_squared());
+            let sd = (x - (p + pq * u)).norm() - (cap.ra + (cap.rb - cap.ra) * u);
+            if sd < best.0 {
+                best = (sd, cap.joint);
+            }
+        }
+        let e = by
+            .entry(tr.model.joints[best.1].name.clone())
+            .or_insert((0, 0.0));
+        e.0 += 1;
+        e.1 += best.0 / vs;
+    }
+    for (k, (n, d)) in by {
+        println!(
+            "  arm voxels on {k}: {n}, mean signed distance {:.2} voxels",
+            d / n as f64
+        );
     }
 }

@@ -235,6 +235,289 @@ pub fn drop_unneeded_limbs(
     }
 }
 
+/// Parameters of [`grow_missing_limbs`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GrowParams {
+    /// A surface voxel farther than this (voxels) outside every capsule is
+    /// unexplained; default 2.
+    pub outside_voxels: f64,
+    /// Unexplained surface voxels a connected piece needs to be a limb
+    /// candidate in one frame; default 30 (the surface of a limb 3 voxels
+    /// thick and 3 long).
+    pub min_points: usize,
+    /// Share of the frames a candidate must be seen in, at one place of its
+    /// parent, to become a limb; default 0.3 (as a track in pass 2).
+    pub min_support: f64,
+}
+
+impl Default for GrowParams {
+    fn default() -> Self {
+        GrowParams {
+            outside_voxels: 2.0,
+            min_points: 30,
+            min_support: 0.3,
+        }
+    }
+}
+
+/// A connected piece of one frame's unexplained voxels, in the rest frame
+/// of the joint whose capsule it touches.
+#[derive(Debug, Clone, Copy)]
+struct Piece {
+    parent: usize,
+    /// The piece's point nearest the model, in the parent's frame.
+    base: Vector3<f64>,
+    /// The piece's point farthest from `base`, in the parent's frame.
+    tip: Vector3<f64>,
+}
+
+/// Connected pieces (26-neighbours on the voxel lattice) of `points`.
+fn connected_pieces(points: &[Vector3<f64>], voxel: f64) -> Vec<Vec<usize>> {
+    let key = |x: &Vector3<f64>| {
+        [
+            (x.x / voxel).round() as i64,
+            (x.y / voxel).round() as i64,
+            (x.z / voxel).round() as i64,
+        ]
+    };
+    let cells: std::collections::HashMap<[i64; 3], usize> = points
+        .iter()
+        .enumerate()
+        .map(|(i, x)| (key(x), i))
+        .collect();
+    let mut piece = vec![usize::MAX; points.len()];
+    let mut out: Vec<Vec<usize>> = Vec::new();
+    for start in 0..points.len() {
+        if piece[start] != usize::MAX {
+            continue;
+        }
+        let id = out.len();
+        let mut members = vec![start];
+        piece[start] = id;
+        let mut i = 0;
+        while i < members.len() {
+            let k = key(&points[members[i]]);
+            i += 1;
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        if let Some(&n) = cells.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                            if piece[n] == usize::MAX {
+                                piece[n] = id;
+                                members.push(n);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        out.push(members);
+    }
+    out
+}
+
+/// The pieces of unexplained surface voxels in one frame (module docs of
+/// [`grow_missing_limbs`]).
+fn unexplained_pieces(
+    model: &BodyModel,
+    pose: &Pose,
+    data: &FrameData,
+    params: &GrowParams,
+) -> Vec<Piece> {
+    let v = data.voxel_size;
+    let world = model.world(pose);
+    let axes = model.capsule_axes(&world);
+    let nearest = |x: &Vector3<f64>| -> (f64, usize) {
+        let mut best = (f64::INFINITY, 0usize);
+        for (i, ((a, b), c)) in axes.iter().zip(&model.capsules).enumerate() {
+            let ab = b - a;
+            let s = segment_parameter(x, a, &ab, ab.norm_squared());
+            let sd = (x - (a + ab * s)).norm() - (c.ra + (c.rb - c.ra) * s);
+            if sd < best.0 {
+                best = (sd, i);
+            }
+        }
+        best
+    };
+    let mut far: Vec<(Vector3<f64>, f64, usize)> = Vec::new();
+    for x in &data.points {
+        let (d, i) = nearest(x);
+        if d > params.outside_voxels * v {
+            far.push((*x, d, i));
+        }
+    }
+    let pts: Vec<Vector3<f64>> = far.iter().map(|f| f.0).collect();
+    connected_pieces(&pts, v)
+        .into_iter()
+        .filter(|m| m.len() >= params.min_points)
+        .map(|m| {
+            // The piece's two ends along its principal line; the one nearer
+            // the model's surface is where it joins the body.
+            let c = m.iter().map(|&i| far[i].0).sum::<Vector3<f64>>() / m.len() as f64;
+            let mut cov = nalgebra::Matrix3::<f64>::zeros();
+            for &i in &m {
+                let d = far[i].0 - c;
+                cov += d * d.transpose();
+            }
+            let eig = cov.symmetric_eigen();
+            let u: Vector3<f64> = eig.eigenvectors.column(eig.eigenvalues.imax()).into();
+            let along = |i: &usize| (far[*i].0 - c).dot(&u);
+            let &lo = m
+                .iter()
+                .min_by(|a, b| along(a).total_cmp(&along(b)))
+                .expect("points");
+            let &hi = m
+                .iter()
+                .max_by(|a, b| along(a).total_cmp(&along(b)))
+                .expect("points");
+            let (b, t) = if far[lo].1 <= far[hi].1 {
+                (lo, hi)
+            } else {
+                (hi, lo)
+            };
+            let base = far[b].0;
+            let parent = model.capsules[far[b].2].joint;
+            let to_rest =
+                |x: Vector3<f64>| world.rotations[parent].inverse() * (x - world.positions[parent]);
+            Piece {
+                parent,
+                base: to_rest(base),
+                tip: to_rest(far[t].0),
+            }
+        })
+        .collect()
+}
+
+/// Adds the limbs `model` lacks: a piece of surface voxels that no
+/// capsule of `probe` (the same skeleton, shaped by
+/// [`super::measure_bone_shapes`]) explains (farther than `outside_voxels` outside every one),
+/// seen in at least `min_support` of `frames` at one place of one joint's
+/// frame, becomes a new one-link limb on that joint. This is how a limb
+/// that pass 2 never saw as its own branch often enough (an arm that hangs
+/// against the body in most frames and is seen apart only now and then,
+/// or alternately with the head) or a held object enters the model, while
+/// ghosts and flipped voxels, which sit at no fixed place of the body, do
+/// not.
+///
+/// Per frame the pieces are the 26-connected sets of unexplained surface
+/// voxels with at least `min_points` members; each is carried into the
+/// rest frame of the joint whose capsule is nearest its base (its point
+/// nearest the model). Pieces of one joint whose bases lie within three
+/// voxels of a seed piece's base form a candidate; a candidate seen in
+/// enough frames becomes a joint at the median base, with an End Site at
+/// the median direction and the 90th-percentile length (a limb is seen
+/// shortened where it touches the body), two capsules along it, and no
+/// rotation (its direction in the rest pose) in every pose and seed; the
+/// caller measures its shape and tracks it. Returns the number of limbs
+/// added; their joints are named `g{k}_l0`.
+pub fn grow_missing_limbs(
+    probe: &BodyModel,
+    model: &mut BodyModel,
+    poses: &mut [Pose],
+    seeds: &mut [Option<Pose>],
+    data: &[Option<&FrameData>],
+    frames: &[usize],
+    params: &GrowParams,
+) -> usize {
+    let mut pieces: Vec<(usize, Piece)> = Vec::new();
+    let mut seen_frames = 0usize;
+    let mut voxel = 0.0;
+    for &t in frames {
+        let Some(d) = data[t] else { continue };
+        seen_frames += 1;
+        voxel = d.voxel_size;
+        pieces.extend(
+            unexplained_pieces(probe, &poses[t], d, params)
+                .into_iter()
+                .map(|p| (t, p)),
+        );
+    }
+    if pieces.is_empty() || seen_frames == 0 {
+        return 0;
+    }
+    let need = ((params.min_support * seen_frames as f64).ceil() as usize).max(2);
+    let radius = 4.0 * voxel;
+    let mut used = vec![false; pieces.len()];
+    let mut new_limbs: Vec<(usize, Vector3<f64>, Vector3<f64>)> = Vec::new();
+    // Seeds in order of how many others they gather: the densest first.
+    loop {
+        let mut best: Option<(usize, Vec<usize>)> = None;
+        for (i, (_, p)) in pieces.iter().enumerate() {
+            if used[i] {
+                continue;
+            }
+            let mut members: Vec<usize> = Vec::new();
+            let mut frames_in: Vec<usize> = Vec::new();
+            for (j, (tj, q)) in pieces.iter().enumerate() {
+                if !used[j] && q.parent == p.parent && (q.base - p.base).norm() <= radius {
+                    members.push(j);
+                    frames_in.push(*tj);
+                }
+            }
+            frames_in.sort_unstable();
+            frames_in.dedup();
+            let n = frames_in.len();
+            if n >= need && best.as_ref().is_none_or(|(m, _)| n > *m) {
+                best = Some((n, members));
+            }
+        }
+        let Some((_, members)) = best else { break };
+        for &j in &members {
+            used[j] = true;
+        }
+        let parent = pieces[members[0]].1.parent;
+        let med = |f: &dyn Fn(&Piece) -> f64| {
+            let mut v: Vec<f64> = members.iter().map(|&j| f(&pieces[j].1)).collect();
+            v.sort_by(|a, b| a.total_cmp(b));
+            v[v.len() / 2]
+        };
+        let base = Vector3::new(med(&|p| p.base.x), med(&|p| p.base.y), med(&|p| p.base.z));
+        let dir = members
+            .iter()
+            .map(|&j| (pieces[j].1.tip - pieces[j].1.base).normalize())
+            .sum::<Vector3<f64>>();
+        let mut lengths: Vec<f64> = members
+            .iter()
+            .map(|&j| (pieces[j].1.tip - pieces[j].1.base).norm())
+            .collect();
+        lengths.sort_by(|a, b| a.total_cmp(b));
+        let length = lengths[((lengths.len() - 1) as f64 * 0.9).round() as usize];
+        if dir.norm() < 1e-9 || length < 2.0 * voxel {
+            continue;
+        }
+        new_limbs.push((parent, base, dir.normalize() * length));
+    }
+    let first_track = model
+        .joints
+        .iter()
+        .filter_map(|j| j.track_link.map(|(k, _)| k + 1))
+        .max()
+        .unwrap_or(0);
+    for (k, (parent, base, end)) in new_limbs.iter().enumerate() {
+        let j = model.joints.len();
+        model.joints.push(crate::motion::MotionJoint {
+            name: format!("g{k}_l0"),
+            parent: Some(*parent),
+            offset: (*base).into(),
+            end_site: Some((*end).into()),
+            track_link: Some((first_track + k, 0)),
+        });
+        for piece in 0..2 {
+            model.capsules.push(super::body::Capsule {
+                joint: j,
+                a: (end * (piece as f64 / 2.0)).into(),
+                b: (end * ((piece + 1) as f64 / 2.0)).into(),
+                ra: 1.5 * voxel,
+                rb: 1.5 * voxel,
+            });
+        }
+        for p in poses.iter_mut().chain(seeds.iter_mut().flatten()) {
+            p.local.push(nalgebra::UnitQuaternion::identity());
+        }
+    }
+    new_limbs.len()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -369,6 +652,73 @@ mod tests {
         assert_eq!(
             drop_unneeded_limbs(&mut m3, &mut p3, &mut [], &data, &frames, 0.0),
             0
+        );
+    }
+
+    #[test]
+    fn a_limb_the_model_lacks_is_grown_where_its_voxels_are_and_a_ghost_is_not() {
+        // The truth: torso and both arms; the model: torso and left arm.
+        let truth = model();
+        let mut m = model();
+        for j in [4, 3, 2] {
+            let l = limbs(&m).into_iter().find(|l| l.joints == vec![j]).unwrap();
+            remove_limb(&mut m, &mut [], &l);
+        }
+        assert_eq!(m.joint_count(), 2);
+        let frames: Vec<usize> = (0..6).collect();
+        let true_poses: Vec<Pose> = frames.iter().map(|&t| pose(6.0 * t as f64)).collect();
+        // A ghost blob at a different place of the body in every frame.
+        let vols: Vec<PointVolume> = true_poses
+            .iter()
+            .enumerate()
+            .map(|(t, p)| {
+                let v = voxelise(&truth, p, &[0, 1, 2]);
+                let mut pts: Vec<[i32; 3]> = v.voxels().to_vec();
+                let c = [-30 + 12 * t as i32, -35, 15 - 6 * t as i32];
+                // 4 × 4 × 4 voxels: 56 on its surface, a piece big enough.
+                for d in 0..64 {
+                    pts.push([c[0] + d % 4, c[1] + (d / 4) % 4, c[2] + d / 16]);
+                }
+                PointVolume::from_indices([0.0; 3], VS, pts).unwrap()
+            })
+            .collect();
+        let data: Vec<_> = vols.iter().map(|v| surface_data(v, |x| x)).collect();
+        let data: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        let mut poses: Vec<Pose> = true_poses
+            .iter()
+            .map(|p| Pose {
+                root: p.root,
+                local: p.local[..2].to_vec(),
+            })
+            .collect();
+        let mut seeds: Vec<Option<Pose>> = vec![Some(poses[0].clone()), None];
+        let probe = m.clone();
+        let grown = grow_missing_limbs(
+            &probe,
+            &mut m,
+            &mut poses,
+            &mut seeds,
+            &data,
+            &frames,
+            &GrowParams::default(),
+        );
+        assert_eq!(grown, 1, "the right arm, and not the ghost");
+        m.validate().unwrap();
+        let g = m.joint_count() - 1;
+        assert_eq!(m.joints[g].name, "g0_l0");
+        assert_eq!(m.joints[g].parent, Some(0));
+        assert!(poses.iter().all(|p| p.local.len() == 3));
+        assert_eq!(seeds[0].as_ref().unwrap().local.len(), 3);
+        // With no rotation of its own, the grown limb points along the
+        // arm's median direction: its end lies near the true hand there.
+        let mid = &true_poses[3];
+        let tw = truth.world(mid);
+        let hand = tw.positions[2] + tw.rotations[2] * Vector3::new(-250.0, 0.0, 0.0);
+        let w = m.world(&poses[3]);
+        let end = w.positions[g] + w.rotations[g] * Vector3::from(m.joints[g].end_site.unwrap());
+        assert!(
+            (end - hand).norm() < 4.0 * VS,
+            "grown end {end:?} against the hand {hand:?}"
         );
     }
 }

@@ -56,6 +56,16 @@ pub struct TrackParams {
     /// `refine_shapes`.
     #[serde(default = "default_min_limb_share")]
     pub min_limb_share: f64,
+    /// After the first track, add the limbs the model lacks: pieces of
+    /// voxels no capsule explains, seen at one place of the body in 30% of
+    /// the frames ([`limbs::grow_missing_limbs`]); default on. Needs
+    /// `refine_shapes`.
+    #[serde(default = "default_true")]
+    pub grow_limbs: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_min_limb_share() -> f64 {
@@ -71,6 +81,7 @@ impl Default for TrackParams {
             pieces_per_link: 2,
             refine_shapes: true,
             min_limb_share: default_min_limb_share(),
+            grow_limbs: true,
         }
     }
 }
@@ -183,6 +194,31 @@ pub fn measure_shapes(
     poses: &[Pose],
     frames: &[usize],
 ) {
+    measure_shapes_with(model, data, poses, frames, false);
+}
+
+/// [`measure_shapes`] with every capsule held on its bone: its axis keeps
+/// the direction of the link it lies along (its joint to the nearest
+/// child joint or End Site) and stays within a voxel of the link's line.
+/// Such capsules cannot drift onto a limb the model lacks, so the voxels
+/// they leave unexplained show that limb ([`limbs::grow_missing_limbs`]);
+/// free capsules fit the voxels better where the joints are off.
+pub fn measure_bone_shapes(
+    model: &mut BodyModel,
+    data: &[Option<&FrameData>],
+    poses: &[Pose],
+    frames: &[usize],
+) {
+    measure_shapes_with(model, data, poses, frames, true);
+}
+
+fn measure_shapes_with(
+    model: &mut BodyModel,
+    data: &[Option<&FrameData>],
+    poses: &[Pose],
+    frames: &[usize],
+    on_bone: bool,
+) {
     let nc = model.capsules.len();
     let voxel = frames
         .iter()
@@ -202,6 +238,33 @@ pub fn measure_shapes(
         .map(|j| model.capsules.iter().any(|c| c.joint == j))
         .collect();
     let min_len = voxel;
+    // With `on_bone`, each capsule is flesh around one bone: the link
+    // (from its joint to a child joint or the End Site) nearest its axis's
+    // midpoint.
+    let bones: Vec<Vector3<f64>> = model
+        .capsules
+        .iter()
+        .map(|c| {
+            let mid = 0.5 * (Vector3::from(c.a) + Vector3::from(c.b));
+            let mut ends: Vec<Vector3<f64>> = model
+                .joints
+                .iter()
+                .filter(|k| k.parent == Some(c.joint))
+                .map(|k| Vector3::from(k.offset))
+                .collect();
+            ends.extend(model.joints[c.joint].end_site.map(Vector3::from));
+            ends.into_iter()
+                .filter(|e| e.norm() > 1e-9)
+                .min_by(|x, y| {
+                    let d = |e: &Vector3<f64>| {
+                        let s = segment_parameter(&mid, &Vector3::zeros(), e, e.norm_squared());
+                        (mid - e * s).norm()
+                    };
+                    d(x).total_cmp(&d(y))
+                })
+                .unwrap_or_else(|| Vector3::from(c.b) - Vector3::from(c.a))
+        })
+        .collect();
     for round in 0..4 {
         // No ghost gate in the first round: the starting radii may be far
         // too small (a torso would be gated out whole).
@@ -259,19 +322,31 @@ pub fn measure_shapes(
                 continue;
             }
             let c = &mut model.capsules[i];
-            let centroid = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
-            let mut cov = nalgebra::Matrix3::<f64>::zeros();
-            for x in pts {
-                let d = x - centroid;
-                cov += d * d.transpose();
-            }
-            let eig = cov.symmetric_eigen();
-            let k = eig.eigenvalues.imax();
-            let mut dir: Vector3<f64> = eig.eigenvectors.column(k).into();
-            // Keep the capsule's orientation (a toward b).
-            if dir.dot(&(Vector3::from(c.b) - Vector3::from(c.a))) < 0.0 {
-                dir = -dir;
-            }
+            let mut centroid = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+            let dir: Vector3<f64> = if on_bone && bones[i].norm() > 1e-9 {
+                // The bone's line through the origin (the joint): the
+                // centroid's offset from it is capped at one voxel.
+                let u = bones[i].normalize();
+                let foot = u * centroid.dot(&u);
+                let off = centroid - foot;
+                let n = off.norm();
+                centroid = foot + if n > voxel { off * (voxel / n) } else { off };
+                u
+            } else {
+                let mut cov = nalgebra::Matrix3::<f64>::zeros();
+                for x in pts {
+                    let d = x - centroid;
+                    cov += d * d.transpose();
+                }
+                let eig = cov.symmetric_eigen();
+                let k = eig.eigenvalues.imax();
+                let mut dir: Vector3<f64> = eig.eigenvectors.column(k).into();
+                // Keep the capsule's orientation (a toward b).
+                if dir.dot(&(Vector3::from(c.b) - Vector3::from(c.a))) < 0.0 {
+                    dir = -dir;
+                }
+                dir
+            };
             let mut proj: Vec<f64> = pts.iter().map(|x| (x - centroid).dot(&dir)).collect();
             let lo = quantile(&mut proj, 0.02).unwrap();
             let hi = quantile(&mut proj, 0.98).unwrap();
@@ -608,19 +683,6 @@ pub fn acquire_and_track(
         if params.min_limb_share > 0.0 {
             let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
             let sample = spaced(&all, params.shape_frames);
-            if std::env::var_os("VOXKIN_DEBUG_LIMBS").is_some() {
-                let ls = limbs::limbs(&model);
-                let sh = limbs::limb_shares(&model, &ls, data, &poses, &sample);
-                for (l, s) in ls.iter().zip(&sh) {
-                    eprintln!(
-                        "limb {:?}: share {s:.3}",
-                        l.joints
-                            .iter()
-                            .map(|&j| model.joints[j].name.as_str())
-                            .collect::<Vec<_>>()
-                    );
-                }
-            }
             limbs::drop_unneeded_limbs(
                 &mut model,
                 &mut poses,
@@ -628,6 +690,21 @@ pub fn acquire_and_track(
                 data,
                 &sample,
                 params.min_limb_share,
+            );
+        }
+        if params.grow_limbs {
+            let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
+            let sample = spaced(&all, params.shape_frames);
+            let mut probe = model.clone();
+            measure_bone_shapes(&mut probe, data, &poses, &sample);
+            limbs::grow_missing_limbs(
+                &probe,
+                &mut model,
+                &mut poses,
+                &mut seeds,
+                data,
+                &sample,
+                &limbs::GrowParams::default(),
             );
         }
         // Joints the body never bends at go; shapes are re-measured on the

@@ -246,7 +246,11 @@ pub struct GrowParams {
     /// thick and 3 long).
     pub min_points: usize,
     /// Share of the frames a candidate must be seen in, at one place of its
-    /// parent, to become a limb; default 0.3 (as a track in pass 2).
+    /// parent, to become a limb; default 0.5: the majority of frames. (On a
+    /// real four-camera capture, visual-hull wedges stuck to the body were
+    /// seen at one place in 30–40% of the frames and grew four false limbs
+    /// at 0.3; an arm hanging against the body is apart from the torso's
+    /// bone-held capsule in most frames.)
     pub min_support: f64,
 }
 
@@ -255,7 +259,7 @@ impl Default for GrowParams {
         GrowParams {
             outside_voxels: 2.0,
             min_points: 30,
-            min_support: 0.3,
+            min_support: 0.5,
         }
     }
 }
@@ -391,8 +395,8 @@ fn unexplained_pieces(
 /// Adds the limbs `model` lacks: a piece of surface voxels that no
 /// capsule of `probe` (the same skeleton, shaped by
 /// [`super::measure_bone_shapes`]) explains (farther than `outside_voxels` outside every one),
-/// seen in at least `min_support` of `frames` at one place of one joint's
-/// frame, becomes a new one-link limb on that joint. This is how a limb
+/// seen in at least `min_support` (default: most) of `frames` at one place
+/// of one joint's frame, becomes a new one-link limb on that joint. This is how a limb
 /// that pass 2 never saw as its own branch often enough (an arm that hangs
 /// against the body in most frames and is seen apart only now and then,
 /// or alternately with the head) or a held object enters the model, while

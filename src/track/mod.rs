@@ -57,8 +57,8 @@ pub struct TrackParams {
     #[serde(default = "default_min_limb_share")]
     pub min_limb_share: f64,
     /// After the first track, add the limbs the model lacks: pieces of
-    /// voxels no capsule explains, seen at one place of the body in 30% of
-    /// the frames ([`limbs::grow_missing_limbs`]); default on. Needs
+    /// voxels no capsule explains, seen at one place of the body in most
+    /// frames ([`limbs::grow_missing_limbs`]); default on. Needs
     /// `refine_shapes`.
     #[serde(default = "default_true")]
     pub grow_limbs: bool,

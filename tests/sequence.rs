@@ -510,3 +510,70 @@ fn limbs_against_the_body_are_tracked_without_identity_swaps() {
         }
     }
 }
+
+/// Limb growth on a real run: the capsule human driven by the CMU run
+/// 16_36 (first 30 frames, 20 mm) holds its arms bent against the chest,
+/// so pass 1 almost never sees them as branches and pass 2's model has no
+/// arms. The voxels the tracked model leaves unexplained at one place of
+/// the trunk grow them back; with growth off the hands stay far off.
+/// Uses the excerpt in `tests/data` without `../shared`.
+#[test]
+fn arms_never_apart_from_the_body_are_grown_into_the_model() {
+    use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
+    use voxkin::track::TrackParams;
+    let path = common::data("motions/cmu_16_36_run.bvh").unwrap();
+    let bvh = Bvh::read(&path).unwrap();
+    let (subject, _) = subject_from_bvh(&bvh, "bvh", BvhUnits::Auto).unwrap();
+    let n = 30;
+    let s = subject.resample(0, 1, Some(n)).unwrap();
+    let vols: Vec<_> = (0..n).map(|t| s.scan(t, VS).unwrap()).collect();
+    let solver = NssParams::default().validate().unwrap();
+    let hands: Vec<usize> = s
+        .leaves()
+        .into_iter()
+        .filter(|&l| s.joints[l].name.to_lowercase().contains("hand"))
+        .collect();
+    assert_eq!(hands.len(), 2);
+    let hand_error = |grow: bool| {
+        let params = SequenceParams {
+            fps: s.fps,
+            track: Some(TrackParams {
+                grow_limbs: grow,
+                ..TrackParams::default()
+            }),
+            ..SequenceParams::default()
+        };
+        let sol = solve_sequence(&vols, &solver, &params).unwrap();
+        let grown = sol
+            .tracked
+            .as_ref()
+            .unwrap()
+            .model
+            .joints
+            .iter()
+            .filter(|j| j.name.starts_with('g'))
+            .count();
+        let mut e = 0.0;
+        for t in 0..n {
+            let truth = s.joint_positions(t);
+            let (_, ends) = sol.raw.world_positions(t);
+            for &l in &hands {
+                e += ends
+                    .iter()
+                    .flatten()
+                    .map(|p| (Vector3::from(*p) - Vector3::from(truth[l])).norm())
+                    .fold(f64::INFINITY, f64::min);
+            }
+        }
+        (e / (n * hands.len()) as f64 / VS, grown)
+    };
+    let (with, grown) = hand_error(true);
+    let (without, none) = hand_error(false);
+    eprintln!("hands: grown {with:.2} voxels ({grown} limbs grown), without growth {without:.2}");
+    assert_eq!(none, 0);
+    assert!(grown >= 1);
+    assert!(
+        with < 0.6 * without,
+        "hands {with:.2} voxels with growth, {without:.2} without"
+    );
+}

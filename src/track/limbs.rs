@@ -522,6 +522,195 @@ pub fn grow_missing_limbs(
     new_limbs.len()
 }
 
+/// Variance of the distances of `pts` from the line through `origin` along
+/// `dir` (unit), or from the nearer of two such rays when `second` is
+/// given: `(split point, direction)` continues the first ray from the split.
+fn radial_variance(
+    pts: &[Vector3<f64>],
+    dir: &Vector3<f64>,
+    second: Option<(Vector3<f64>, Vector3<f64>)>,
+) -> f64 {
+    let dist = |y: &Vector3<f64>| {
+        let along = y.dot(dir);
+        let first = (y - dir * along).norm();
+        match second {
+            None => first,
+            Some((p, d)) => {
+                let a = (y - p).dot(&d).max(0.0);
+                let second = (y - p - d * a).norm();
+                if along <= p.norm() {
+                    first.min(second)
+                } else {
+                    second
+                }
+            }
+        }
+    };
+    let n = pts.len() as f64;
+    let mean = pts.iter().map(dist).sum::<f64>() / n;
+    pts.iter().map(|y| (dist(y) - mean).powi(2)).sum::<f64>() / n
+}
+
+/// The principal direction of `pts` about `origin` (a line through it),
+/// oriented along `hint`.
+fn direction_about(
+    pts: &[Vector3<f64>],
+    origin: &Vector3<f64>,
+    hint: &Vector3<f64>,
+) -> Vector3<f64> {
+    let mut m = nalgebra::Matrix3::<f64>::zeros();
+    for y in pts {
+        let d = y - origin;
+        m += d * d.transpose();
+    }
+    let eig = m.symmetric_eigen();
+    let d: Vector3<f64> = eig.eigenvectors.column(eig.eigenvalues.imax()).into();
+    if d.dot(hint) < 0.0 {
+        -d
+    } else {
+        d
+    }
+}
+
+/// Splits every leaf link that bends: a joint the model missed (an elbow
+/// on a grown arm, an ankle). Per sampled frame, the surface voxels of the
+/// link's capsules (nearest to them, at most 1.5 voxels outside) are carried into the link's
+/// frame and fitted by one ray from the joint and by two rays meeting at a
+/// fraction `u ∈ {0.3, 0.4, …, 0.7}` of the link; the measure is the
+/// variance of the voxels' distances from the rays (a straight tube has
+/// one radius; a bent tube fitted straight does not). A link whose median
+/// two-ray variance is under half its median one-ray variance, with the
+/// rays bent by more than 20° in the median frame, gets a joint at the
+/// rays' meeting point for the best `u` (the median over frames, in the
+/// link's frame; its name the link's with `_2`), which takes the End Site
+/// and the capsules beyond it; poses and seeds get no rotation there. Returns
+/// the number of links split.
+pub fn split_bent_links(
+    model: &mut BodyModel,
+    poses: &mut [Pose],
+    seeds: &mut [Option<Pose>],
+    data: &[Option<&FrameData>],
+    frames: &[usize],
+) -> usize {
+    const FRACTIONS: [f64; 5] = [0.3, 0.4, 0.5, 0.6, 0.7];
+    let children = model.children();
+    let leaves: Vec<usize> = (0..model.joint_count())
+        .filter(|&j| children[j].is_empty() && model.joints[j].end_site.is_some())
+        .collect();
+    // Per leaf: per frame, its voxels in its own frame.
+    let mut local: Vec<Vec<Vec<Vector3<f64>>>> = vec![Vec::new(); leaves.len()];
+    for &t in frames {
+        let Some(d) = data[t] else { continue };
+        let v = d.voxel_size;
+        let world = model.world(&poses[t]);
+        let axes = model.capsule_axes(&world);
+        let mut mine: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); leaves.len()];
+        for x in &d.points {
+            let mut best = (f64::INFINITY, 0usize);
+            for (i, ((a, b), c)) in axes.iter().zip(&model.capsules).enumerate() {
+                let ab = b - a;
+                let s = segment_parameter(x, a, &ab, ab.norm_squared());
+                let sd = (x - (a + ab * s)).norm() - (c.ra + (c.rb - c.ra) * s);
+                if sd < best.0 {
+                    best = (sd, i);
+                }
+            }
+            if best.0 > 1.5 * v {
+                continue;
+            }
+            let j = model.capsules[best.1].joint;
+            if let Some(l) = leaves.iter().position(|&x| x == j) {
+                mine[l].push(world.rotations[j].inverse() * (x - world.positions[j]));
+            }
+        }
+        for (l, pts) in mine.into_iter().enumerate() {
+            if pts.len() >= 20 {
+                local[l].push(pts);
+            }
+        }
+    }
+    let median = |mut v: Vec<f64>| -> f64 {
+        v.sort_by(|a, b| a.total_cmp(b));
+        v[v.len() / 2]
+    };
+    let mut splits: Vec<(usize, Vector3<f64>)> = Vec::new();
+    for (l, &j) in leaves.iter().enumerate() {
+        let per_frame = &local[l];
+        if per_frame.len() < 3 {
+            continue;
+        }
+        let e = Vector3::from(model.joints[j].end_site.expect("a leaf"));
+        let len = e.norm();
+        if len < 1e-9 {
+            continue;
+        }
+        let zero = Vector3::zeros();
+        let one: Vec<f64> = per_frame
+            .iter()
+            .map(|pts| radial_variance(pts, &direction_about(pts, &zero, &e), None))
+            .collect();
+        // (variance, bend, split points) of the best fraction.
+        let mut best: Option<(f64, f64, Vec<Vector3<f64>>)> = None;
+        for u in FRACTIONS {
+            let mut var = Vec::with_capacity(per_frame.len());
+            let mut bend = Vec::with_capacity(per_frame.len());
+            let mut at = Vec::with_capacity(per_frame.len());
+            for pts in per_frame {
+                let d0 = direction_about(pts, &zero, &e);
+                let (near, far): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) =
+                    pts.iter().partition(|y| y.dot(&d0) <= u * len);
+                if near.len() < 8 || far.len() < 8 {
+                    var.push(f64::INFINITY);
+                    bend.push(0.0);
+                    continue;
+                }
+                let da = direction_about(&near, &zero, &d0);
+                let p = da * (u * len);
+                let db = direction_about(&far, &p, &da);
+                var.push(radial_variance(pts, &da, Some((p, db))));
+                bend.push(da.angle(&db).to_degrees());
+                at.push(p);
+            }
+            let (v, b) = (median(var), median(bend));
+            if best.as_ref().is_none_or(|x| v < x.0) {
+                best = Some((v, b, at));
+            }
+        }
+        let Some((v2, bend, at)) = best else { continue };
+        if v2 < 0.5 * median(one) && bend > 20.0 && !at.is_empty() {
+            let c = |k: usize| median(at.iter().map(|p| p[k]).collect());
+            splits.push((j, Vector3::new(c(0), c(1), c(2))));
+        }
+    }
+    for &(j, cut) in &splits {
+        let e = Vector3::from(model.joints[j].end_site.expect("a leaf"));
+        let k = model.joints.len();
+        let name = format!("{}_2", model.joints[j].name);
+        let track_link = model.joints[j].track_link.map(|(t, i)| (t, i + 1));
+        model.joints[j].end_site = None;
+        model.joints.push(crate::motion::MotionJoint {
+            name,
+            parent: Some(j),
+            offset: cut.into(),
+            end_site: Some((e - cut).into()),
+            track_link,
+        });
+        let unit = cut / cut.norm();
+        for c in model.capsules.iter_mut().filter(|c| c.joint == j) {
+            let mid = 0.5 * (Vector3::from(c.a) + Vector3::from(c.b));
+            if mid.dot(&unit) > cut.norm() {
+                c.joint = k;
+                c.a = (Vector3::from(c.a) - cut).into();
+                c.b = (Vector3::from(c.b) - cut).into();
+            }
+        }
+        for p in poses.iter_mut().chain(seeds.iter_mut().flatten()) {
+            p.local.push(nalgebra::UnitQuaternion::identity());
+        }
+    }
+    splits.len()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -724,5 +913,91 @@ mod tests {
             (end - hand).norm() < 4.0 * VS,
             "grown end {end:?} against the hand {hand:?}"
         );
+    }
+
+    #[test]
+    fn a_straight_link_over_a_bent_arm_gets_its_elbow_and_a_straight_one_does_not() {
+        // Truth: the left arm bends 40° at its middle (an elbow at 130 mm);
+        // the model has one straight link with a wide capsule over it.
+        let mut truth = model();
+        truth.joints.truncate(2);
+        truth.capsules.truncate(2);
+        truth.joints[1].end_site = None;
+        truth.joints.push(MotionJoint {
+            name: "elbow".into(),
+            parent: Some(1),
+            offset: [130.0, 0.0, 0.0],
+            end_site: Some([130.0, 0.0, 0.0]),
+            track_link: None,
+        });
+        truth.capsules[1] = cap(1, [0.0; 3], [130.0, 0.0, 0.0], 30.0);
+        truth
+            .capsules
+            .push(cap(2, [0.0; 3], [130.0, 0.0, 0.0], 30.0));
+        let bend = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), (-40.0f64).to_radians());
+        let frames: Vec<usize> = (0..5).collect();
+        let true_poses: Vec<Pose> = frames
+            .iter()
+            .map(|&t| {
+                let mut p = Pose::rest(3, Vector3::zeros());
+                p.local[1] = UnitQuaternion::from_axis_angle(
+                    &Vector3::z_axis(),
+                    (10.0 * t as f64 + 20.0).to_radians(),
+                );
+                p.local[2] = bend;
+                p
+            })
+            .collect();
+        let vols: Vec<PointVolume> = true_poses
+            .iter()
+            .map(|p| voxelise(&truth, p, &[0, 1, 2]))
+            .collect();
+        let data: Vec<_> = vols.iter().map(|v| surface_data(v, |x| x)).collect();
+        let data: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        // The straight model, its link along the chord of the bent arm.
+        let mut m = model();
+        m.joints.truncate(2);
+        m.capsules.truncate(2);
+        m.capsules[1] = cap(1, [0.0; 3], [250.0, 0.0, 0.0], 50.0);
+        let chord = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), (-20.0f64).to_radians());
+        let mut poses: Vec<Pose> = true_poses
+            .iter()
+            .map(|p| Pose {
+                root: p.root,
+                local: vec![p.local[0], p.local[1] * chord],
+            })
+            .collect();
+        let mut seeds: Vec<Option<Pose>> = vec![None; 5];
+        let n = split_bent_links(&mut m, &mut poses, &mut seeds, &data, &frames);
+        assert_eq!(n, 1);
+        m.validate().unwrap();
+        assert_eq!(m.joint_count(), 3);
+        assert_eq!(m.joints[2].name, "left_2");
+        assert_eq!(m.joints[2].parent, Some(1));
+        assert!(m.joints[1].end_site.is_none() && m.joints[2].end_site.is_some());
+        // The new joint sits near the true elbow (within two voxels).
+        let elbow_truth = truth.world(&true_poses[2]).positions[2];
+        let elbow = m.world(&poses[2]).positions[2];
+        assert!(
+            (elbow - elbow_truth).norm() < 2.0 * VS,
+            "elbow {elbow:?} against {elbow_truth:?}"
+        );
+        assert!(poses.iter().all(|p| p.local.len() == 3));
+        // A straight arm under a straight link is left alone.
+        let straight = model();
+        let sp: Vec<Pose> = frames.iter().map(|&t| pose(10.0 * t as f64)).collect();
+        let vols: Vec<PointVolume> = sp
+            .iter()
+            .map(|p| voxelise(&straight, p, &[0, 1, 2]))
+            .collect();
+        let data: Vec<_> = vols.iter().map(|v| surface_data(v, |x| x)).collect();
+        let data: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        let mut m2 = straight.clone();
+        let mut sp2 = sp.clone();
+        assert_eq!(
+            split_bent_links(&mut m2, &mut sp2, &mut [], &data, &frames),
+            0
+        );
+        assert_eq!(m2, straight);
     }
 }

@@ -62,6 +62,14 @@ pub struct TrackParams {
     /// `refine_shapes`.
     #[serde(default = "default_true")]
     pub grow_limbs: bool,
+    /// After the last track, split every leaf link that bends (a missed
+    /// elbow or ankle, [`limbs::split_bent_links`]) and track once more;
+    /// default off: on the real-motion report it moved the key joints from
+    /// 4.00 to 3.72 voxels and the leaves from 2.48 to 2.46, but also
+    /// split links that do not bend (joint count within one of the truth in
+    /// 18 clips of 50 instead of 21), at the cost of a third track.
+    #[serde(default)]
+    pub split_bends: bool,
 }
 
 fn default_true() -> bool {
@@ -82,6 +90,7 @@ impl Default for TrackParams {
             refine_shapes: true,
             min_limb_share: default_min_limb_share(),
             grow_limbs: true,
+            split_bends: false,
         }
     }
 }
@@ -723,8 +732,16 @@ pub fn acquire_and_track(
         let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
         measure_shapes(&mut model, data, &poses, &spaced(&all, params.shape_frames));
     }
-    let (poses, fits) = track_poses(&model, data, &seeds, anchor, &params.fit);
-    let mut poses = poses;
+    let (mut poses, mut fits) = track_poses(&model, data, &seeds, anchor, &params.fit);
+    if params.split_bends {
+        // Links that bend get the joint the model missed; re-track.
+        let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
+        let sample = spaced(&all, params.shape_frames);
+        if limbs::split_bent_links(&mut model, &mut poses, &mut seeds, data, &sample) > 0 {
+            measure_shapes(&mut model, data, &poses, &sample);
+            (poses, fits) = track_poses(&model, data, &seeds, anchor, &params.fit);
+        }
+    }
     rebase(&mut model, &mut poses, anchor);
     let missing = unsupported_tracks(&model, data, &poses, 0.25);
     let quality = (0..nt)

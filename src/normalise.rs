@@ -928,7 +928,7 @@ fn aligned_bends(
 }
 
 /// How much of the bend at `u` changes at random between consecutive
-/// frames: with `c_t` the aligned bend direction ([`aligned_bends`]), `mean |c_t - c_(t-1)|^2 /
+/// frames: with `c_t` the aligned bend direction (`aligned_bends`), `mean |c_t - c_(t-1)|^2 /
 /// (2 var(c))` over consecutive frames, i.e. one minus the lag-one
 /// autocorrelation: near 0 for a joint moving smoothly, near 1 for noise.
 /// `None` with fewer than three consecutive pairs or no variation.

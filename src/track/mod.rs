@@ -15,10 +15,19 @@
 //!    [`fit::fit_pose`] from several starts (the previous pose, the
 //!    constant-velocity prediction, and the frame's own pass-3 pose, which
 //!    re-seeds a lost limb), keeping the lowest robust cost.
-//! 3. **Joints where the body bends** ([`merge_still_joints`]): a joint
+//! 3. **Limbs the voxels need** ([`limbs`]), after that first track: a
+//!    limb whose capsules explain almost none of their own surface alone (a
+//!    copy of another, a ghost) is removed; pieces of voxels that a copy of
+//!    the model with its capsules held on their bones
+//!    ([`measure_bone_shapes`]) leaves unexplained, at one place of one
+//!    joint in most frames, grow a new limb (an arm that pass 2 saw apart
+//!    too rarely, a held object).
+//! 4. **Joints where the body bends** ([`merge_still_joints`]): a joint
 //!    whose links never swing against its parent by more than a threshold
-//!    over the tracked sequence is merged into the parent; the shapes are
-//!    re-measured and the sequence re-tracked.
+//!    over the tracked sequence is merged into the parent (off by default);
+//!    the shapes are re-measured and the sequence re-tracked. Optionally
+//!    ([`TrackParams::split_bends`]) a leaf link that bends gets the joint
+//!    the model missed, and the sequence is tracked once more.
 
 pub mod body;
 pub mod fit;

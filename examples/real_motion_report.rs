@@ -55,10 +55,39 @@ fn key_joints(s: &Subject) -> Vec<usize> {
     out
 }
 
+/// A tree written as nested chains: each node is the number of joints in an
+/// unbranched chain (End Sites not counted), followed by its
+/// sub-trees in brackets, sorted so equal trees print alike.
+fn shape(parents: &[Option<usize>]) -> String {
+    let n = parents.len();
+    let mut children = vec![Vec::new(); n];
+    for (i, p) in parents.iter().enumerate() {
+        if let Some(p) = p {
+            children[*p].push(i);
+        }
+    }
+    fn walk(j: usize, children: &[Vec<usize>]) -> String {
+        let mut len = 0;
+        let mut k = j;
+        while children[k].len() == 1 {
+            len += 1;
+            k = children[k][0];
+        }
+        if children[k].is_empty() {
+            return (len + 1).to_string();
+        }
+        let mut subs: Vec<String> = children[k].iter().map(|&c| walk(c, children)).collect();
+        subs.sort();
+        format!("{}({})", len + 1, subs.join(","))
+    }
+    walk(0, &children)
+}
+
 struct Score {
     leaf: f64,
     key: f64,
     joints: usize,
+    shape: String,
 }
 
 fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
@@ -84,6 +113,7 @@ fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
         leaf: leaf / (n * leaves.len()) as f64 / vs,
         key: key / (n * keys.len().max(1)) as f64 / vs,
         joints: m.joints.len(),
+        shape: shape(&m.joints.iter().map(|j| j.parent).collect::<Vec<_>>()),
     }
 }
 
@@ -129,6 +159,22 @@ fn main() {
             };
             let sol = solve_sequence(&vols, &solver, &params).unwrap();
             let truth_joints = s.children().iter().filter(|c| !c.is_empty()).count();
+            if std::env::var_os("VK_SHAPE").is_some() {
+                // The truth's leaves are End Sites in a BVH.
+                let ch = s.children();
+                let kept: Vec<usize> = (0..s.joints.len()).filter(|&j| !ch[j].is_empty()).collect();
+                let parents: Vec<Option<usize>> = kept
+                    .iter()
+                    .map(|&j| {
+                        s.joints[j]
+                            .parent
+                            .map(|p| kept.iter().position(|&k| k == p).unwrap())
+                    })
+                    .collect();
+                let truth = shape(&parents);
+                let a = score(&s, &sol.motion, vs);
+                eprintln!("{} clip {ci}: truth {truth} model {}", f.display(), a.shape);
+            }
             Some((
                 score(&s, &sol.motion, vs),
                 score(&s, &sol.initial, vs),

@@ -114,7 +114,7 @@ fn moving_joints_get_model_joints_and_chain_counts_are_exact() {
         "no joint at the mid-link root, none missing"
     );
     for (j, d) in moving_joint_errors(&s, &sol) {
-        assert!(d < 2.0 * VS, "chain5 {j}: {d:.1} mm");
+        assert!(d < 1.5 * VS, "chain5 {j}: {d:.1} mm");
     }
     for name in ["human_waving", "human_jumping_jacks"] {
         let (s, sol) = run(name, 60);
@@ -122,7 +122,7 @@ fn moving_joints_get_model_joints_and_chain_counts_are_exact() {
         // misses by ~2.7 voxels, are found where the arm axes meet
         // (measured 0.3 voxels).
         for (j, d) in moving_joint_errors(&s, &sol) {
-            assert!(d < 2.0 * VS, "{name} {j}: {d:.1} mm");
+            assert!(d < 1.5 * VS, "{name} {j}: {d:.1} mm");
         }
         // Humans: one joint per limb chain link at most one extra per branch.
         for t in &sol.model.tracks {
@@ -140,18 +140,21 @@ fn moving_joints_get_model_joints_and_chain_counts_are_exact() {
     }
     // Stars: limbs around a round body without a branch of its own. Their
     // hips sit at the body's rim, found where each branch leaves the root's
-    // voxels. True hexapod: thorax, six hips, six knees.
+    // voxels, then moved to where each leg turns (functional centres:
+    // hexapod hips 1.1-1.5 voxels off without them, 0.3-0.8 with).
+    // True hexapod: thorax, six hips, six knees.
     let (s, sol) = run("hexapod_walker", 60);
     assert_eq!(sol.motion.joints.len(), 13);
     let moving = moving_joint_errors(&s, &sol);
     assert_eq!(moving.len(), 9, "three hips and six knees move > 20 deg");
     for (j, d) in moving {
-        assert!(d < 2.0 * VS, "hexapod_walker {j}: {d:.1} mm");
+        assert!(d < 1.5 * VS, "hexapod_walker {j}: {d:.1} mm");
     }
     let (s, sol) = run("tripod_tail", 60);
     // True: body, three hips, three knees, tail1, tail2.
     assert_eq!(sol.motion.joints.len(), 9);
-    // Measured: hips 1.1-1.7 voxels, knees 0.9-1.0, tail1 0.8, tail2 0.5.
+    // Measured: hips 0.6-1.2 voxels, knees 0.2-0.4, tail1 0.6, tail2 0.4
+    // (1.5-1.9, 0.9-1.3, 0.9, 0.7 without functional centres).
     let moving = moving_joint_errors(&s, &sol);
     assert_eq!(
         moving.len(),
@@ -159,7 +162,7 @@ fn moving_joints_get_model_joints_and_chain_counts_are_exact() {
         "hips, knees, tail1 and tail2 move > 20 deg"
     );
     for (j, d) in moving {
-        assert!(d < 2.0 * VS, "tripod_tail {j}: {d:.1} mm");
+        assert!(d < 1.5 * VS, "tripod_tail {j}: {d:.1} mm");
     }
 }
 

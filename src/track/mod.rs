@@ -25,11 +25,15 @@
 //! 4. **Joints where the body bends** ([`merge_still_joints`]): a joint
 //!    whose links never swing against its parent by more than a threshold
 //!    over the tracked sequence is merged into the parent (off by default);
-//!    the shapes are re-measured and the sequence re-tracked. Optionally
+//!    every joint of a limb segment moves to its functional centre, where
+//!    the segment's own axis lines meet in its parent's frame over the
+//!    first track ([`centres`]); the shapes are re-measured and the
+//!    sequence re-tracked. Optionally
 //!    ([`TrackParams::split_bends`]) a leaf link that bends gets the joint
 //!    the model missed, and the sequence is tracked once more.
 
 pub mod body;
+pub mod centres;
 pub mod fit;
 pub mod limbs;
 
@@ -79,6 +83,13 @@ pub struct TrackParams {
     /// 18 clips of 50 instead of 21), at the cost of a third track.
     #[serde(default)]
     pub split_bends: bool,
+    /// Before the last track, move every joint of an elongated segment to
+    /// its functional centre: the point its segment's axis lines meet in
+    /// the parent's frame over the first track
+    /// ([`centres::move_to_functional_centres`]); default on. Needs
+    /// `refine_shapes`.
+    #[serde(default = "default_true")]
+    pub functional_centres: bool,
 }
 
 fn default_true() -> bool {
@@ -100,6 +111,7 @@ impl Default for TrackParams {
             min_limb_share: default_min_limb_share(),
             grow_limbs: true,
             split_bends: false,
+            functional_centres: true,
         }
     }
 }
@@ -739,7 +751,19 @@ pub fn acquire_and_track(
             }
         }
         let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
-        measure_shapes(&mut model, data, &poses, &spaced(&all, params.shape_frames));
+        let sample = spaced(&all, params.shape_frames);
+        measure_shapes(&mut model, data, &poses, &sample);
+        if params.functional_centres
+            && centres::move_to_functional_centres(
+                &mut model,
+                &poses,
+                data,
+                &sample,
+                &centres::CentreParams::default(),
+            ) > 0
+        {
+            measure_shapes(&mut model, data, &poses, &sample);
+        }
     }
     let (mut poses, mut fits) = track_poses(&model, data, &seeds, anchor, &params.fit);
     if params.split_bends {

@@ -1,0 +1,466 @@
+//! Functional joint centres: each joint moved to the point its link turns
+//! about over the sequence.
+//!
+//! A limb segment's axis passes through the joint it hangs from, so in the
+//! parent's frame the segment's axis lines of all frames meet at that
+//! joint, wherever the model first put it. Per sampled frame, the surface
+//! voxels nearest the segment's capsules (its joint regions, the first and
+//! last 15 % of its length, left out) give an axis line independent of the
+//! joint: centroid `o_t` and principal direction `d_t`, carried into the
+//! parent's rest frame. The centre is the least-squares meeting point of
+//! those lines with a Tikhonov pull towards the current joint `x0`,
+//!
+//! `x = argmin Σ_t |(I − d_t d_tᵀ)(x − o_t)|² + λ |x − x0|²`,
+//! `(Σ_t (I − d_t d_tᵀ) + λ I) x = Σ_t (I − d_t d_tᵀ) o_t + λ x0`,
+//!
+//! with `λ = n sin²(10°)`: a direction the lines pin down only when the
+//! segment turns by more than about ten degrees about it. A joint the
+//! sequence barely turns therefore stays where it is, and a hinge keeps its
+//! position along its axis. This is the sphere-fit/SCoRE idea of
+//! biomechanics (Ehrig et al. 2006) with the segment's own voxels standing
+//! in for markers.
+
+use super::body::{segment_parameter, BodyModel, Pose};
+use super::fit::FrameData;
+use nalgebra::{Matrix3, Vector3};
+
+/// Limits of [`move_to_functional_centres`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CentreParams {
+    /// A segment must be at least this many times longer than its mean
+    /// radius to have a usable axis (a torso or a head does not).
+    pub min_elongation: f64,
+    /// Largest move of one joint (voxels): a trust region.
+    pub max_shift_voxels: f64,
+    /// Frames with a usable axis needed per joint (and at least half the
+    /// sampled frames with voxels).
+    pub min_frames: usize,
+    /// Largest root-mean-square distance (voxels) of the axis lines from
+    /// their meeting point: lines farther apart do not meet at a joint,
+    /// and the joint stays.
+    pub max_rms_voxels: f64,
+    /// Rounds of assignment and centring at most.
+    pub rounds: usize,
+}
+
+impl Default for CentreParams {
+    fn default() -> Self {
+        CentreParams {
+            min_elongation: 2.5,
+            max_shift_voxels: 4.0,
+            min_frames: 8,
+            max_rms_voxels: 1.0,
+            rounds: 6,
+        }
+    }
+}
+
+/// An axis line of one segment in one frame, in its parent's rest frame.
+struct Line {
+    origin: Vector3<f64>,
+    dir: Vector3<f64>,
+}
+
+/// Principal line of `pts` (centroid, unit direction), if they are spread
+/// along one direction.
+fn principal_line(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    if pts.len() < 12 {
+        return None;
+    }
+    let c = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+    let mut cov = Matrix3::zeros();
+    for p in pts {
+        let d = p - c;
+        cov += d * d.transpose();
+    }
+    let eig = cov.symmetric_eigen();
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    // Clearly longer than wide.
+    if eig.eigenvalues[order[0]] < 1.5 * eig.eigenvalues[order[1]] {
+        return None;
+    }
+    Some((c, eig.eigenvectors.column(order[0]).into()))
+}
+
+/// The least-squares meeting point of `lines`, pulled towards `x0` with
+/// weight `lambda`.
+fn meeting_point(lines: &[Line], x0: Vector3<f64>, lambda: f64) -> Option<Vector3<f64>> {
+    let mut a = Matrix3::identity() * lambda;
+    let mut b = x0 * lambda;
+    for l in lines {
+        let p = Matrix3::identity() - l.dir * l.dir.transpose();
+        a += p;
+        b += p * l.origin;
+    }
+    a.cholesky().map(|c| c.solve(&b))
+}
+
+/// Moves every joint whose link is an elongated segment to its functional
+/// centre (module docs), measured on the tracked `poses` of `frames`.
+/// The moved joint's children, End Site and capsules keep their rest
+/// places; local rotations are kept. The pull `λ` and the trust region
+/// are about the joints' places before the call. Returns the joints moved
+/// by more than a tenth of a voxel.
+pub fn move_to_functional_centres(
+    model: &mut BodyModel,
+    poses: &[Pose],
+    data: &[Option<&FrameData>],
+    frames: &[usize],
+    params: &CentreParams,
+) -> usize {
+    // The voxels are assigned to segments by the model itself, so a joint
+    // far off first takes some of its neighbour's voxels: a few rounds
+    // re-assign them from the moved joints.
+    let start: Vec<[f64; 3]> = model.joints.iter().map(|j| j.offset).collect();
+    let voxel = frames
+        .iter()
+        .find_map(|&t| data[t].map(|d| d.voxel_size))
+        .unwrap_or(1.0);
+    let mut frozen = vec![false; model.joint_count()];
+    for _ in 0..params.rounds {
+        if centre_round(model, poses, data, frames, params, &start, &mut frozen) == 0 {
+            break;
+        }
+    }
+    model
+        .joints
+        .iter()
+        .zip(&start)
+        .filter(|(j, s)| (Vector3::from(j.offset) - Vector3::from(**s)).norm() > 0.1 * voxel)
+        .count()
+}
+
+/// One round of [`move_to_functional_centres`]; `start` holds the offsets
+/// before the first round (the trust region's centre). A joint whose lines
+/// do not meet goes back to its start and is `frozen` from then on.
+fn centre_round(
+    model: &mut BodyModel,
+    poses: &[Pose],
+    data: &[Option<&FrameData>],
+    frames: &[usize],
+    params: &CentreParams,
+    start: &[[f64; 3]],
+    frozen: &mut [bool],
+) -> usize {
+    let nj = model.joint_count();
+    let Some(voxel) = frames.iter().find_map(|&t| data[t].map(|d| d.voxel_size)) else {
+        return 0;
+    };
+    // A segment is elongated when its bone (the joint to its child joint
+    // or End Site, the longest) is long for its capsules' mean radius.
+    let children = model.children();
+    let elongated: Vec<bool> = (0..nj)
+        .map(|j| {
+            let caps: Vec<_> = model.capsules.iter().filter(|c| c.joint == j).collect();
+            if caps.is_empty() {
+                return false;
+            }
+            let bone = children[j]
+                .iter()
+                .map(|&k| Vector3::from(model.joints[k].offset).norm())
+                .chain(model.joints[j].end_site.map(|e| Vector3::from(e).norm()))
+                .fold(0.0, f64::max);
+            let r = caps.iter().map(|c| 0.5 * (c.ra + c.rb)).sum::<f64>() / caps.len() as f64;
+            bone >= params.min_elongation * 2.0 * r.max(0.5 * voxel)
+        })
+        .collect();
+    // A joint may move when its segment is elongated and its parent's
+    // frame is trustworthy: the root's (the trunk), or an elongated
+    // segment's. A short link between them (a shoulder girdle) turns with
+    // whatever voxels it holds, so lines carried into its frame scatter.
+    let movable: Vec<bool> = (0..nj)
+        .map(|j| match model.joints[j].parent {
+            None => false,
+            Some(p) => elongated[j] && (model.joints[p].parent.is_none() || elongated[p]),
+        })
+        .collect();
+    if !movable.iter().any(|&m| m) {
+        return 0;
+    }
+    let mut lines: Vec<Vec<Line>> = (0..nj).map(|_| Vec::new()).collect();
+    let mut members: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); nj];
+    for &t in frames {
+        let Some(d) = data[t] else { continue };
+        let world = model.world(&poses[t]);
+        let axes = model.capsule_axes(&world);
+        for m in members.iter_mut() {
+            m.clear();
+        }
+        for x in &d.points {
+            let mut best = (f64::INFINITY, usize::MAX);
+            for (i, ((a, b), c)) in axes.iter().zip(&model.capsules).enumerate() {
+                let ab = b - a;
+                let s = segment_parameter(x, a, &ab, ab.norm_squared());
+                let sd = (x - (a + ab * s)).norm() - (c.ra + (c.rb - c.ra) * s);
+                if sd < best.0 {
+                    best = (sd, i);
+                }
+            }
+            if best.1 == usize::MAX || best.0 > 2.0 * voxel {
+                continue;
+            }
+            let j = model.capsules[best.1].joint;
+            if movable[j] {
+                members[j].push(*x);
+            }
+        }
+        for j in 0..nj {
+            if !movable[j] || members[j].is_empty() {
+                continue;
+            }
+            // The segment's span along its tracked axis: the joint to the
+            // far end of its capsules.
+            let pj = world.positions[j];
+            let (far, _) = axes
+                .iter()
+                .zip(&model.capsules)
+                .filter(|(_, c)| c.joint == j)
+                .flat_map(|((a, b), _)| [*a, *b])
+                .map(|e| (e, (e - pj).norm()))
+                .fold((pj, 0.0), |acc, x| if x.1 > acc.1 { x } else { acc });
+            let span = far - pj;
+            let span2 = span.norm_squared();
+            if span2 <= voxel * voxel {
+                continue;
+            }
+            let inner: Vec<Vector3<f64>> = members[j]
+                .iter()
+                .filter(|x| {
+                    let s = (*x - pj).dot(&span) / span2;
+                    (0.25..=0.85).contains(&s)
+                })
+                .copied()
+                .collect();
+            let Some((c, dir)) = principal_line(&inner) else {
+                continue;
+            };
+            let p = model.joints[j].parent.expect("movable joints have parents");
+            let inv = world.rotations[p].inverse();
+            lines[j].push(Line {
+                origin: inv * (c - world.positions[p]),
+                dir: (inv * dir).normalize(),
+            });
+        }
+    }
+    let lambda_per_line = (10f64.to_radians()).sin().powi(2);
+    let with_data = frames.iter().filter(|&&t| data[t].is_some()).count();
+    let needed = params.min_frames.max(with_data / 2);
+    let mut moved = 0;
+    for j in 0..nj {
+        if !movable[j] || frozen[j] {
+            continue;
+        }
+        let x0 = Vector3::from(start[j]);
+        let mut give_up = |model: &mut BodyModel| {
+            frozen[j] = true;
+            let back = x0 - Vector3::from(model.joints[j].offset);
+            if back.norm() > 0.0 {
+                shift_joint(model, j, back);
+            }
+        };
+        if lines[j].len() < needed {
+            give_up(model);
+            continue;
+        }
+        let lambda = lambda_per_line * lines[j].len() as f64;
+        let Some(mut x) = meeting_point(&lines[j], x0, lambda) else {
+            continue;
+        };
+        let cap = params.max_shift_voxels * voxel;
+        if (x - x0).norm() > cap {
+            x = x0 + (x - x0) * (cap / (x - x0).norm());
+        }
+        let rms = |p: Vector3<f64>| {
+            (lines[j]
+                .iter()
+                .map(|l| {
+                    ((Matrix3::identity() - l.dir * l.dir.transpose()) * (p - l.origin))
+                        .norm_squared()
+                })
+                .sum::<f64>()
+                / lines[j].len() as f64)
+                .sqrt()
+        };
+        if rms(x) > params.max_rms_voxels * voxel {
+            // The segment's axis lines do not meet: not a limb turning
+            // about this joint.
+            give_up(model);
+            continue;
+        }
+        let delta = x - Vector3::from(model.joints[j].offset);
+        if !delta.iter().all(|v| v.is_finite()) || delta.norm() < 0.05 * voxel {
+            continue;
+        }
+        shift_joint(model, j, delta);
+        moved += 1;
+    }
+    moved
+}
+
+/// Moves joint `j` by `delta` (its parent's rest axes) while its children,
+/// End Site and capsules keep their rest places.
+fn shift_joint(model: &mut BodyModel, j: usize, delta: Vector3<f64>) {
+    let add = |v: &mut [f64; 3], d: Vector3<f64>| *v = (Vector3::from(*v) + d).into();
+    add(&mut model.joints[j].offset, delta);
+    for k in 0..model.joint_count() {
+        if model.joints[k].parent == Some(j) {
+            add(&mut model.joints[k].offset, -delta);
+        }
+    }
+    if let Some(e) = model.joints[j].end_site.as_mut() {
+        add(e, -delta);
+    }
+    for c in model.capsules.iter_mut().filter(|c| c.joint == j) {
+        add(&mut c.a, -delta);
+        add(&mut c.b, -delta);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::MotionJoint;
+    use nalgebra::UnitQuaternion;
+
+    /// Surface points of a capsule from `a` to `b` of radius `r`.
+    fn capsule_surface(a: Vector3<f64>, b: Vector3<f64>, r: f64, step: f64) -> Vec<Vector3<f64>> {
+        let ax = b - a;
+        let len = ax.norm();
+        let u = ax / len;
+        let e1 = u
+            .cross(&Vector3::x())
+            .try_normalize(1e-9)
+            .unwrap_or_else(|| u.cross(&Vector3::y()).normalize());
+        let e2 = u.cross(&e1);
+        let mut out = Vec::new();
+        let rings = (len / step).ceil() as usize;
+        let around = ((2.0 * std::f64::consts::PI * r) / step).ceil() as usize;
+        for i in 0..=rings {
+            let s = len * i as f64 / rings as f64;
+            for k in 0..around {
+                let phi = 2.0 * std::f64::consts::PI * k as f64 / around as f64;
+                out.push(a + u * s + (e1 * phi.cos() + e2 * phi.sin()) * r);
+            }
+        }
+        out
+    }
+
+    fn joint(
+        name: &str,
+        parent: Option<usize>,
+        offset: [f64; 3],
+        end: Option<[f64; 3]>,
+    ) -> MotionJoint {
+        MotionJoint {
+            name: name.into(),
+            parent,
+            offset,
+            end_site: end,
+            track_link: None,
+        }
+    }
+
+    /// A two-link arm whose elbow truly sits 300 mm below the shoulder,
+    /// bending 0–90 degrees, while the model puts the elbow 60 mm (three
+    /// voxels) too low: the functional centre brings it back within half a
+    /// voxel, and the forearm's End Site stays where it was in the rest pose.
+    #[test]
+    fn a_misplaced_elbow_moves_to_where_the_forearm_turns() {
+        let voxel = 20.0;
+        let (upper, fore) = (300.0, 260.0);
+        let err = 60.0;
+        let joints = vec![
+            joint("shoulder", None, [0.0; 3], None),
+            joint(
+                "elbow",
+                Some(0),
+                [0.0, -(upper + err), 0.0],
+                Some([0.0, -(fore - err), 0.0]),
+            ),
+        ];
+        let mut model = BodyModel::with_link_capsules(joints, 40.0);
+        let n = 24;
+        let mut poses = Vec::new();
+        let mut frames = Vec::new();
+        for t in 0..n {
+            // The upper arm swings a little about z; the elbow bends about x.
+            let swing = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2 * (t as f64 * 0.7).sin());
+            let bend =
+                UnitQuaternion::from_euler_angles(-(t as f64 / (n - 1) as f64) * 1.5, 0.0, 0.0);
+            let root = Vector3::new(0.0, 1400.0, 0.0);
+            // Truth: elbow at `upper` below the shoulder.
+            let elbow = root + swing * Vector3::new(0.0, -upper, 0.0);
+            let hand = elbow + swing * bend * Vector3::new(0.0, -fore, 0.0);
+            let mut pts = capsule_surface(root, elbow, 40.0, voxel);
+            pts.extend(capsule_surface(elbow, hand, 35.0, voxel));
+            frames.push(FrameData {
+                points: pts,
+                voxel_size: voxel,
+            });
+            poses.push(Pose {
+                root,
+                local: vec![swing, bend],
+            });
+        }
+        let data: Vec<Option<&FrameData>> = frames.iter().map(Some).collect();
+        let sample: Vec<usize> = (0..n).collect();
+        let before_end = Vector3::from(model.joints[1].offset)
+            + Vector3::from(model.joints[1].end_site.unwrap());
+        let moved = move_to_functional_centres(
+            &mut model,
+            &poses,
+            &data,
+            &sample,
+            &CentreParams::default(),
+        );
+        assert_eq!(moved, 1, "only the elbow moves (the shoulder is the root)");
+        let elbow = Vector3::from(model.joints[1].offset);
+        assert!(
+            (elbow - Vector3::new(0.0, -upper, 0.0)).norm() < 0.5 * voxel,
+            "elbow at {elbow:?}"
+        );
+        let after_end = elbow + Vector3::from(model.joints[1].end_site.unwrap());
+        assert!((after_end - before_end).norm() < 1e-9);
+    }
+
+    /// A joint that never turns keeps its place: the lines are all
+    /// parallel, and the pull towards the current joint decides along them.
+    #[test]
+    fn a_joint_the_sequence_never_turns_stays() {
+        let voxel = 20.0;
+        let joints = vec![
+            joint("shoulder", None, [0.0; 3], None),
+            joint(
+                "elbow",
+                Some(0),
+                [0.0, -340.0, 0.0],
+                Some([0.0, -220.0, 0.0]),
+            ),
+        ];
+        let mut model = BodyModel::with_link_capsules(joints, 40.0);
+        let root = Vector3::new(0.0, 1400.0, 0.0);
+        let mut frames = Vec::new();
+        let mut poses = Vec::new();
+        for _ in 0..12 {
+            let mut pts = capsule_surface(root, root - Vector3::y() * 300.0, 40.0, voxel);
+            pts.extend(capsule_surface(
+                root - Vector3::y() * 300.0,
+                root - Vector3::y() * 560.0,
+                35.0,
+                voxel,
+            ));
+            frames.push(FrameData {
+                points: pts,
+                voxel_size: voxel,
+            });
+            poses.push(Pose::rest(2, root));
+        }
+        let data: Vec<Option<&FrameData>> = frames.iter().map(Some).collect();
+        let sample: Vec<usize> = (0..12).collect();
+        move_to_functional_centres(&mut model, &poses, &data, &sample, &CentreParams::default());
+        let elbow = Vector3::from(model.joints[1].offset);
+        assert!((elbow.y + 340.0).abs() < 0.5 * voxel, "elbow at {elbow:?}");
+        assert!(elbow.x.abs() < 0.5 * voxel && elbow.z.abs() < 0.5 * voxel);
+    }
+}

@@ -88,6 +88,8 @@ struct Score {
     key: f64,
     joints: usize,
     shape: String,
+    /// Mean error of elbows, shoulders, knees, hips (voxels).
+    kinds: [f64; 4],
 }
 
 fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
@@ -99,20 +101,27 @@ fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
             .fold(f64::INFINITY, f64::min)
     };
     let (mut leaf, mut key) = (0.0, 0.0);
+    let mut kinds = [0.0; 4];
     for t in 0..n {
         let truth = s.joint_positions(t);
         let (pos, ends) = m.world_positions(t);
         for &l in &leaves {
             leaf += nearest(&mut ends.iter().flatten().copied(), truth[l]);
         }
-        for &k in &keys {
-            key += nearest(&mut pos.iter().copied(), truth[k]);
+        for (i, &k) in keys.iter().enumerate() {
+            let d = nearest(&mut pos.iter().copied(), truth[k]);
+            key += d;
+            if keys.len() == 8 {
+                // Elbow, shoulder (twice), knee, hip (twice).
+                kinds[(i / 4) * 2 + i % 2] += d / (2 * n) as f64 / vs;
+            }
         }
     }
     Score {
         leaf: leaf / (n * leaves.len()) as f64 / vs,
         key: key / (n * keys.len().max(1)) as f64 / vs,
         joints: m.joints.len(),
+        kinds,
         shape: shape(&m.joints.iter().map(|j| j.parent).collect::<Vec<_>>()),
     }
 }
@@ -173,7 +182,12 @@ fn main() {
                     .collect();
                 let truth = shape(&parents);
                 let a = score(&s, &sol.motion, vs);
-                eprintln!("{} clip {ci}: truth {truth} model {}", f.display(), a.shape);
+                eprintln!(
+                    "{} clip {ci}: truth {truth} model {} elbow/shoulder/knee/hip {:.1?}",
+                    f.file_stem().unwrap().to_string_lossy(),
+                    a.shape,
+                    a.kinds
+                );
             }
             Some((
                 score(&s, &sol.motion, vs),
@@ -185,6 +199,7 @@ fn main() {
     let (mut leaf, mut key, mut count, mut exact, mut off_by_one, mut worst) =
         (0.0, 0.0, 0, 0, 0, 0.0f64);
     let mut p3 = 0.0;
+    let mut kinds = [0.0; 4];
     for (fi, f) in files.iter().enumerate() {
         let mut line = format!("{}:", f.file_stem().unwrap().to_string_lossy());
         for ci in 0..CLIPS.len() {
@@ -199,6 +214,9 @@ fn main() {
                     key += a.key;
                     p3 += b.leaf;
                     worst = worst.max(a.leaf);
+                    for (k, v) in kinds.iter_mut().zip(a.kinds) {
+                        *k += v;
+                    }
                     count += 1;
                     exact += usize::from(a.joints == *tj);
                     off_by_one += usize::from(a.joints.abs_diff(*tj) <= 1);
@@ -214,5 +232,12 @@ fn main() {
         worst,
         p3 / c,
         key / c
+    );
+    println!(
+        "key joints by kind (mean voxels): elbows {:.2}, shoulders {:.2}, knees {:.2}, hips {:.2}",
+        kinds[0] / c,
+        kinds[1] / c,
+        kinds[2] / c,
+        kinds[3] / c
     );
 }

@@ -583,19 +583,26 @@ fn direction_about(
 /// rays bent by more than 20° in the median frame, gets a joint at the
 /// rays' meeting point for the best `u` (the median over frames, in the
 /// link's frame; its name the link's with `_2`), which takes the End Site
-/// and the capsules beyond it; poses and seeds get no rotation there. Returns
-/// the number of links split.
+/// and the capsules beyond it; poses and seeds get no rotation there. With
+/// `lone_only`, only limbs of one link are tried (a grown arm: shoulder to
+/// hand). Returns the number of links split.
 pub fn split_bent_links(
     model: &mut BodyModel,
     poses: &mut [Pose],
     seeds: &mut [Option<Pose>],
     data: &[Option<&FrameData>],
     frames: &[usize],
+    lone_only: bool,
 ) -> usize {
     const FRACTIONS: [f64; 5] = [0.3, 0.4, 0.5, 0.6, 0.7];
     let children = model.children();
+    let lone = |j: usize| match model.joints[j].parent {
+        None => true,
+        Some(p) => model.joints[p].parent.is_none() || children[p].len() > 1,
+    };
     let leaves: Vec<usize> = (0..model.joint_count())
         .filter(|&j| children[j].is_empty() && model.joints[j].end_site.is_some())
+        .filter(|&j| !lone_only || lone(j))
         .collect();
     // Per leaf: per frame, its voxels in its own frame.
     let mut local: Vec<Vec<Vec<Vector3<f64>>>> = vec![Vec::new(); leaves.len()];
@@ -968,7 +975,7 @@ mod tests {
             })
             .collect();
         let mut seeds: Vec<Option<Pose>> = vec![None; 5];
-        let n = split_bent_links(&mut m, &mut poses, &mut seeds, &data, &frames);
+        let n = split_bent_links(&mut m, &mut poses, &mut seeds, &data, &frames, false);
         assert_eq!(n, 1);
         m.validate().unwrap();
         assert_eq!(m.joint_count(), 3);
@@ -995,7 +1002,7 @@ mod tests {
         let mut m2 = straight.clone();
         let mut sp2 = sp.clone();
         assert_eq!(
-            split_bent_links(&mut m2, &mut sp2, &mut [], &data, &frames),
+            split_bent_links(&mut m2, &mut sp2, &mut [], &data, &frames, false),
             0
         );
         assert_eq!(m2, straight);

@@ -83,6 +83,10 @@ pub struct TrackParams {
     /// 18 clips of 50 instead of 21), at the cost of a third track.
     #[serde(default)]
     pub split_bends: bool,
+    /// The same for limbs of a single link only (an arm grown from the
+    /// chest, shoulder to hand, lacks its elbow); default on.
+    #[serde(default = "default_true")]
+    pub split_lone_limbs: bool,
     /// Before the last track, move every joint of an elongated segment to
     /// its functional centre: the point its segment's axis lines meet in
     /// the parent's frame over the first track
@@ -111,6 +115,7 @@ impl Default for TrackParams {
             min_limb_share: default_min_limb_share(),
             grow_limbs: true,
             split_bends: false,
+            split_lone_limbs: true,
             functional_centres: true,
         }
     }
@@ -766,11 +771,19 @@ pub fn acquire_and_track(
         }
     }
     let (mut poses, mut fits) = track_poses(&model, data, &seeds, anchor, &params.fit);
-    if params.split_bends {
+    if params.split_bends || params.split_lone_limbs {
         // Links that bend get the joint the model missed; re-track.
         let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
         let sample = spaced(&all, params.shape_frames);
-        if limbs::split_bent_links(&mut model, &mut poses, &mut seeds, data, &sample) > 0 {
+        if limbs::split_bent_links(
+            &mut model,
+            &mut poses,
+            &mut seeds,
+            data,
+            &sample,
+            !params.split_bends,
+        ) > 0
+        {
             measure_shapes(&mut model, data, &poses, &sample);
             (poses, fits) = track_poses(&model, data, &seeds, anchor, &params.fit);
         }

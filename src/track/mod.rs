@@ -448,29 +448,36 @@ pub fn track_poses(
         .unwrap_or_else(|| Pose::rest(model.joint_count(), Vector3::zeros()));
     let centroid =
         |d: &FrameData| d.points.iter().sum::<Vector3<f64>>() / d.points.len().max(1) as f64;
-    let mut visit = |t: usize, prev: Option<(&Pose, usize)>, prev2: Option<&Pose>| -> Pose {
+    // Fits frame `t` from its predecessors in the sweep: `prev` (pose,
+    // frame, fit) and the pose before it.
+    let visit = |t: usize,
+                 prev: Option<(&Pose, usize, &FrameFit)>,
+                 prev2: Option<&Pose>|
+     -> (Pose, FrameFit) {
         // Constant velocity only from two good fits: a lost fit must not
         // run away.
-        let good = |u: usize| !fits[u].no_data && fits[u].coverage >= 0.5;
         let prediction = match (prev, prev2) {
-            (Some((a, u)), Some(b)) if good(u) => Some(Pose::extrapolate(a, b)),
-            (Some((a, _)), _) => Some(a.clone()),
+            (Some((a, _, f)), Some(b)) if !f.no_data && f.coverage >= 0.5 => {
+                Some(Pose::extrapolate(a, b))
+            }
+            (Some((a, _, _)), _) => Some(a.clone()),
             _ => None,
         };
         let Some(d) = data[t] else {
-            fits[t] = FrameFit {
+            let fit = FrameFit {
                 no_data: true,
                 ..FrameFit::default()
             };
-            return prediction
+            let pose = prediction
                 .or_else(|| seeds[t].clone())
                 .unwrap_or_else(|| start.clone());
+            return (pose, fit);
         };
         let mut starts: Vec<(Pose, bool)> = Vec::with_capacity(4);
         if let Some(p) = &prediction {
             starts.push((p.clone(), false));
         }
-        if let Some((p, u)) = prev {
+        if let Some((p, u, _)) = prev {
             if prev2.is_some() {
                 starts.push((p.clone(), false));
             }
@@ -487,41 +494,74 @@ pub fn track_poses(
             None if starts.is_empty() => starts.push((start.clone(), true)),
             None => {}
         }
-        // Fit the two starts that already explain the voxels best.
+        // Fit the two starts that already explain the voxels best (on two
+        // threads when there are two cores).
         let mut ranked: Vec<(f64, Pose, bool)> = starts
             .into_iter()
             .map(|(s, r)| (pose_cost(model, &s, d, params), s, r))
             .collect();
         ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
         ranked.truncate(2);
+        let fit_from = |s: &Pose| fit_pose(model, &chains, d, s, prediction.as_ref(), params);
+        let results: Vec<(fit::FitResult, bool)> = match ranked.as_slice() {
+            [(_, a, ra), (_, b, rb)] => {
+                let (x, y) = rayon::join(|| fit_from(a), || fit_from(b));
+                vec![(x, *ra), (y, *rb)]
+            }
+            _ => ranked.iter().map(|(_, s, r)| (fit_from(s), *r)).collect(),
+        };
         let mut best: Option<(fit::FitResult, bool)> = None;
-        for (_, s, reseed) in ranked {
-            let r = fit_pose(model, &chains, d, &s, prediction.as_ref(), params);
+        for (r, reseed) in results {
             if best.as_ref().is_none_or(|(b, _)| r.cost < b.cost) {
                 best = Some((r, reseed));
             }
         }
         let (r, reseed) = best.expect("at least one start");
-        fits[t] = FrameFit {
+        let fit = FrameFit {
             cost: r.cost,
             coverage: r.coverage,
             restarted: reseed && prev.is_some(),
             no_data: false,
         };
-        r.pose
+        (r.pose, fit)
     };
-    let p = visit(anchor, None, None);
-    poses[anchor] = Some(p);
-    for t in anchor + 1..nt {
-        let p2 = (t >= anchor + 2).then(|| poses[t - 2].as_ref()).flatten();
-        let p = visit(t, poses[t - 1].as_ref().map(|p| (p, t - 1)), p2);
-        poses[t] = Some(p);
+    // One sweep over `order`, each frame from the ones before it (the
+    // anchor's result first).
+    let sweep = |order: Vec<usize>, first: &(Pose, FrameFit)| -> Vec<(Pose, FrameFit)> {
+        let mut out: Vec<(Pose, FrameFit)> = Vec::with_capacity(order.len());
+        for (i, &t) in order.iter().enumerate() {
+            let (p1, f1, u1) = if i == 0 {
+                (&first.0, &first.1, anchor)
+            } else {
+                (&out[i - 1].0, &out[i - 1].1, order[i - 1])
+            };
+            let p2 = match i {
+                0 => None,
+                1 => Some(&first.0),
+                _ => Some(&out[i - 2].0),
+            };
+            let r = visit(t, Some((p1, u1, f1)), p2);
+            out.push(r);
+        }
+        out
+    };
+    let first = visit(anchor, None, None);
+    let forward: Vec<usize> = (anchor + 1..nt).collect();
+    let backward: Vec<usize> = (0..anchor).rev().collect();
+    let (ahead, behind) = rayon::join(
+        || sweep(forward.clone(), &first),
+        || sweep(backward.clone(), &first),
+    );
+    for (t, r) in forward
+        .into_iter()
+        .zip(ahead)
+        .chain(backward.into_iter().zip(behind))
+    {
+        fits[t] = r.1;
+        poses[t] = Some(r.0);
     }
-    for t in (0..anchor).rev() {
-        let p2 = (t + 2 <= anchor).then(|| poses[t + 2].as_ref()).flatten();
-        let p = visit(t, poses[t + 1].as_ref().map(|p| (p, t + 1)), p2);
-        poses[t] = Some(p);
-    }
+    fits[anchor] = first.1;
+    poses[anchor] = Some(first.0);
     (
         poses
             .into_iter()

@@ -117,7 +117,9 @@ struct Axis {
     ra: f64,
     dr: f64,
     centre: Vector3<f64>,
-    reach: f64,
+    /// Half the axis length plus the larger radius: no point of the
+    /// capsule is farther than this from `centre`.
+    slack: f64,
     joint: usize,
 }
 
@@ -135,7 +137,7 @@ fn axes(model: &BodyModel, world: &WorldPose) -> Vec<Axis> {
                 ra: c.ra,
                 dr: c.rb - c.ra,
                 centre: (a + b) * 0.5,
-                reach: ab.norm() * 0.5,
+                slack: ab.norm() * 0.5 + c.ra.max(c.rb),
                 joint: c.joint,
             }
         })
@@ -159,9 +161,10 @@ fn nearest(x: &Vector3<f64>, axes: &[Axis], hint: usize) -> (f64, usize, Vector3
         if i == h {
             continue;
         }
-        // |x - q| >= |x - centre| - reach and R <= max radius.
-        let bound = (x - c.centre).norm() - c.reach - c.ra.max(c.ra + c.dr);
-        if bound >= best {
+        // The signed distance is at least |x - centre| - slack: skip
+        // the capsule when that cannot beat `best` (squared, no root).
+        let t = best + c.slack;
+        if t <= 0.0 || (x - c.centre).norm_squared() >= t * t {
             continue;
         }
         let (d, q) = eval(c);

@@ -580,3 +580,66 @@ fn arms_never_apart_from_the_body_are_grown_into_the_model() {
         "hands {with:.2} voxels with growth, {without:.2} without"
     );
 }
+
+/// A held object is a limb: the preset human waving a 45 cm stick in its
+/// right hand gets an End Site at the stick's tip in every frame, clean
+/// and with the default carving noise (flipped voxels, ghost blobs,
+/// holes), and no ghost pulls a limb: every true terminal keeps its End
+/// Site. Measured: stick tip 0.49 voxels mean clean (worst frame 0.73),
+/// 0.28 noisy (worst 0.45); the other leaves 0.26-0.38 clean, 0.35-0.90
+/// noisy. (Known limit: the raised stick touches the head in 60% of the
+/// frames, so from the first 30 frames alone the model lacks the head.)
+#[test]
+fn a_held_stick_becomes_a_limb_and_ghosts_pull_none() {
+    use voxkin::synth::noise::NoiseSpec;
+    let frames = 60;
+    let s = preset("human_holding_stick", frames).unwrap();
+    let tip = s.joints.iter().position(|j| j.name == "stick_tip").unwrap();
+    assert!(s.leaves().contains(&tip));
+    for noise in [None, Some(NoiseSpec::default())] {
+        let vols: Vec<_> = (0..frames)
+            .map(|t| {
+                let v = s.scan(t, VS).unwrap();
+                match &noise {
+                    Some(n) => n.apply(&v, t as u64),
+                    None => v,
+                }
+            })
+            .collect();
+        let sol = solve(&s, &vols);
+        let label = if noise.is_some() { "noisy" } else { "clean" };
+        let mut worst: f64 = 0.0;
+        for t in 0..frames {
+            let truth = Vector3::from(s.joint_positions(t)[tip]);
+            let (_, ends) = sol.motion.world_positions(t);
+            let d = ends
+                .iter()
+                .flatten()
+                .map(|p| (Vector3::from(*p) - truth).norm())
+                .fold(f64::INFINITY, f64::min);
+            worst = worst.max(d);
+        }
+        eprintln!(
+            "{label}: stick tip worst {:.2} voxels, leaves {:?}",
+            worst / VS,
+            leaf_errors(&s, &sol)
+                .iter()
+                .map(|(n, e)| format!("{n} {:.2}", e / VS))
+                .collect::<Vec<_>>()
+        );
+        assert!(
+            worst < 1.0 * VS,
+            "{label}: stick tip {worst:.1} mm off in its worst frame"
+        );
+        for (leaf, e) in leaf_errors(&s, &sol) {
+            assert!(e < 1.0 * VS, "{label} {leaf}: {e:.1} mm");
+        }
+        let ends = sol
+            .motion
+            .joints
+            .iter()
+            .filter(|j| j.end_site.is_some())
+            .count();
+        assert_eq!(ends, 5, "{label}: head, left hand, stick, two feet");
+    }
+}

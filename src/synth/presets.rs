@@ -7,6 +7,8 @@
 //! | `hexapod_walker` | round body, six 2-link legs, tripod gait | 6 |
 //! | `chain5` | a chain of 5 links, base at one end, snake-like bending | 2 |
 //! | `tripod_tail` | a body with three 2-link legs and a 3-link tail | 4 |
+//! | `human_arms_down` | the human; raised arms lowered against the torso | 5 |
+//! | `human_holding_stick` | the waving human holding a stick in its right hand | 5 |
 //!
 //! Each joint's local frame is world-aligned in the rest pose (all rotations
 //! identity; the human stands in a T-pose, arms along +-X, facing +Z); a
@@ -30,7 +32,10 @@ pub const PRESET_NAMES: &[&str] = &[
 /// sequence (no model-free per-frame skeleton gets their topology right
 /// in those frames). `human_arms_down` lowers its raised arms until they
 /// hang against the torso, hands by the thighs, for the second half.
-pub const CONTACT_PRESET_NAMES: &[&str] = &["human_arms_down"];
+/// `human_holding_stick` waves holding a 45 cm stick (20 mm radius) in its
+/// right hand, across the hand, pointing forward: the stick is a limb of
+/// its own (terminal `stick_tip`).
+pub const CONTACT_PRESET_NAMES: &[&str] = &["human_arms_down", "human_holding_stick"];
 
 /// Default number of frames of a preset (one or two full motion cycles).
 pub const DEFAULT_FRAMES: usize = 60;
@@ -49,6 +54,7 @@ pub fn preset(name: &str, frames: usize) -> Result<Subject, SynthError> {
         "human_waving" => Ok(human(Motion::Waving, frames)),
         "human_jumping_jacks" => Ok(human(Motion::JumpingJacks, frames)),
         "human_arms_down" => Ok(human(Motion::ArmsDown, frames)),
+        "human_holding_stick" => Ok(human(Motion::HoldingStick, frames)),
         "hexapod_walker" => Ok(hexapod(frames)),
         "chain5" => Ok(chain(frames)),
         "tripod_tail" => Ok(tripod_tail(frames)),
@@ -178,6 +184,7 @@ enum Motion {
     Waving,
     JumpingJacks,
     ArmsDown,
+    HoldingStick,
 }
 
 /// Joint indices of the preset human, in tree order.
@@ -208,6 +215,11 @@ fn human(motion: Motion, frames: usize) -> Subject {
     };
     let (lsh, lel) = arm(&mut r, 1.0, "l");
     let (rsh, rel) = arm(&mut r, -1.0, "r");
+    if matches!(motion, Motion::HoldingStick) {
+        // The stick rides on the right hand (the joint after r_elbow).
+        let hand = rel + 1;
+        r.bone("stick_tip", hand, [0.0, 0.0, 450.0], 20.0);
+    }
     let leg = |r: &mut Rig, side: f64, tag: &str| {
         let hip = r.bone(&format!("{tag}_hip"), 0, [side * 100.0, -60.0, 0.0], 80.0);
         let knee = r.bone(&format!("{tag}_knee"), hip, [0.0, -440.0, 0.0], 62.0);
@@ -218,21 +230,28 @@ fn human(motion: Motion, frames: usize) -> Subject {
     let (rhip, rknee) = leg(&mut r, -1.0, "r");
     let n = r.names.len();
     match motion {
-        Motion::Waving => r.animate("human_waving", frames, move |t| {
-            let w = 2.0 * PI * 1.2 * t; // 1.2 Hz wave
-            let mut q = vec![UnitQuaternion::identity(); n];
-            q[0] = ry(15.0 * (0.5 * w).sin()) * rz(3.0 * (0.5 * w).sin());
-            q[neck] = rx(5.0 * (0.5 * w).cos());
-            q[lsh] = rz(38.0 + 6.0 * (0.5 * w).sin() - 90.0) * rx(-10.0);
-            q[lel] = ry(25.0);
-            q[rsh] = rz(-125.0 + 90.0);
-            q[rel] = rz(-35.0 * w.sin() - 15.0) * ry(20.0);
-            q[lhip] = rz(9.0);
-            q[rhip] = rz(-9.0);
-            q[lknee] = rx(8.0);
-            q[rknee] = rx(8.0 + 6.0 * (0.5 * w).sin().max(0.0));
-            (Vector3::new(0.0, 950.0, 0.0), q)
-        }),
+        Motion::Waving | Motion::HoldingStick => {
+            let name = if matches!(motion, Motion::Waving) {
+                "human_waving"
+            } else {
+                "human_holding_stick"
+            };
+            r.animate(name, frames, move |t| {
+                let w = 2.0 * PI * 1.2 * t; // 1.2 Hz wave
+                let mut q = vec![UnitQuaternion::identity(); n];
+                q[0] = ry(15.0 * (0.5 * w).sin()) * rz(3.0 * (0.5 * w).sin());
+                q[neck] = rx(5.0 * (0.5 * w).cos());
+                q[lsh] = rz(38.0 + 6.0 * (0.5 * w).sin() - 90.0) * rx(-10.0);
+                q[lel] = ry(25.0);
+                q[rsh] = rz(-125.0 + 90.0);
+                q[rel] = rz(-35.0 * w.sin() - 15.0) * ry(20.0);
+                q[lhip] = rz(9.0);
+                q[rhip] = rz(-9.0);
+                q[lknee] = rx(8.0);
+                q[rknee] = rx(8.0 + 6.0 * (0.5 * w).sin().max(0.0));
+                (Vector3::new(0.0, 950.0, 0.0), q)
+            })
+        }
         Motion::ArmsDown => {
             let total = frames.max(2) as f64 / PRESET_FPS;
             r.animate("human_arms_down", frames, move |t| {

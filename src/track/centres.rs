@@ -169,10 +169,20 @@ fn centre_round(
     // frame is trustworthy: the root's (the trunk), or an elongated
     // segment's. A short link between them (a shoulder girdle) turns with
     // whatever voxels it holds, so lines carried into its frame scatter.
+    // A limb of one link (a leaf hanging from a fork or the root) may hide
+    // a joint the model lacks (a straight-ish arm's elbow); its axis lines
+    // then miss its root, so it stays.
+    let lone_leaf = |j: usize, p: usize| {
+        children[j].is_empty() && (model.joints[p].parent.is_none() || children[p].len() > 1)
+    };
     let movable: Vec<bool> = (0..nj)
         .map(|j| match model.joints[j].parent {
             None => false,
-            Some(p) => elongated[j] && (model.joints[p].parent.is_none() || elongated[p]),
+            Some(p) => {
+                elongated[j]
+                    && !lone_leaf(j, p)
+                    && (model.joints[p].parent.is_none() || elongated[p])
+            }
         })
         .collect();
     if !movable.iter().any(|&m| m) {
@@ -370,11 +380,13 @@ mod tests {
         let voxel = 20.0;
         let (upper, fore) = (300.0, 260.0);
         let err = 60.0;
+        // The trunk (root) carries the shoulder; the elbow hangs from it.
         let joints = vec![
-            joint("shoulder", None, [0.0; 3], None),
+            joint("trunk", None, [0.0; 3], None),
+            joint("shoulder", Some(0), [0.0; 3], None),
             joint(
                 "elbow",
-                Some(0),
+                Some(1),
                 [0.0, -(upper + err), 0.0],
                 Some([0.0, -(fore - err), 0.0]),
             ),
@@ -400,13 +412,13 @@ mod tests {
             });
             poses.push(Pose {
                 root,
-                local: vec![swing, bend],
+                local: vec![UnitQuaternion::identity(), swing, bend],
             });
         }
         let data: Vec<Option<&FrameData>> = frames.iter().map(Some).collect();
         let sample: Vec<usize> = (0..n).collect();
-        let before_end = Vector3::from(model.joints[1].offset)
-            + Vector3::from(model.joints[1].end_site.unwrap());
+        let before_end = Vector3::from(model.joints[2].offset)
+            + Vector3::from(model.joints[2].end_site.unwrap());
         let moved = move_to_functional_centres(
             &mut model,
             &poses,
@@ -414,13 +426,19 @@ mod tests {
             &sample,
             &CentreParams::default(),
         );
-        assert_eq!(moved, 1, "only the elbow moves (the shoulder is the root)");
-        let elbow = Vector3::from(model.joints[1].offset);
+        assert!(moved >= 1);
+        // The shoulder, where the upper arm turns, stays within half a
+        // voxel; the elbow comes within half a voxel of the truth.
+        let shoulder = Vector3::from(model.joints[1].offset);
+        assert!(shoulder.norm() < 0.5 * voxel, "shoulder at {shoulder:?}");
+        let elbow = Vector3::from(model.joints[2].offset);
         assert!(
-            (elbow - Vector3::new(0.0, -upper, 0.0)).norm() < 0.5 * voxel,
-            "elbow at {elbow:?}"
+            (shoulder + elbow - Vector3::new(0.0, -upper, 0.0)).norm() < 0.5 * voxel,
+            "elbow at {:?}",
+            shoulder + elbow
         );
-        let after_end = elbow + Vector3::from(model.joints[1].end_site.unwrap());
+        // The End Site keeps its rest place (in the trunk's frame).
+        let after_end = shoulder + elbow + Vector3::from(model.joints[2].end_site.unwrap());
         assert!((after_end - before_end).norm() < 1e-9);
     }
 
@@ -430,10 +448,11 @@ mod tests {
     fn a_joint_the_sequence_never_turns_stays() {
         let voxel = 20.0;
         let joints = vec![
-            joint("shoulder", None, [0.0; 3], None),
+            joint("trunk", None, [0.0; 3], None),
+            joint("shoulder", Some(0), [0.0; 3], None),
             joint(
                 "elbow",
-                Some(0),
+                Some(1),
                 [0.0, -340.0, 0.0],
                 Some([0.0, -220.0, 0.0]),
             ),
@@ -454,12 +473,12 @@ mod tests {
                 points: pts,
                 voxel_size: voxel,
             });
-            poses.push(Pose::rest(2, root));
+            poses.push(Pose::rest(3, root));
         }
         let data: Vec<Option<&FrameData>> = frames.iter().map(Some).collect();
         let sample: Vec<usize> = (0..12).collect();
         move_to_functional_centres(&mut model, &poses, &data, &sample, &CentreParams::default());
-        let elbow = Vector3::from(model.joints[1].offset);
+        let elbow = Vector3::from(model.joints[2].offset);
         assert!((elbow.y + 340.0).abs() < 0.5 * voxel, "elbow at {elbow:?}");
         assert!(elbow.x.abs() < 0.5 * voxel && elbow.z.abs() < 0.5 * voxel);
     }

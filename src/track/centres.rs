@@ -4,8 +4,8 @@
 //! A limb segment's axis passes through the joint it hangs from, so in the
 //! parent's frame the segment's axis lines of all frames meet at that
 //! joint, wherever the model first put it. Per sampled frame, the surface
-//! voxels nearest the segment's capsules (its joint regions, the first and
-//! last 15 % of its length, left out) give an axis line independent of the
+//! voxels nearest the segment's capsules (its joint regions, the first 25 %
+//! and the last 15 % of its length, left out) give an axis line independent of the
 //! joint: centroid `o_t` and principal direction `d_t`, carried into the
 //! parent's rest frame. The centre is the least-squares meeting point of
 //! those lines with a Tikhonov pull towards the current joint `x0`,
@@ -27,8 +27,9 @@ use nalgebra::{Matrix3, Vector3};
 /// Limits of [`move_to_functional_centres`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CentreParams {
-    /// A segment must be at least this many times longer than its mean
-    /// radius to have a usable axis (a torso or a head does not).
+    /// A segment's bone must be at least this many times longer than its
+    /// capsules' mean diameter to have a usable axis (a torso or a head
+    /// does not).
     pub min_elongation: f64,
     /// Largest move of one joint (voxels): a trust region.
     pub max_shift_voxels: f64,

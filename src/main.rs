@@ -21,6 +21,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Runs the whole pipeline on built-in synthetic captures (no input, no
+    /// network) and reports its error against the ground truth.
+    Demo(cli::demo::DemoArgs),
     /// Writes a synthetic volume sequence (one PLY per frame) and truth.json.
     Synth(cli::synth::SynthArgs),
     /// Calibration tools.
@@ -81,6 +84,7 @@ fn main() -> ExitCode {
         voxkin::limits::set_memory_limit(limit);
     }
     let result = match cli.command {
+        Command::Demo(args) => cli::demo::run(args),
         Command::Synth(args) => cli::synth::run(args),
         Command::Skeleton(args) => cli::skeleton::run(args),
         Command::Solve(args) => cli::solve::run(args),

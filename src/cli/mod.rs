@@ -2,6 +2,7 @@
 
 pub mod capture;
 pub mod carve;
+pub mod demo;
 pub mod skeleton;
 pub mod solve;
 pub mod synth;

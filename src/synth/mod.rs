@@ -13,6 +13,7 @@
 //! built with [`Up::Z`].
 
 pub mod bvh_subject;
+pub mod evaluate;
 pub mod noise;
 pub mod presets;
 pub mod render;

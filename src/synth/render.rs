@@ -91,24 +91,145 @@ impl Subject {
     /// The exact silhouette of time frame `t` in `camera`: 255 where the
     /// pixel centre's ray meets a body (every body treated as a capsule),
     /// 0 elsewhere; rows of `width` bytes.
+    ///
+    /// Only pixels inside a body's projected bounding box are ray-tested
+    /// against it: the box is the pixel bounds of points densely sampled on
+    /// the edges of the body's world bounding box (lens distortion bends
+    /// those edges only slightly between samples), grown by two pixels.
     pub fn silhouette(&self, t: usize, camera: &Camera) -> Vec<u8> {
-        let segs: Vec<_> = (0..self.bodies.len())
-            .map(|b| (self.body_segment(t, b), self.bodies[b].radius))
-            .collect();
         let (w, h) = (camera.width as usize, camera.height as usize);
+        let full = [0, w as i64 - 1, 0, h as i64 - 1];
+        let bodies: Vec<_> = (0..self.bodies.len())
+            .map(|b| {
+                let seg = self.body_segment(t, b);
+                let r = self.bodies[b].radius;
+                let rect = pixel_box(camera, seg, r)
+                    .map(|[x0, x1, y0, y1]| {
+                        [
+                            x0.max(0),
+                            x1.min(w as i64 - 1),
+                            y0.max(0),
+                            y1.min(h as i64 - 1),
+                        ]
+                    })
+                    .unwrap_or(full);
+                (seg, r, rect)
+            })
+            .filter(|(_, _, [x0, x1, y0, y1])| x0 <= x1 && y0 <= y1)
+            .collect();
         let mut img = vec![0u8; w * h];
         img.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-            for (x, px) in row.iter_mut().enumerate() {
-                let (o, d) = camera.ray(x as f64, y as f64);
-                let far = o + d * 1.0e5;
-                if segs
-                    .iter()
-                    .any(|&(s, r)| super::segment_distance((o, far), s) <= r)
-                {
-                    *px = 255;
+            let y = y as i64;
+            let here: Vec<_> = bodies
+                .iter()
+                .filter(|(_, _, [_, _, y0, y1])| (*y0..=*y1).contains(&y))
+                .collect();
+            let Some(lo) = here.iter().map(|b| b.2[0]).min() else {
+                return;
+            };
+            let hi = here.iter().map(|b| b.2[1]).max().unwrap_or(lo);
+            for x in lo..=hi {
+                let mut ray = None;
+                for &&(seg, r, [x0, x1, _, _]) in &here {
+                    if x < x0 || x > x1 {
+                        continue;
+                    }
+                    let (o, d) = *ray.get_or_insert_with(|| camera.ray(x as f64, y as f64));
+                    if super::segment_distance((o, o + d * 1.0e5), seg) <= r {
+                        row[x as usize] = 255;
+                        break;
+                    }
                 }
             }
         });
         img
+    }
+}
+
+/// Pixel bounds `[x0, x1, y0, y1]` (inclusive, unclamped) of a capsule, or
+/// `None` when part of its bounding box is behind the camera.
+fn pixel_box(camera: &Camera, seg: (Vector3<f64>, Vector3<f64>), r: f64) -> Option<[i64; 4]> {
+    let lo = seg.0.inf(&seg.1).add_scalar(-r);
+    let hi = seg.0.sup(&seg.1).add_scalar(r);
+    let corner = |i: usize| {
+        Vector3::new(
+            if i & 1 == 0 { lo.x } else { hi.x },
+            if i & 2 == 0 { lo.y } else { hi.y },
+            if i & 4 == 0 { lo.z } else { hi.z },
+        )
+    };
+    const SAMPLES: usize = 16;
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for i in 0..8 {
+        for bit in [1, 2, 4] {
+            if i & bit != 0 {
+                continue;
+            }
+            let (a, b) = (corner(i), corner(i | bit));
+            for k in 0..=SAMPLES {
+                let p = a + (b - a) * (k as f64 / SAMPLES as f64);
+                let [u, v] = camera.project(p.into())?;
+                x0 = x0.min(u);
+                x1 = x1.max(u);
+                y0 = y0.min(v);
+                y1 = y1.max(v);
+            }
+        }
+    }
+    let grow = 2.0;
+    let clamp = |v: f64| v.clamp(-1.0e6, 1.0e6) as i64;
+    Some([
+        clamp((x0 - grow).floor()),
+        clamp((x1 + grow).ceil()),
+        clamp((y0 - grow).floor()),
+        clamp((y1 + grow).ceil()),
+    ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every pixel tested against every body: the reference.
+    fn brute_force(s: &Subject, t: usize, camera: &Camera) -> Vec<u8> {
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let mut img = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (o, d) = camera.ray(x as f64, y as f64);
+                if (0..s.bodies.len()).any(|b| {
+                    crate::synth::segment_distance((o, o + d * 1.0e5), s.body_segment(t, b))
+                        <= s.bodies[b].radius
+                }) {
+                    img[y * w + x] = 255;
+                }
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn culled_silhouette_equals_testing_every_pixel() {
+        let s = crate::synth::presets::preset("human_jumping_jacks", 12).unwrap();
+        for k1 in [0.0, -0.05, -0.2] {
+            let cams = RingRig {
+                cameras: 3,
+                width: 160,
+                image_height: 120,
+                focal: 175.0,
+                k1,
+                ..RingRig::default()
+            }
+            .build();
+            for t in [0, 7] {
+                for c in &cams {
+                    let a = s.silhouette(t, c);
+                    let b = brute_force(&s, t, c);
+                    let on = b.iter().filter(|&&v| v > 0).count();
+                    assert!(on > 200, "the body is in view ({on} pixels)");
+                    assert_eq!(a, b, "k1 {k1}, frame {t}, {}", c.name);
+                }
+            }
+        }
     }
 }

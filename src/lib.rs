@@ -42,4 +42,5 @@ pub mod solver;
 pub mod synth;
 pub mod text;
 pub mod track;
+pub mod viewer;
 pub mod volume;

@@ -37,6 +37,8 @@ enum Command {
     Segment(cli::carve::SegmentCmd),
     /// Solves a PLY sequence into one kinematic model and its motion (BVH + JSON sidecar).
     Solve(cli::solve::SolveArgs),
+    /// Writes a BVH motion as one self-contained HTML page that plays it in 3-D (and opens it).
+    View(cli::view::ViewArgs),
     /// Solves every frame's skeleton curve and frame model (NSS) into a JSON file.
     Skeleton(cli::skeleton::SkeletonArgs),
 }
@@ -85,6 +87,7 @@ fn main() -> ExitCode {
     }
     let result = match cli.command {
         Command::Demo(args) => cli::demo::run(args),
+        Command::View(args) => cli::view::run(args),
         Command::Synth(args) => cli::synth::run(args),
         Command::Skeleton(args) => cli::skeleton::run(args),
         Command::Solve(args) => cli::solve::run(args),

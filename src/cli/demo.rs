@@ -173,6 +173,26 @@ fn run_subject(
     std::fs::create_dir_all(&sub)?;
     let bvh_text = Bvh::from_motion(&out.motion, Units::Cm.mm_per_unit()).to_text();
     std::fs::write(sub.join("motion.bvh"), &bvh_text)?;
+    let curves: Vec<Option<voxkin::viewer::CurveOverlay>> = results
+        .iter()
+        .map(|r| {
+            r.as_ref().ok().map(|s| voxkin::viewer::CurveOverlay {
+                points: s
+                    .skeleton
+                    .nodes
+                    .iter()
+                    .map(|n| n.position.map(|x| x / Units::Cm.mm_per_unit()))
+                    .collect(),
+                parents: s.skeleton.nodes.iter().map(|n| n.parent).collect(),
+            })
+        })
+        .collect();
+    let page = voxkin::viewer::html(
+        &bvh_text,
+        &format!("voxkin demo: {folder} ({preset_name})"),
+        Some(&curves),
+    );
+    std::fs::write(sub.join("viewer.html"), page)?;
     let names: Vec<String> = (0..n).map(|t| format!("frame_{t:04}")).collect();
     let report = sidecar(
         &names,

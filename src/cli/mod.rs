@@ -6,6 +6,7 @@ pub mod demo;
 pub mod skeleton;
 pub mod solve;
 pub mod synth;
+pub mod view;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;

@@ -1,0 +1,115 @@
+//! `voxkin view`: a BVH motion as one self-contained HTML page.
+
+use super::CliError;
+use clap::Args;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct ViewArgs {
+    /// The BVH motion to view.
+    bvh: PathBuf,
+    /// Solve sidecar whose skeleton curves are drawn over the motion
+    /// [default: the BVH path with .json, when it exists].
+    #[arg(long, value_name = "FILE")]
+    sidecar: Option<PathBuf>,
+    /// Draw the motion alone, without the sidecar's skeleton curves.
+    #[arg(long, conflicts_with = "sidecar")]
+    no_curves: bool,
+    /// Output HTML page [default: the BVH path with .html].
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+    /// Do not open the page in a browser.
+    #[arg(long)]
+    no_open: bool,
+    /// Print nothing.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Opens `page` with the desktop's browser when there is a desktop.
+fn open_in_browser(page: &std::path::Path) -> bool {
+    let opener = if cfg!(target_os = "macos") {
+        "open"
+    } else if cfg!(windows) {
+        "explorer"
+    } else if std::env::var_os("DISPLAY").is_some() || std::env::var_os("WAYLAND_DISPLAY").is_some()
+    {
+        "xdg-open"
+    } else {
+        return false;
+    };
+    std::process::Command::new(opener)
+        .arg(page)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .is_ok()
+}
+
+pub fn run(args: ViewArgs) -> Result<(), CliError> {
+    let text = std::fs::read_to_string(&args.bvh)
+        .map_err(|e| format!("{}: cannot read: {e}", args.bvh.display()))?;
+    // Parsed here too, so a file the page could not play is refused now.
+    let bvh = voxkin::bvh::Bvh::parse(&args.bvh, &text)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.bvh.with_extension("html"));
+    if out == args.bvh {
+        return Err("--out would overwrite the BVH".into());
+    }
+    let sidecar = match (&args.sidecar, args.no_curves) {
+        (_, true) => None,
+        (Some(p), _) => Some(p.clone()),
+        (None, _) => Some(args.bvh.with_extension("json")).filter(|p| p.is_file()),
+    };
+    let curves = match &sidecar {
+        None => None,
+        Some(p) => {
+            let bytes =
+                std::fs::read(p).map_err(|e| format!("{}: cannot read: {e}", p.display()))?;
+            let v: serde_json::Value = serde_json::from_slice(&bytes)
+                .map_err(|e| format!("{}: not a JSON sidecar: {e}", p.display()))?;
+            let c = voxkin::viewer::curves_from_sidecar(&v)
+                .map_err(|e| format!("{}: {e}", p.display()))?;
+            if c.len() != bvh.frame_count {
+                return Err(format!(
+                    "{}: {} frames, but the BVH has {}",
+                    p.display(),
+                    c.len(),
+                    bvh.frame_count
+                )
+                .into());
+            }
+            Some(c)
+        }
+    };
+    let title = args
+        .bvh
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let page = voxkin::viewer::html(&text, &title, curves.as_deref());
+    voxkin::fsutil::write_atomic(&out, page.as_bytes())
+        .map_err(|e| format!("{}: {e}", out.display()))?;
+    let opened = !args.no_open && open_in_browser(&out);
+    if !args.quiet {
+        eprintln!(
+            "wrote {} ({} frames, {} joints{}){}",
+            out.display(),
+            bvh.frame_count,
+            bvh.joints.len(),
+            if curves.is_some() {
+                ", skeleton curves"
+            } else {
+                ""
+            },
+            if opened {
+                "; opened in the browser"
+            } else {
+                ""
+            }
+        );
+    }
+    Ok(())
+}

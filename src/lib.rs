@@ -24,6 +24,7 @@ pub mod camera;
 pub mod carve;
 pub mod embedding;
 pub mod ffi;
+pub mod figures;
 pub mod frames;
 pub mod fsutil;
 pub mod geodesic;

@@ -677,21 +677,7 @@ pub fn normalise(
             .sum::<f64>()
             / seen.len() as f64;
         let leaf = live[k].is_leaf;
-        // Cut fractions in the track's parametrisation (leaf tracks from the end).
-        let cuts: Vec<f64> = seen
-            .iter()
-            .flat_map(|&(t, b)| {
-                let l = frames[t].branches[b].length;
-                frames[t].branches[b].cuts.iter().map(move |&c| {
-                    if leaf && mean_length > 0.0 {
-                        1.0 - (1.0 - c) * l / mean_length
-                    } else {
-                        c
-                    }
-                })
-            })
-            .filter(|c| (0.0..=1.0).contains(c))
-            .collect();
+        let cuts = track_cuts(&seen, frames, leaf, mean_length);
         let candidates = density_peaks(
             &cuts,
             params.bandwidth,
@@ -958,6 +944,30 @@ pub fn bend_incoherence(
         return None;
     }
     Some(steps.iter().sum::<f64>() / steps.len() as f64 / (2.0 * var))
+}
+
+/// The per-frame cuts of a track's branches (`seen`: frame, branch) as
+/// fractions in the track's parametrisation: from the base, or for a leaf
+/// track from its end (`1 - (1 - c) l / mean_length`), kept within [0, 1].
+pub fn track_cuts(
+    seen: &[(usize, usize)],
+    frames: &[FrameModel],
+    leaf: bool,
+    mean_length: f64,
+) -> Vec<f64> {
+    seen.iter()
+        .flat_map(|&(t, b)| {
+            let l = frames[t].branches[b].length;
+            frames[t].branches[b].cuts.iter().map(move |&c| {
+                if leaf && mean_length > 0.0 {
+                    1.0 - (1.0 - c) * l / mean_length
+                } else {
+                    c
+                }
+            })
+        })
+        .filter(|c| (0.0..=1.0).contains(c))
+        .collect()
 }
 
 /// Peaks of a Gaussian kernel density of `samples` on [0, 1] with the given

@@ -226,6 +226,8 @@ pub struct FrameSolution {
     pub model: FrameModel,
     /// Loops detected in the shell tree (genus > 0; the paper assumes 0).
     pub loops: usize,
+    /// Concentric shells used (fewer than asked on small subjects).
+    pub shells: usize,
     /// Stage timings.
     pub timings: StageTimings,
 }
@@ -324,6 +326,7 @@ impl NssSolver {
             skeleton,
             model,
             loops: tree.loops,
+            shells: tree.shells,
             timings: StageTimings {
                 graph: (t1 - t0).as_secs_f64(),
                 isomap: (t2 - t1).as_secs_f64(),

@@ -119,6 +119,34 @@ fn demo_runs_and_reports_the_error_its_files_show() {
             s["evaluation"]["found_terminals"].as_u64().unwrap() as usize,
             ends
         );
+        // Every figure the index lists is a PNG of the stated size, and not blank.
+        let index = read_json(&folder.join("figures/index.json"));
+        let figures = index.as_array().unwrap();
+        let volumes = figures
+            .iter()
+            .filter(|f| f["file"].as_str().unwrap().ends_with("_volume.png"))
+            .count();
+        assert!(volumes >= 2, "volume figures of chosen frames");
+        assert!(figures.iter().any(|f| f["file"] == "quality.png"));
+        for f in figures {
+            let path = folder.join("figures").join(f["file"].as_str().unwrap());
+            let img = image::open(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+                .to_rgb8();
+            assert_eq!(
+                (img.width() as u64, img.height() as u64),
+                (f["width"].as_u64().unwrap(), f["height"].as_u64().unwrap()),
+                "{}",
+                path.display()
+            );
+            let first = *img.get_pixel(0, 0);
+            let drawn = img.pixels().filter(|p| **p != first).count();
+            assert!(
+                drawn > 2000,
+                "{}: only {drawn} pixels drawn",
+                path.display()
+            );
+        }
         let sidecar = read_json(&folder.join("motion.json"));
         assert_eq!(sidecar["frames"].as_array().unwrap().len(), bvh.frame_count);
     }

@@ -207,6 +207,20 @@ fn run_subject(
         },
     );
     std::fs::write(sub.join("motion.json"), serde_json::to_vec_pretty(&report)?)?;
+    let figdir = sub.join("figures");
+    std::fs::create_dir_all(&figdir)?;
+    let figures = voxkin::figures::sequence_figures(
+        &results,
+        Up::Y,
+        &out,
+        &models,
+        params.normalise.bandwidth,
+    );
+    let index = voxkin::figures::write_figures(&figdir, &figures)?;
+    std::fs::write(
+        figdir.join("index.json"),
+        serde_json::to_vec_pretty(&index)?,
+    )?;
     let mut truth = GroundTruth::new(&subject, vs, Up::Y);
     truth.frames = (0..n)
         .map(|t| {

@@ -14,7 +14,7 @@ fn read_json(p: &Path) -> serde_json::Value {
 /// Mean over frames of each true terminal's distance to the nearest End
 /// Site of the re-imported BVH (mm).
 fn end_effector_error(bvh: &Bvh, truth: &serde_json::Value) -> Vec<f64> {
-    let mm = 10.0; // the demo writes centimetres
+    let mm = 1000.0; // the demo writes metres
     let leaves: Vec<usize> = truth["leaves"]
         .as_array()
         .unwrap()
@@ -90,7 +90,7 @@ fn demo_runs_and_reports_the_error_its_files_show() {
             "{}: end effectors {mean:.2} mm recomputed, {reported:.2} mm reported",
             s["folder"]
         );
-        // The BVH holds 6 decimals of centimetres: the two agree to far
+        // The BVH holds 6 decimals of metres: the two agree to far
         // better than a millimetre.
         assert!(
             (mean - reported).abs() < 0.05,

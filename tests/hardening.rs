@@ -801,3 +801,99 @@ fn calib_show_warns_and_points_at_the_line() {
         "Qualisys QTM (XML) calibration is not read",
     );
 }
+
+#[test]
+fn carve_records_the_frame_rate_and_capture_writes_sidecar_and_figures() {
+    let d = tempfile::tempdir().unwrap();
+    let calib = write_rig(d.path(), 12);
+    let masks = d.path().join("masks");
+    let common = |cmd: &'static str| -> Vec<String> {
+        [
+            cmd,
+            "--calib",
+            calib.to_str().unwrap(),
+            "--masks",
+            masks.to_str().unwrap(),
+            "--voxel-size",
+            "40",
+            "--bounds=-1200,-200,-1200,1200,1800,1200",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let run = |args: Vec<String>| {
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        voxkin(&refs)
+    };
+    // carve --fps records the rate; solve then needs no --fps and warns of nothing.
+    let vol = d.path().join("vol");
+    let mut a = common("carve");
+    a.extend(["--fps", "60", "--out", vol.to_str().unwrap()].map(String::from));
+    let (ok, err) = run(a);
+    assert!(ok, "{err}");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(vol.join("sequence.json")).unwrap()).unwrap();
+    assert_eq!(meta["fps"], 60.0);
+    let bvh = d.path().join("s.bvh");
+    let (ok, err) = voxkin(&[
+        "solve",
+        vol.to_str().unwrap(),
+        "--out",
+        bvh.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(!err.contains("assuming"), "{err}");
+    let parsed = voxkin::bvh::Bvh::read(&bvh).unwrap();
+    assert!((parsed.frame_time - 1.0 / 60.0).abs() < 1e-6);
+    assert!(err.contains("metres"), "the unit is printed: {err}");
+    // capture: sidecar and figures like solve; no --fps is a warning.
+    let cbvh = d.path().join("c.bvh");
+    let figs = d.path().join("figs");
+    let mut a = common("capture");
+    a.extend(
+        [
+            "--out",
+            cbvh.to_str().unwrap(),
+            "--figures",
+            figs.to_str().unwrap(),
+        ]
+        .map(String::from),
+    );
+    let (ok, err) = run(a);
+    assert!(ok, "{err}");
+    assert!(err.contains("assuming 30 fps"), "{err}");
+    let side: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.path().join("c.json")).unwrap()).unwrap();
+    assert_eq!(side["frames"].as_array().unwrap().len(), 12);
+    assert_eq!(side["fps"], 30.0);
+    assert_eq!(side["bvh_units"], "m");
+    let index: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(figs.join("index.json")).unwrap()).unwrap();
+    for f in index.as_array().unwrap() {
+        let img = image::open(figs.join(f["file"].as_str().unwrap())).unwrap();
+        assert_eq!(img.width() as u64, f["width"].as_u64().unwrap());
+    }
+    // JPEG masks carve like PNG ones.
+    let jmasks = d.path().join("jmasks");
+    for cam in std::fs::read_dir(&masks).unwrap() {
+        let cam = cam.unwrap().path();
+        let out = jmasks.join(cam.file_name().unwrap());
+        std::fs::create_dir_all(&out).unwrap();
+        for f in std::fs::read_dir(&cam).unwrap() {
+            let f = f.unwrap().path();
+            image::open(&f)
+                .unwrap()
+                .to_luma8()
+                .save(out.join(f.file_stem().unwrap()).with_extension("jpg"))
+                .unwrap();
+        }
+    }
+    let jvol = d.path().join("jvol");
+    let mut a = common("carve");
+    a[4] = jmasks.to_str().unwrap().to_string();
+    a.extend(["--out", jvol.to_str().unwrap(), "--quiet"].map(String::from));
+    let (ok, err) = run(a);
+    assert!(ok, "{err}");
+    assert_eq!(voxkin::frames::list_frames(&jvol).unwrap().len(), 12);
+}

@@ -181,7 +181,7 @@ pub struct CarveArgs {
     /// Unit of the calibration's translations [default: by format].
     #[arg(long, value_name = "UNIT", value_parser = parse_units)]
     calib_units: Option<f64>,
-    /// Masks: DIR/<camera name>/<frame>.png, matched across cameras by sorted file name.
+    /// Masks: DIR/<camera name>/<frame>.png (or .jpg), matched across cameras by sorted file name.
     #[arg(long, value_name = "DIR")]
     masks: PathBuf,
     /// Capture volume x0,y0,z0,x1,y1,z1 in mm (world axes of the calibration).
@@ -203,6 +203,10 @@ pub struct CarveArgs {
     /// Test every voxel instead of skipping cells the cameras prove empty (slower, same result).
     #[arg(long)]
     exhaustive: bool,
+    /// Frames per second of the cameras (recorded with the volumes; `solve`
+    /// and `capture` assume 30, and say so, when it is not given).
+    #[arg(long)]
+    pub fps: Option<f64>,
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -225,7 +229,11 @@ fn list_pngs(dir: &Path) -> Result<Vec<PathBuf>, CliError> {
         .map_err(|e| format!("{}: cannot read mask folder: {e}", dir.display()))?;
     let mut v: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")))
+        .filter(|p| {
+            p.extension().is_some_and(|x| {
+                ["png", "jpg", "jpeg"].contains(&x.to_ascii_lowercase().to_str().unwrap_or(""))
+            })
+        })
         .collect();
     v.sort_by(|a, b| {
         natural_cmp(
@@ -249,7 +257,7 @@ fn mask_frames(rig: &Rig, dir: &Path) -> Result<Vec<Vec<PathBuf>>, CliError> {
     let n = per_cam[0].len();
     if n == 0 {
         return Err(format!(
-            "{}: no .png masks for camera '{}'",
+            "{}: no .png or .jpg masks for camera '{}'",
             dir.join(&rig.cameras[0].name).display(),
             rig.cameras[0].name
         )
@@ -333,6 +341,9 @@ pub fn carve_all(
 }
 
 pub fn run_carve(cmd: CarveCmd) -> Result<(), CliError> {
+    if let Some(f) = cmd.carve.fps {
+        super::solve::check_fps(f)?;
+    }
     // Frames go to a temporary folder that replaces --out only when every
     // frame is carved: an error leaves the old folder (or none) behind.
     let out_dir = voxkin::fsutil::OutputDir::create(&cmd.out)?;
@@ -343,6 +354,19 @@ pub fn run_carve(cmd: CarveCmd) -> Result<(), CliError> {
         voxkin::ply::write_volume(&out.join(format!("frame_{t:04}.ply")), &vol)?;
         Ok(())
     })?;
+    // What the frames are, for `solve`: the frame rate among it.
+    let meta = json!({
+        "written_by": "voxkin carve",
+        "frames": n,
+        "fps": cmd.carve.fps,
+        "voxel_size_mm": cmd.carve.voxel_size,
+        "bounds_mm": [cmd.carve.bounds.0, cmd.carve.bounds.1],
+        "calibration": cmd.carve.calib.display().to_string(),
+    });
+    voxkin::fsutil::write_atomic(
+        &out.join(super::solve::SEQUENCE_META),
+        &serde_json::to_vec_pretty(&meta)?,
+    )?;
     out_dir
         .commit("carve")
         .map_err(|e| format!("{}: {e}", cmd.out.display()))?;

@@ -171,7 +171,7 @@ fn run_subject(
     let t2 = Instant::now();
     let sub = dir.join(folder);
     std::fs::create_dir_all(&sub)?;
-    let bvh_text = Bvh::from_motion(&out.motion, Units::Cm.mm_per_unit()).to_text();
+    let bvh_text = Bvh::from_motion(&out.motion, Units::M.mm_per_unit()).to_text();
     std::fs::write(sub.join("motion.bvh"), &bvh_text)?;
     let curves: Vec<Option<voxkin::viewer::CurveOverlay>> = results
         .iter()
@@ -181,7 +181,7 @@ fn run_subject(
                     .skeleton
                     .nodes
                     .iter()
-                    .map(|n| n.position.map(|x| x / Units::Cm.mm_per_unit()))
+                    .map(|n| n.position.map(|x| x / Units::M.mm_per_unit()))
                     .collect(),
                 parents: s.skeleton.nodes.iter().map(|n| n.parent).collect(),
             })
@@ -200,7 +200,7 @@ fn run_subject(
         &out,
         &SidecarMeta {
             fps: subject.fps,
-            bvh_units: Units::Cm,
+            bvh_units: Units::M,
             up: Up::Y,
             cutoff_hz: params.cutoff_hz,
             timings: json!(&seconds),

@@ -47,15 +47,20 @@ pub struct SolveArgs {
     #[arg(long, value_name = "FILE")]
     out: PathBuf,
     /// Frames per second of the sequence (sets Frame Time = 1/fps)
-    /// [default: the fps of the folder's truth.json when `synth` wrote one, else 30].
+    /// [default: the fps recorded by `synth` (truth.json) or `carve --fps`
+    /// (sequence.json), else 30 with a warning].
     #[arg(long)]
     fps: Option<f64>,
     /// Sidecar JSON [default: the BVH path with .json].
     #[arg(long, value_name = "FILE")]
     report: Option<PathBuf>,
-    /// Length unit of the BVH OFFSETs and root positions.
-    #[arg(long, value_enum, default_value = "mm")]
+    /// Length unit of the BVH OFFSETs and root positions (metres: Blender's
+    /// and bvhio's default imports show the subject life-size; cm for MotionBuilder).
+    #[arg(long, value_enum, default_value = "m")]
     units: Units,
+    /// Also write PNG figures of every stage into this folder.
+    #[arg(long, value_name = "DIR")]
+    figures: Option<PathBuf>,
     /// Up axis of the input world (the BVH is always Y-up).
     #[arg(long, value_enum, default_value = "y")]
     up: UpArg,
@@ -114,11 +119,76 @@ fn identity_eq(a: &std::path::Path, b: &std::path::Path) -> bool {
     }
 }
 
-/// The frame rate `synth` recorded in the folder's truth.json, if any.
+/// What `carve` writes beside its frames (frame rate, voxel size, bounds).
+pub const SEQUENCE_META: &str = "sequence.json";
+
+/// The frame rate recorded with a folder of volumes: `synth`'s truth.json
+/// or `carve`'s sequence.json, if any.
 fn recorded_fps(dir: &std::path::Path) -> Option<f64> {
-    let text = std::fs::read(dir.join("truth.json")).ok()?;
-    let v: serde_json::Value = serde_json::from_slice(&text).ok()?;
-    v["fps"].as_f64().filter(|f| f.is_finite() && *f > 0.0)
+    [SEQUENCE_META, "truth.json"].iter().find_map(|name| {
+        let text = std::fs::read(dir.join(name)).ok()?;
+        let v: serde_json::Value = serde_json::from_slice(&text).ok()?;
+        v["fps"].as_f64().filter(|f| f.is_finite() && *f > 0.0)
+    })
+}
+
+/// The frame rate assumed when none is given or recorded.
+pub const ASSUMED_FPS: f64 = 30.0;
+
+/// Checks a frame rate given on the command line.
+pub fn check_fps(fps: f64) -> Result<(), CliError> {
+    if !(fps.is_finite() && fps > 0.0 && fps <= 1e6) {
+        return Err(format!(
+            "--fps must be finite and in (0, 1e6], got {}",
+            voxkin::text::num(fps)
+        )
+        .into());
+    }
+    Ok(())
+}
+
+/// The frame rate to write: `--fps`, else the recorded one, else
+/// [`ASSUMED_FPS`], with the note to print once the other arguments are
+/// checked (a warning when assumed, a note when `--fps` differs from the
+/// recorded rate).
+pub fn fps_or_assumed(
+    given: Option<f64>,
+    recorded: Option<f64>,
+    quiet: bool,
+) -> Result<(f64, Option<String>), CliError> {
+    if let Some(f) = given {
+        check_fps(f)?;
+    }
+    let (fps, note) = match (given, recorded) {
+        (Some(f), Some(r)) => (
+            f,
+            ((f - r).abs() > 1e-6 * r).then(|| {
+                format!(
+                    "note: --fps {} differs from the {} fps recorded with the volumes",
+                    voxkin::text::num(f),
+                    voxkin::text::num(r)
+                )
+            }),
+        ),
+        (Some(f), None) => (f, None),
+        (None, Some(r)) => (r, None),
+        (None, None) => (
+            ASSUMED_FPS,
+            Some(format!(
+                "warning: no frame rate given or recorded; assuming {ASSUMED_FPS} fps (pass --fps)"
+            )),
+        ),
+    };
+    Ok((fps, note.filter(|_| !quiet)))
+}
+
+/// How the BVH's lengths read, for the summary line.
+pub fn units_note(units: Units) -> &'static str {
+    match units {
+        Units::M => "lengths in metres: Blender's and bvhio's default imports show it life-size",
+        Units::Cm => "lengths in centimetres: MotionBuilder's unit; Blender needs scale 0.01",
+        Units::Mm => "lengths in millimetres; Blender needs scale 0.001",
+    }
 }
 
 /// What the sidecar records besides the frames and the model.
@@ -214,29 +284,8 @@ pub fn sidecar(
 }
 
 pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
-    let recorded = recorded_fps(&args.voldir);
-    let mut note = None;
-    let fps = match (args.fps, recorded) {
-        (Some(f), Some(r)) if (f - r).abs() > 1e-6 * r && !args.quiet => {
-            note = Some(format!(
-                "note: --fps {} differs from the {} fps recorded in truth.json",
-                voxkin::text::num(f),
-                voxkin::text::num(r)
-            ));
-            f
-        }
-        (Some(f), _) => f,
-        (None, Some(r)) => r,
-        (None, None) => 30.0,
-    };
+    let (fps, note) = fps_or_assumed(args.fps, recorded_fps(&args.voldir), args.quiet)?;
     args.fps = Some(fps);
-    if !(fps.is_finite() && fps > 0.0) {
-        return Err(format!(
-            "--fps must be finite and > 0, got {}",
-            voxkin::text::num(fps)
-        )
-        .into());
-    }
     if !(args.cutoff.is_finite() && args.cutoff > 0.0) {
         return Err(format!(
             "--cutoff must be finite and > 0 Hz, got {}",
@@ -313,6 +362,11 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
         targets.push(("--model-out", p));
     }
     let mut outputs = voxkin::fsutil::OutputFiles::new(&targets)?;
+    let figures = args
+        .figures
+        .as_ref()
+        .map(|d| voxkin::fsutil::OutputDir::create(d))
+        .transpose()?;
     let t_start = Instant::now();
     let files = list_frames(&args.voldir)?;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -401,7 +455,25 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
         },
     );
     outputs.write(1, &serde_json::to_vec_pretty(&report)?)?;
+    if let Some(dir) = &figures {
+        let figs = voxkin::figures::sequence_figures(
+            &results,
+            up,
+            &out,
+            &frame_models,
+            params.normalise.bandwidth,
+        );
+        let index = voxkin::figures::write_figures(dir.path(), &figs)?;
+        voxkin::fsutil::write_atomic(
+            &dir.path().join("index.json"),
+            &serde_json::to_vec_pretty(&index)?,
+        )?;
+    }
     outputs.commit()?;
+    if let (Some(dir), Some(target)) = (figures, &args.figures) {
+        dir.commit("solve --figures")
+            .map_err(|e| format!("{}: {e}", target.display()))?;
+    }
     if !args.quiet {
         let unsolved = results.iter().filter(|r| r.is_err()).count();
         let interp = motion
@@ -410,7 +482,7 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
             .filter(|q| !q.missing_tracks.is_empty())
             .count();
         eprintln!(
-            "{} frames -> {} joints on {} branches ({} frames interpolated, {} unsolved) in {:.2} s; wrote {} and {}",
+            "{} frames -> {} joints on {} branches ({} frames interpolated, {} unsolved) in {:.2} s; wrote {} ({}) and {}",
             files.len(),
             motion.joints.len(),
             model.tracks.len(),
@@ -418,6 +490,7 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
             unsolved,
             t_start.elapsed().as_secs_f64(),
             args.out.display(),
+            units_note(args.units),
             report_path.display()
         );
     }

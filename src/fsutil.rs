@@ -152,10 +152,11 @@ impl Drop for OutputFiles {
 
 /// A folder of outputs (frames, masks) built under a temporary sibling name
 /// and swapped into place by [`commit`] when the whole run succeeded, with
-/// a [`MANIFEST`] written last. An existing target is replaced only when it
-/// is empty or holds a voxkin manifest (it was written by voxkin), so a
-/// reused folder never mixes old and new frames and a folder of the user's
-/// own files is never deleted.
+/// a [`MANIFEST`] written last. An existing target is used only when it is
+/// empty, or (with `force`, the tools' `--force`) holds a voxkin manifest
+/// (voxkin wrote it): a reused folder never mixes old and new frames, an
+/// earlier run is not replaced by accident, and a folder of the user's own
+/// files is never deleted.
 ///
 /// [`commit`]: OutputDir::commit
 pub struct OutputDir {
@@ -167,18 +168,28 @@ pub struct OutputDir {
 impl OutputDir {
     /// Checks `target` and creates the temporary folder beside it (and the
     /// target's parent folders when missing).
-    pub fn create(target: &Path) -> Result<Self, String> {
+    ///
+    /// A folder that already holds files is refused unless `force`; with
+    /// `force` it is replaced (at the commit) only when voxkin wrote it.
+    pub fn create(target: &Path, force: bool) -> Result<Self, String> {
         if target.exists() {
             if !target.is_dir() {
                 return Err(format!("{} exists and is not a folder", target.display()));
             }
-            let mut entries = std::fs::read_dir(target)
+            let entries = std::fs::read_dir(target)
                 .map_err(|e| format!("{}: cannot read folder: {e}", target.display()))?;
-            let empty = entries.next().is_none();
-            if !empty && !target.join(MANIFEST).is_file() {
+            let count = entries.count();
+            if count > 0 && !target.join(MANIFEST).is_file() {
                 return Err(format!(
                     "{} is not empty and was not written by voxkin (no {MANIFEST}); choose a new or empty folder",
                     target.display()
+                ));
+            }
+            if count > 0 && !force {
+                return Err(format!(
+                    "{} already holds the {} files of an earlier run; pass --force to replace them, or choose a new folder",
+                    target.display(),
+                    count - 1
                 ));
             }
         }
@@ -340,19 +351,22 @@ mod tests {
     fn output_dir_replaces_only_its_own_folders() {
         let d = tempfile::tempdir().unwrap();
         let target = d.path().join("frames");
-        let out = OutputDir::create(&target).unwrap();
+        let out = OutputDir::create(&target, false).unwrap();
         std::fs::write(out.path().join("frame_0001.ply"), "x").unwrap();
         assert!(!target.exists(), "nothing appears before the commit");
         out.commit("synth").unwrap();
         assert!(target.join(MANIFEST).is_file() && target.join("frame_0001.ply").is_file());
-        // A second run replaces the folder: no old frame survives.
-        let out = OutputDir::create(&target).unwrap();
+        // A second run is refused without force, and with it replaces the
+        // folder: no old frame survives.
+        let e = OutputDir::create(&target, false).err().unwrap();
+        assert!(e.contains("--force"), "{e}");
+        let out = OutputDir::create(&target, true).unwrap();
         std::fs::write(out.path().join("frame_0002.ply"), "y").unwrap();
         out.commit("synth").unwrap();
         assert!(!target.join("frame_0001.ply").exists());
         assert!(target.join("frame_0002.ply").is_file());
         // A failed run (dropped) leaves the last complete set and no temporary.
-        let out = OutputDir::create(&target).unwrap();
+        let out = OutputDir::create(&target, true).unwrap();
         std::fs::write(out.path().join("frame_0003.ply"), "z").unwrap();
         drop(out);
         assert!(target.join("frame_0002.ply").is_file());
@@ -361,7 +375,7 @@ mod tests {
         let mine = d.path().join("mine");
         std::fs::create_dir(&mine).unwrap();
         std::fs::write(mine.join("thesis.tex"), "keep").unwrap();
-        let e = OutputDir::create(&mine).err().unwrap();
+        let e = OutputDir::create(&mine, true).err().unwrap();
         assert!(e.contains("not written by voxkin"), "{e}");
         assert!(mine.join("thesis.tex").is_file());
     }

@@ -551,7 +551,7 @@ fn carve_and_capture_from_the_command_line() {
     assert_eq!(voxkin::bvh::Bvh::read(&bvh).unwrap().frame_count, 12);
     // Bad input: bounds, a missing camera folder, unequal frame counts, a wrong mask size.
     let bad = |extra: &[&str], needle: &str| {
-        let mut a = vec!["carve", "--out", out.to_str().unwrap()];
+        let mut a = vec!["carve", "--force", "--out", out.to_str().unwrap()];
         a.extend(common);
         a.extend(extra);
         let (ok, err) = voxkin(&a);

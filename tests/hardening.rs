@@ -484,7 +484,7 @@ fn carve_and_capture_write_everything_or_nothing() {
     // and a new target is not created at all.
     let keep = names(&out);
     std::fs::write(masks.join("cam1/3.png"), b"not a png").unwrap();
-    let (ok, err) = carve(&out, &[]);
+    let (ok, err) = carve(&out, &["--force"]);
     assert!(!ok && err.contains("3.png"), "{err}");
     assert_eq!(names(&out), keep);
     let fresh = d.path().join("fresh");
@@ -520,10 +520,11 @@ fn carve_and_capture_write_everything_or_nothing() {
         refused(&a, "cut-off");
     }
     assert!(!bvh.exists());
-    // A reused folder is replaced as a whole: fewer frames leave no stale ones.
+    // A reused folder is refused without --force, and replaced as a whole
+    // with it: fewer frames leave no stale ones.
     let seq = d.path().join("seq");
-    for frames in ["5", "2"] {
-        let (ok, err) = voxkin(&[
+    for (frames, force) in [("5", false), ("2", true)] {
+        let mut a = vec![
             "synth",
             "--preset",
             "chain5",
@@ -534,9 +535,26 @@ fn carve_and_capture_write_everything_or_nothing() {
             "--out",
             seq.to_str().unwrap(),
             "--quiet",
-        ]);
+        ];
+        if force {
+            a.push("--force");
+        }
+        let (ok, err) = voxkin(&a);
         assert!(ok, "{err}");
     }
+    let again = refused(
+        &[
+            "synth",
+            "--preset",
+            "chain5",
+            "--voxel-size",
+            "40",
+            "--out",
+            seq.to_str().unwrap(),
+        ],
+        "--force",
+    );
+    assert!(again.contains("earlier run"), "{again}");
     assert_eq!(voxkin::frames::list_frames(&seq).unwrap().len(), 2);
 }
 

@@ -25,6 +25,9 @@ pub struct CaptureCmd {
     /// Also write PNG figures of every stage into this folder.
     #[arg(long, value_name = "DIR")]
     figures: Option<PathBuf>,
+    /// Replace the --figures folder when an earlier voxkin run wrote it.
+    #[arg(long)]
+    force: bool,
     /// BVH length unit.
     #[arg(long, value_enum, default_value = "m")]
     units: super::solve::Units,
@@ -71,7 +74,7 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     let figures = cmd
         .figures
         .as_ref()
-        .map(|d| voxkin::fsutil::OutputDir::create(d))
+        .map(|d| voxkin::fsutil::OutputDir::create(d, cmd.force))
         .transpose()?;
     let solver = NssParams::default().validate()?;
     let t_start = std::time::Instant::now();

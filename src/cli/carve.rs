@@ -219,9 +219,12 @@ pub struct CarveArgs {
 pub struct CarveCmd {
     #[command(flatten)]
     carve: CarveArgs,
-    /// Output directory of PLY frames.
+    /// Output directory of PLY frames (new or empty; --force replaces an earlier run's).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
+    /// Replace the output folder when an earlier voxkin run wrote it.
+    #[arg(long)]
+    force: bool,
 }
 
 fn list_pngs(dir: &Path) -> Result<Vec<PathBuf>, CliError> {
@@ -346,7 +349,7 @@ pub fn run_carve(cmd: CarveCmd) -> Result<(), CliError> {
     }
     // Frames go to a temporary folder that replaces --out only when every
     // frame is carved: an error leaves the old folder (or none) behind.
-    let out_dir = voxkin::fsutil::OutputDir::create(&cmd.out)?;
+    let out_dir = voxkin::fsutil::OutputDir::create(&cmd.out, cmd.force)?;
     let out = out_dir.path().to_path_buf();
     let mut total = 0usize;
     let n = carve_all(&cmd.carve, |t, vol| {
@@ -404,6 +407,9 @@ pub struct SegmentCmd {
     /// No progress bar or summary.
     #[arg(long)]
     quiet: bool,
+    /// Replace the output folder when an earlier voxkin run wrote it.
+    #[arg(long)]
+    force: bool,
 }
 
 pub fn run_segment(cmd: SegmentCmd) -> Result<(), CliError> {
@@ -445,7 +451,7 @@ pub fn run_segment(cmd: SegmentCmd) -> Result<(), CliError> {
             .map(|i| i.to_rgb8())
             .map_err(|e| format!("{}: {e}", p.display()))
     };
-    let out_dir = voxkin::fsutil::OutputDir::create(&cmd.out)?;
+    let out_dir = voxkin::fsutil::OutputDir::create(&cmd.out, cmd.force)?;
     let pb = progress(cams.len() as u64, cmd.quiet, "segment");
     let mut written = 0usize;
     for cam in &cams {

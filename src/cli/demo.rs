@@ -41,7 +41,7 @@ pub const DEMO_VOXEL_MM: f64 = 20.0;
 pub struct DemoArgs {
     /// Output folder: one sub-folder per subject (motion.bvh, motion.json,
     /// truth.json, figures/, viewer.html) and summary.json. An existing folder
-    /// must be empty or written by voxkin; it is replaced when the run succeeds.
+    /// must be empty, or written by voxkin and --force given.
     #[arg(long, value_name = "DIR", default_value = "voxkin-demo")]
     out: PathBuf,
     /// Frames per subject (at 30 fps).
@@ -53,6 +53,9 @@ pub struct DemoArgs {
     /// No summary.
     #[arg(long)]
     quiet: bool,
+    /// Replace the output folder when an earlier voxkin run wrote it.
+    #[arg(long)]
+    force: bool,
 }
 
 /// Wall-clock seconds of each stage of one subject.
@@ -259,7 +262,7 @@ pub fn run(args: DemoArgs) -> Result<(), CliError> {
         return Err(format!("--cameras must be in 3..=64, got {}", args.cameras).into());
     }
     let start = Instant::now();
-    let out = voxkin::fsutil::OutputDir::create(&args.out)?;
+    let out = voxkin::fsutil::OutputDir::create(&args.out, args.force)?;
     let mut runs = Vec::new();
     for &(folder, name) in DEMO_SUBJECTS {
         runs.push(run_subject(folder, name, &args, out.path())?);

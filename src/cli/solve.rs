@@ -61,6 +61,9 @@ pub struct SolveArgs {
     /// Also write PNG figures of every stage into this folder.
     #[arg(long, value_name = "DIR")]
     figures: Option<PathBuf>,
+    /// Replace the --figures folder when an earlier voxkin run wrote it.
+    #[arg(long)]
+    force: bool,
     /// Up axis of the input world (the BVH is always Y-up).
     #[arg(long, value_enum, default_value = "y")]
     up: UpArg,
@@ -365,7 +368,7 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
     let figures = args
         .figures
         .as_ref()
-        .map(|d| voxkin::fsutil::OutputDir::create(d))
+        .map(|d| voxkin::fsutil::OutputDir::create(d, args.force))
         .transpose()?;
     let t_start = Instant::now();
     let files = list_frames(&args.voldir)?;

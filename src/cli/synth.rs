@@ -51,9 +51,13 @@ pub struct SynthArgs {
     #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", allow_hyphen_values = true, value_parser = parse_bounds)]
     bounds: Option<([f64; 3], [f64; 3])>,
     /// Output directory: created if missing; an existing one must be empty
-    /// or written by voxkin, and is replaced as a whole when the run succeeds.
+    /// (or, with --force, written by voxkin: it is then replaced as a whole
+    /// when the run succeeds).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
+    /// Replace the output folder when an earlier voxkin run wrote it.
+    #[arg(long)]
+    force: bool,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -134,7 +138,7 @@ pub fn run(args: SynthArgs) -> Result<(), CliError> {
     let subject = subject
         .resample(args.start, args.step, args.frames)?
         .with_up(up);
-    let out = voxkin::fsutil::OutputDir::create(&args.out)?;
+    let out = voxkin::fsutil::OutputDir::create(&args.out, args.force)?;
     let dir = out.path().to_path_buf();
     let n = subject.frame_count();
     let width = n.to_string().len().max(4);

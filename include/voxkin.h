@@ -163,7 +163,9 @@ enum voxkin_status voxkin_sequence_new(double fps, double cutoff_hz, struct voxk
 // "track" ("on" or "off", default on: pass 4, model-based tracking of
 // the frames' voxels), and "body_model" (the path of a body model written
 // by `voxkin_sequence_write_model` or `voxkin solve --model-out`, tracked
-// instead of acquiring one; "none" drops it). The sequence is unchanged when the
+// instead of acquiring one; "none" drops it), and "names" ("humanoid",
+// the default: humanoid joint names when the tree is one, or
+// "structural"). The sequence is unchanged when the
 // value is invalid.
 enum voxkin_status voxkin_sequence_set_option(struct voxkin_sequence *seq,
                                               const char *key,

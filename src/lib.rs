@@ -33,6 +33,7 @@ pub mod grid;
 pub mod limits;
 pub mod model;
 pub mod motion;
+pub mod naming;
 pub mod normalise;
 pub mod ply;
 pub mod segment;

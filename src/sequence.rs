@@ -6,6 +6,7 @@
 
 use crate::model::FrameModel;
 use crate::motion::{fit, Motion};
+use crate::naming::Naming;
 use crate::normalise::{normalise, CommonModel, NormaliseError, NormaliseParams};
 use crate::solver::{FrameSolution, NssSolver, SolveError};
 use crate::synth::Up;
@@ -58,6 +59,10 @@ pub struct SequenceParams {
     /// [`crate::track::ModelFile`]): pass 4 tracks it instead of acquiring
     /// one (needs `track`).
     pub body_model: Option<BodyModel>,
+    /// Joint names of the output motion: humanoid when the tree is one
+    /// (default), else structural; see [`crate::naming`].
+    #[serde(default)]
+    pub naming: Naming,
 }
 
 impl Default for SequenceParams {
@@ -69,6 +74,7 @@ impl Default for SequenceParams {
             up: Up::Y,
             track: Some(TrackParams::default()),
             body_model: None,
+            naming: Naming::default(),
         }
     }
 }
@@ -221,10 +227,20 @@ pub fn model_and_motion(
             })
         }
     };
-    let raw = match &tracked {
+    let mut raw = match &tracked {
         Some(t) => t.motion.clone(),
         None => initial.clone(),
     };
+    let thickness: Option<Vec<f64>> = tracked.as_ref().map(|t| {
+        let mut r = vec![0.0f64; t.motion.joints.len()];
+        for c in &t.model.capsules {
+            if let Some(x) = r.get_mut(c.joint) {
+                *x = x.max(c.ra.max(c.rb));
+            }
+        }
+        r
+    });
+    crate::naming::apply(&mut raw, params.naming, thickness.as_deref());
     let motion = match params.cutoff_hz {
         Some(c) => raw.filtered(c),
         None => raw.clone(),

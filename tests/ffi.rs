@@ -167,6 +167,15 @@ fn solve_a_sequence_and_write_a_bvh_through_the_abi() {
         );
         assert!(last_error().contains("track"), "{}", last_error());
         assert_eq!(
+            set("names", "fancy"),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(
+            last_error().contains("humanoid or structural"),
+            "{}",
+            last_error()
+        );
+        assert_eq!(
             set("wobble", "1"),
             voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
         );
@@ -183,6 +192,8 @@ fn solve_a_sequence_and_write_a_bvh_through_the_abi() {
             ("up", "y"),
             ("track", "on"),
             ("track", "off"),
+            ("names", "humanoid"),
+            ("names", "structural"),
         ] {
             assert_eq!(set(k, v), voxkin_status::VOXKIN_STATUS_OK, "{k}={v}");
         }

@@ -22,6 +22,10 @@ pub struct CaptureCmd {
     /// Sidecar JSON [default: the BVH path with .json].
     #[arg(long, value_name = "FILE")]
     report: Option<PathBuf>,
+    /// Joint names: humanoid (Hips, Spine, Head, LeftArm, ... when the tree
+    /// is a humanoid's) or structural (root, b<branch>_l<link>).
+    #[arg(long, value_enum, default_value = "humanoid")]
+    names: super::solve::NamesArg,
     /// Also write PNG figures of every stage into this folder.
     #[arg(long, value_name = "DIR")]
     figures: Option<PathBuf>,
@@ -56,6 +60,7 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
         cutoff_hz: (!cmd.no_filter).then_some(cmd.cutoff),
         track: (!cmd.no_track).then(voxkin::track::TrackParams::default),
         up,
+        naming: cmd.names.naming(),
         ..SequenceParams::default()
     };
     // Every parameter and output path is checked before any carving.

@@ -33,6 +33,21 @@ impl Units {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+pub enum NamesArg {
+    Humanoid,
+    Structural,
+}
+
+impl NamesArg {
+    pub fn naming(self) -> voxkin::naming::Naming {
+        match self {
+            NamesArg::Humanoid => voxkin::naming::Naming::Humanoid,
+            NamesArg::Structural => voxkin::naming::Naming::Structural,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 pub enum UpArg {
     Y,
     Z,
@@ -58,6 +73,10 @@ pub struct SolveArgs {
     /// and bvhio's default imports show the subject life-size; cm for MotionBuilder).
     #[arg(long, value_enum, default_value = "m")]
     units: Units,
+    /// Joint names: humanoid (Hips, Spine, Head, LeftArm, ... when the tree
+    /// is a humanoid's) or structural (root, b<branch>_l<link>).
+    #[arg(long, value_enum, default_value = "humanoid")]
+    names: NamesArg,
     /// Also write PNG figures of every stage into this folder.
     #[arg(long, value_name = "DIR")]
     figures: Option<PathBuf>,
@@ -305,6 +324,7 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
         cutoff_hz: (!args.no_filter).then_some(args.cutoff),
         up,
         track: (!args.no_track).then(TrackParams::default),
+        naming: args.names.naming(),
         ..SequenceParams::default()
     };
     let report_path = args

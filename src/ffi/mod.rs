@@ -554,7 +554,9 @@ pub unsafe extern "C" fn voxkin_sequence_new(
 /// "track" ("on" or "off", default on: pass 4, model-based tracking of
 /// the frames' voxels), and "body_model" (the path of a body model written
 /// by `voxkin_sequence_write_model` or `voxkin solve --model-out`, tracked
-/// instead of acquiring one; "none" drops it). The sequence is unchanged when the
+/// instead of acquiring one; "none" drops it), and "names" ("humanoid",
+/// the default: humanoid joint names when the tree is one, or
+/// "structural"). The sequence is unchanged when the
 /// value is invalid.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_set_option(
@@ -604,6 +606,17 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
                         let f = crate::track::ModelFile::parse(&text)
                             .map_err(|e| invalid(format!("option body_model: {path}: {e}")))?;
                         Some(f.model)
+                    }
+                }
+            }
+            "names" => {
+                p.naming = match v.trim() {
+                    "humanoid" => crate::naming::Naming::Humanoid,
+                    "structural" => crate::naming::Naming::Structural,
+                    _ => {
+                        return Err(invalid(format!(
+                            "option names: '{v}' is not humanoid or structural"
+                        )))
                     }
                 }
             }

@@ -242,7 +242,7 @@ fn human(motion: Motion, frames: usize) -> Subject {
                 q[0] = ry(15.0 * (0.5 * w).sin()) * rz(3.0 * (0.5 * w).sin());
                 q[neck] = rx(5.0 * (0.5 * w).cos());
                 q[lsh] = rz(38.0 + 6.0 * (0.5 * w).sin() - 90.0) * rx(-10.0);
-                q[lel] = ry(25.0);
+                q[lel] = ry(-25.0); // the forearm forward, as elbows bend
                 q[rsh] = rz(-125.0 + 90.0);
                 q[rel] = rz(-35.0 * w.sin() - 15.0) * ry(20.0);
                 q[lhip] = rz(9.0);

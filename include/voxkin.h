@@ -165,7 +165,9 @@ enum voxkin_status voxkin_sequence_new(double fps, double cutoff_hz, struct voxk
 // by `voxkin_sequence_write_model` or `voxkin solve --model-out`, tracked
 // instead of acquiring one; "none" drops it), and "names" ("humanoid",
 // the default: humanoid joint names when the tree is one, or
-// "structural"). The sequence is unchanged when the
+// "structural"), and "rest_pose" ("reference", the default: the
+// reference frame's posture, or "mean": every segment at its mean
+// orientation). The sequence is unchanged when the
 // value is invalid.
 enum voxkin_status voxkin_sequence_set_option(struct voxkin_sequence *seq,
                                               const char *key,

@@ -907,7 +907,83 @@ pub fn butterworth_filtfilt(x: &[f64], cutoff_hz: f64, fs: f64) -> Vec<f64> {
     y[pad..pad + n].to_vec()
 }
 
+/// The posture a motion's zero rotations show.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum RestPose {
+    /// The sequence's reference frame (the frame the model was taken from).
+    #[default]
+    Reference,
+    /// Every segment at its mean orientation over the sequence (limbs along
+    /// their mean directions).
+    Mean,
+}
+
+/// The chordal mean of unit quaternions (sign-aligned to the first).
+fn mean_rotation(qs: impl Iterator<Item = UnitQuaternion<f64>>) -> UnitQuaternion<f64> {
+    let mut sum = nalgebra::Vector4::zeros();
+    let mut first: Option<nalgebra::Vector4<f64>> = None;
+    for q in qs {
+        let v = q.coords;
+        let f = *first.get_or_insert(v);
+        sum += if f.dot(&v) < 0.0 { -v } else { v };
+    }
+    match sum.try_normalize(1e-12) {
+        Some(v) => UnitQuaternion::new_normalize(nalgebra::Quaternion::from(v)),
+        None => UnitQuaternion::identity(),
+    }
+}
+
 impl Motion {
+    /// The same motion over a rest pose in which every segment has its mean
+    /// orientation over the sequence.
+    ///
+    /// With `W_j(t)` joint `j`'s world rotation and `C_j` its mean, the new
+    /// offsets are `o'_j = C_p o_j` (`p` the parent; End Sites likewise with
+    /// `C_j`), the new world rotations `W'_j = W_j C_j⁻¹` and the local ones
+    /// `L'_j = C_p L_j C_j⁻¹` (`L'_0 = W_0 C_0⁻¹` at the root): forward
+    /// kinematics gives the same world positions in every frame.
+    pub fn with_mean_rest_pose(&self) -> Motion {
+        let nj = self.joints.len();
+        let nt = self.frame_count();
+        if nt == 0 {
+            return self.clone();
+        }
+        let world: Vec<Vec<UnitQuaternion<f64>>> = (0..nt)
+            .map(|t| {
+                let mut w: Vec<UnitQuaternion<f64>> = Vec::with_capacity(nj);
+                for j in 0..nj {
+                    let r = self.rotations[t][j];
+                    w.push(match self.joints[j].parent {
+                        None => r,
+                        Some(p) => w[p] * r,
+                    });
+                }
+                w
+            })
+            .collect();
+        let c: Vec<UnitQuaternion<f64>> = (0..nj)
+            .map(|j| mean_rotation((0..nt).map(|t| world[t][j])))
+            .collect();
+        let mut out = self.clone();
+        for (j, joint) in out.joints.iter_mut().enumerate() {
+            if let Some(p) = joint.parent {
+                joint.offset = (c[p] * v3(joint.offset)).into();
+            }
+            if let Some(e) = joint.end_site {
+                joint.end_site = Some((c[j] * v3(e)).into());
+            }
+        }
+        for t in 0..nt {
+            for j in 0..nj {
+                out.rotations[t][j] = match self.joints[j].parent {
+                    None => world[t][j] * c[j].inverse(),
+                    Some(p) => c[p] * self.rotations[t][j] * c[j].inverse(),
+                };
+            }
+        }
+        out
+    }
+
     /// A low-pass filtered copy (cut-off in Hz).
     pub fn filtered(&self, cutoff_hz: f64) -> Motion {
         let mut out = self.clone();
@@ -983,6 +1059,92 @@ impl Motion {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_mean_rest_pose_keeps_every_position_and_centres_the_rotations() {
+        use nalgebra::{UnitQuaternion, Vector3};
+        let joints = vec![
+            super::MotionJoint {
+                name: "root".into(),
+                parent: None,
+                offset: [0.0; 3],
+                end_site: None,
+                track_link: None,
+            },
+            super::MotionJoint {
+                name: "a".into(),
+                parent: Some(0),
+                offset: [0.0, 100.0, 0.0],
+                end_site: None,
+                track_link: Some((0, 0)),
+            },
+            super::MotionJoint {
+                name: "b".into(),
+                parent: Some(1),
+                offset: [0.0, 80.0, 0.0],
+                end_site: Some([0.0, 50.0, 0.0]),
+                track_link: Some((0, 1)),
+            },
+        ];
+        let nt = 20;
+        let rotations: Vec<Vec<UnitQuaternion<f64>>> = (0..nt)
+            .map(|t| {
+                let a = t as f64 * 0.05;
+                vec![
+                    UnitQuaternion::from_euler_angles(0.0, a, 0.0),
+                    UnitQuaternion::from_euler_angles(0.4 + a, 0.0, 0.2),
+                    UnitQuaternion::from_euler_angles(0.0, 0.0, 0.9 - 2.0 * a),
+                ]
+            })
+            .collect();
+        let m = super::Motion {
+            joints,
+            fps: 30.0,
+            root_positions: (0..nt).map(|t| [t as f64, 900.0, 0.0]).collect(),
+            rotations,
+            quality: vec![Default::default(); nt],
+        };
+        let r = m.with_mean_rest_pose();
+        for t in 0..nt {
+            let (p0, e0) = m.world_positions(t);
+            let (p1, e1) = r.world_positions(t);
+            for (a, b) in p0
+                .iter()
+                .chain(e0.iter().flatten())
+                .zip(p1.iter().chain(e1.iter().flatten()))
+            {
+                assert!(
+                    (Vector3::from(*a) - Vector3::from(*b)).norm() < 1e-9,
+                    "frame {t}"
+                );
+            }
+        }
+        // Bone lengths are kept, and each segment's world rotation now
+        // averages to the identity: the rest pose is the mean posture.
+        for (a, b) in m.joints.iter().zip(&r.joints) {
+            assert!((Vector3::from(a.offset).norm() - Vector3::from(b.offset).norm()).abs() < 1e-9);
+        }
+        let mut w = vec![UnitQuaternion::identity(); 3];
+        let mut sum = [nalgebra::Vector4::zeros(); 3];
+        for t in 0..nt {
+            for j in 0..3 {
+                w[j] = match r.joints[j].parent {
+                    None => r.rotations[t][j],
+                    Some(p) => w[p] * r.rotations[t][j],
+                };
+                let v = w[j].coords;
+                sum[j] += if v.w < 0.0 { -v } else { v };
+            }
+        }
+        for s in sum {
+            let q = s.normalize();
+            assert!(q.w.abs() > 1.0 - 1e-9, "mean world rotation {q:?}");
+        }
+        assert_ne!(
+            m.joints[2].offset, r.joints[2].offset,
+            "the rest pose changed"
+        );
+    }
+
     use super::*;
 
     #[test]

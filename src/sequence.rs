@@ -63,6 +63,10 @@ pub struct SequenceParams {
     /// (default), else structural; see [`crate::naming`].
     #[serde(default)]
     pub naming: Naming,
+    /// The posture of the output's zero rotations: the reference frame
+    /// (default) or every segment at its mean orientation.
+    #[serde(default)]
+    pub rest_pose: crate::motion::RestPose,
 }
 
 impl Default for SequenceParams {
@@ -75,6 +79,7 @@ impl Default for SequenceParams {
             track: Some(TrackParams::default()),
             body_model: None,
             naming: Naming::default(),
+            rest_pose: crate::motion::RestPose::default(),
         }
     }
 }
@@ -241,6 +246,9 @@ pub fn model_and_motion(
         r
     });
     crate::naming::apply(&mut raw, params.naming, thickness.as_deref());
+    if params.rest_pose == crate::motion::RestPose::Mean {
+        raw = raw.with_mean_rest_pose();
+    }
     let motion = match params.cutoff_hz {
         Some(c) => raw.filtered(c),
         None => raw.clone(),

@@ -513,3 +513,51 @@ fn solve_uses_the_recorded_frame_rate_and_errors_keep_their_details() {
         "bare voxkin shows the help"
     );
 }
+
+#[test]
+fn the_mean_rest_pose_moves_the_same_joints_and_names_are_humanoid() {
+    let d = tempfile::tempdir().unwrap();
+    let seq = d.path().join("seq");
+    synth(&seq, "human_waving", "30", &[]);
+    let solve = |out: &Path, extra: &[&str]| {
+        let mut a = vec![
+            "solve",
+            seq.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--no-filter",
+            "--quiet",
+        ];
+        a.extend_from_slice(extra);
+        let (ok, _, err) = run(&a);
+        assert!(ok, "{err}");
+        voxkin::bvh::Bvh::read(out).unwrap()
+    };
+    let reference = solve(&d.path().join("r.bvh"), &[]);
+    let mean = solve(&d.path().join("m.bvh"), &["--rest-pose", "mean"]);
+    let structural = solve(&d.path().join("s.bvh"), &["--names", "structural"]);
+    assert_eq!(reference.joints[0].name, "Hips");
+    assert!(reference.joint_index("Head").is_some());
+    assert!(
+        reference.joint_index("LeftArm").is_some() && reference.joint_index("RightUpLeg").is_some()
+    );
+    assert_eq!(structural.joints[0].name, "root");
+    assert_eq!(reference.frame_count, mean.frame_count);
+    let rest_moved = reference
+        .joints
+        .iter()
+        .zip(&mean.joints)
+        .any(|(a, b)| (0..3).any(|k| (a.offset[k] - b.offset[k]).abs() > 1e-3));
+    assert!(rest_moved, "a different rest pose");
+    for f in [0, 11, 29] {
+        // Metres with six decimals: the same world joints to a few microns.
+        for (a, b) in reference
+            .world_positions(f)
+            .iter()
+            .zip(mean.world_positions(f))
+        {
+            let d = (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt();
+            assert!(d < 1e-4, "frame {f}: {a:?} vs {b:?}");
+        }
+    }
+}

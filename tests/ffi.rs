@@ -194,6 +194,8 @@ fn solve_a_sequence_and_write_a_bvh_through_the_abi() {
             ("track", "off"),
             ("names", "humanoid"),
             ("names", "structural"),
+            ("rest_pose", "mean"),
+            ("rest_pose", "reference"),
         ] {
             assert_eq!(set(k, v), voxkin_status::VOXKIN_STATUS_OK, "{k}={v}");
         }

@@ -26,6 +26,10 @@ pub struct CaptureCmd {
     /// is a humanoid's) or structural (root, b<branch>_l<link>).
     #[arg(long, value_enum, default_value = "humanoid")]
     names: super::solve::NamesArg,
+    /// Rest pose (all rotations zero): the reference frame's posture, or
+    /// every segment at its mean orientation over the sequence.
+    #[arg(long, value_enum, default_value = "reference")]
+    rest_pose: super::solve::RestPoseArg,
     /// Also write PNG figures of every stage into this folder.
     #[arg(long, value_name = "DIR")]
     figures: Option<PathBuf>,
@@ -61,6 +65,7 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
         track: (!cmd.no_track).then(voxkin::track::TrackParams::default),
         up,
         naming: cmd.names.naming(),
+        rest_pose: cmd.rest_pose.rest_pose(),
         ..SequenceParams::default()
     };
     // Every parameter and output path is checked before any carving.

@@ -33,6 +33,21 @@ impl Units {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+pub enum RestPoseArg {
+    Reference,
+    Mean,
+}
+
+impl RestPoseArg {
+    pub fn rest_pose(self) -> voxkin::motion::RestPose {
+        match self {
+            RestPoseArg::Reference => voxkin::motion::RestPose::Reference,
+            RestPoseArg::Mean => voxkin::motion::RestPose::Mean,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 pub enum NamesArg {
     Humanoid,
     Structural,
@@ -77,6 +92,10 @@ pub struct SolveArgs {
     /// is a humanoid's) or structural (root, b<branch>_l<link>).
     #[arg(long, value_enum, default_value = "humanoid")]
     names: NamesArg,
+    /// Rest pose (all rotations zero): the reference frame's posture, or
+    /// every segment at its mean orientation over the sequence.
+    #[arg(long, value_enum, default_value = "reference")]
+    rest_pose: RestPoseArg,
     /// Also write PNG figures of every stage into this folder.
     #[arg(long, value_name = "DIR")]
     figures: Option<PathBuf>,
@@ -325,6 +344,7 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
         up,
         track: (!args.no_track).then(TrackParams::default),
         naming: args.names.naming(),
+        rest_pose: args.rest_pose.rest_pose(),
         ..SequenceParams::default()
     };
     let report_path = args

@@ -556,7 +556,9 @@ pub unsafe extern "C" fn voxkin_sequence_new(
 /// by `voxkin_sequence_write_model` or `voxkin solve --model-out`, tracked
 /// instead of acquiring one; "none" drops it), and "names" ("humanoid",
 /// the default: humanoid joint names when the tree is one, or
-/// "structural"). The sequence is unchanged when the
+/// "structural"), and "rest_pose" ("reference", the default: the
+/// reference frame's posture, or "mean": every segment at its mean
+/// orientation). The sequence is unchanged when the
 /// value is invalid.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_set_option(
@@ -616,6 +618,17 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
                     _ => {
                         return Err(invalid(format!(
                             "option names: '{v}' is not humanoid or structural"
+                        )))
+                    }
+                }
+            }
+            "rest_pose" => {
+                p.rest_pose = match v.trim() {
+                    "reference" => crate::motion::RestPose::Reference,
+                    "mean" => crate::motion::RestPose::Mean,
+                    _ => {
+                        return Err(invalid(format!(
+                            "option rest_pose: '{v}' is not reference or mean"
                         )))
                     }
                 }

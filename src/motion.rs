@@ -973,11 +973,11 @@ impl Motion {
                 joint.end_site = Some((c[j] * v3(e)).into());
             }
         }
-        for t in 0..nt {
+        for ((row, w), orig) in out.rotations.iter_mut().zip(&world).zip(&self.rotations) {
             for j in 0..nj {
-                out.rotations[t][j] = match self.joints[j].parent {
-                    None => world[t][j] * c[j].inverse(),
-                    Some(p) => c[p] * self.rotations[t][j] * c[j].inverse(),
+                row[j] = match self.joints[j].parent {
+                    None => w[j] * c[j].inverse(),
+                    Some(p) => c[p] * orig[j] * c[j].inverse(),
                 };
             }
         }
@@ -1123,7 +1123,7 @@ mod tests {
         for (a, b) in m.joints.iter().zip(&r.joints) {
             assert!((Vector3::from(a.offset).norm() - Vector3::from(b.offset).norm()).abs() < 1e-9);
         }
-        let mut w = vec![UnitQuaternion::identity(); 3];
+        let mut w = [UnitQuaternion::identity(); 3];
         let mut sum = [nalgebra::Vector4::zeros(); 3];
         for t in 0..nt {
             for j in 0..3 {

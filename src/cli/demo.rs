@@ -111,6 +111,8 @@ struct SubjectRun {
     frames: usize,
     mean_voxels: f64,
     evaluation: Evaluation,
+    /// The output got humanoid joint names.
+    humanoid: bool,
     seconds: StageSeconds,
 }
 
@@ -246,6 +248,7 @@ fn run_subject(
         frames: n,
         mean_voxels: volumes.iter().map(|v| v.0.len() as f64).sum::<f64>() / n as f64,
         evaluation: evaluate(&subject, &out.motion),
+        humanoid: out.motion.joints[0].name == "Hips",
         seconds,
     })
 }
@@ -277,6 +280,7 @@ pub fn run(args: DemoArgs) -> Result<(), CliError> {
             "evaluation": r.evaluation,
             "mean_end_effector_mm": r.evaluation.mean_end_effector_mm(),
             "mean_moving_joint_mm": r.evaluation.mean_moving_joint_mm(),
+            "humanoid_names": r.humanoid,
             "seconds": r.seconds,
         })).collect::<Vec<_>>(),
         "total_seconds": start.elapsed().as_secs_f64(),
@@ -302,8 +306,9 @@ pub fn run(args: DemoArgs) -> Result<(), CliError> {
                 .map(|j| j.worst_mm)
                 .fold(0.0, f64::max);
             println!(
-                "{} ({}): {} frames, {:.0} voxels a frame; {} joints and {} end sites found (truth: {} and {})",
-                r.folder, r.preset, r.frames, r.mean_voxels, e.found_joints, e.found_terminals, e.truth_joints, e.truth_terminals
+                "{} ({}): {} frames, {:.0} voxels a frame; {} joints and {} end sites found (truth: {} and {}); {} joint names",
+                r.folder, r.preset, r.frames, r.mean_voxels, e.found_joints, e.found_terminals, e.truth_joints, e.truth_terminals,
+                if r.humanoid { "humanoid" } else { "structural" }
             );
             println!(
                 "  end effectors {:.1} mm mean ({:.2} voxels), worst frame {:.1} mm; moving joints {:.1} mm ({:.2} voxels)",

@@ -312,15 +312,21 @@ pub const INTRINSIC_SIZE: (u32, u32) = (640, 640);
 
 /// The volume in intrinsic (Isomap) space, its first two axes, each voxel
 /// coloured by its concentric shell (`floor(S |y - m| / r_max)`), with the
-/// shells' outlines: the paper's figure 4.
-pub fn intrinsic_figure(frame: usize, intrinsic: &[[f64; 3]], shells: usize) -> RgbImage {
+/// shells' outlines and, when given, the principal curves (a tree in
+/// intrinsic coordinates, black): the paper's figure 4.
+pub fn intrinsic_figure(
+    frame: usize,
+    intrinsic: &[[f64; 3]],
+    shells: usize,
+    curves: Option<&Tree>,
+) -> RgbImage {
     let (w, h) = INTRINSIC_SIZE;
     let mut c = Canvas::new(w, h);
     let shells = shells.max(1);
     c.text(
         16.0,
         12.0,
-        &format!("FRAME {frame}: INTRINSIC SPACE, {shells} SHELLS"),
+        &format!("FRAME {frame}: INTRINSIC SPACE, {shells} SHELLS AND CURVES"),
         2,
         INK,
     );
@@ -359,6 +365,14 @@ pub fn intrinsic_figure(frame: usize, intrinsic: &[[f64; 3]], shells: usize) -> 
         let s = ((shells as f64 * radius(&p) / r_max).floor() as usize).min(shells - 1);
         let q = panel.map([p[0], p[1]]);
         c.disc(q[0], q[1], 1.6, PALETTE[s % PALETTE.len()]);
+    }
+    if let Some(t) = curves {
+        for (k, p) in t.points.iter().enumerate() {
+            if let Some(par) = t.parents[k] {
+                let q = t.points[par];
+                c.line(panel.map([p[0], p[1]]), panel.map([q[0], q[1]]), 2.0, INK);
+            }
+        }
     }
     c.into_image()
 }
@@ -635,10 +649,30 @@ pub fn sequence_figures(
             what: format!("frame {t}: the volume from the front and the side, its skeleton curve and the posture"),
             image: img,
         });
+        // The principal curves in intrinsic space: each skeleton-curve node
+        // at the intrinsic coordinates of its nearest voxel.
+        let centres = sol.volume.centres();
+        let in_intrinsic: Vec<[f64; 3]> = sol
+            .skeleton
+            .nodes
+            .iter()
+            .map(|n| {
+                let d2 = |c: &[f64; 3]| (0..3).map(|a| (c[a] - n.position[a]).powi(2)).sum::<f64>();
+                (0..centres.len())
+                    .min_by(|&a, &b| d2(&centres[a]).total_cmp(&d2(&centres[b])))
+                    .map_or([0.0; 3], |k| sol.intrinsic[k])
+            })
+            .collect();
+        let curves = Tree {
+            points: &in_intrinsic,
+            parents: &curve_parents,
+        };
         figs.push(Figure {
             file: format!("frame_{t:04}_intrinsic.png"),
-            what: format!("frame {t}: the volume in intrinsic (Isomap) space, coloured by shell"),
-            image: intrinsic_figure(t, &sol.intrinsic, sol.shells),
+            what: format!(
+                "frame {t}: the volume in intrinsic (Isomap) space, coloured by shell, with its principal curves"
+            ),
+            image: intrinsic_figure(t, &sol.intrinsic, sol.shells, Some(&curves)),
         });
     }
     let frames: Vec<FrameModel> = frame_models
@@ -726,7 +760,7 @@ mod tests {
     fn shells_colour_the_intrinsic_figure() {
         // A line of points: the outer shell's colour appears at its ends.
         let pts: Vec<[f64; 3]> = (0..101).map(|i| [i as f64 - 50.0, 0.0, 0.0]).collect();
-        let img = intrinsic_figure(0, &pts, 3);
+        let img = intrinsic_figure(0, &pts, 3, None);
         assert_eq!(img.dimensions(), INTRINSIC_SIZE);
         let colours: std::collections::HashSet<[u8; 3]> = img.pixels().map(|p| p.0).collect();
         for (s, colour) in PALETTE.iter().take(3).enumerate() {

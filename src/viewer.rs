@@ -27,6 +27,17 @@ pub struct CurveOverlay {
 /// The viewer page of `bvh_text`, titled `title`, with an optional
 /// skeleton-curve overlay per frame.
 pub fn html(bvh_text: &str, title: &str, curves: Option<&[Option<CurveOverlay>]>) -> String {
+    html_with_voxels(bvh_text, title, curves, None)
+}
+
+/// [`html`] with, optionally, each frame's voxels (points in the BVH's
+/// units and axes) drawn behind the skeleton.
+pub fn html_with_voxels(
+    bvh_text: &str,
+    title: &str,
+    curves: Option<&[Option<CurveOverlay>]>,
+    voxels: Option<&[Vec<[f64; 3]>]>,
+) -> String {
     let curves = curves.map(|c| {
         c.iter()
             .map(|f| {
@@ -35,7 +46,17 @@ pub fn html(bvh_text: &str, title: &str, curves: Option<&[Option<CurveOverlay>]>
             })
             .collect::<Vec<_>>()
     });
-    let data = json!({"bvh": bvh_text, "title": title, "curves": curves});
+    // Voxels as flat coordinate lists, rounded to 1e-4 of the unit.
+    let voxels = voxels.map(|v| {
+        v.iter()
+            .map(|f| {
+                f.iter()
+                    .flat_map(|p| p.map(|x| (x * 1e4).round() / 1e4))
+                    .collect::<Vec<f64>>()
+            })
+            .collect::<Vec<_>>()
+    });
+    let data = json!({"bvh": bvh_text, "title": title, "curves": curves, "voxels": voxels});
     // Inside <script>, "</" must not appear: JSON allows "<" as \u003c.
     let text = data.to_string().replace('<', "\\u003c");
     TEMPLATE.replace("__VOXKIN_DATA__", &text)
@@ -99,6 +120,22 @@ mod tests {
         );
         assert!(page.contains("\\u003c/script>"));
         assert!(!page.contains("__VOXKIN_DATA__"));
+    }
+
+    #[test]
+    fn voxels_are_embedded_per_frame() {
+        let page = html_with_voxels(
+            "HIERARCHY",
+            "t",
+            None,
+            Some(&[vec![[1.0, 2.0, 3.00004]], vec![]]),
+        );
+        assert!(
+            page.contains("\"voxels\":[[1.0,2.0,3.0],[]]"),
+            "{}",
+            &page[page.len() - 300..]
+        );
+        assert!(html("HIERARCHY", "t", None).contains("\"voxels\":null"));
     }
 
     #[test]

@@ -15,6 +15,13 @@ pub struct ViewArgs {
     /// Draw the motion alone, without the sidecar's skeleton curves.
     #[arg(long, conflicts_with = "sidecar")]
     no_curves: bool,
+    /// Folder of the PLY volumes the BVH was solved from: each frame's
+    /// voxels are drawn too (surface voxels, at most 4000 a frame).
+    #[arg(long, value_name = "DIR")]
+    volumes: Option<PathBuf>,
+    /// Up axis of those volumes' world [default: the sidecar's, else y].
+    #[arg(long, value_enum)]
+    up: Option<super::solve::UpArg>,
     /// Output HTML page [default: the BVH path with .html].
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
@@ -44,6 +51,57 @@ fn open_in_browser(page: &std::path::Path) -> bool {
         .stderr(std::process::Stdio::null())
         .spawn()
         .is_ok()
+}
+
+/// Each frame's surface voxels (at most 4000, evenly thinned) in the BVH's
+/// units and Y-up axes.
+fn load_voxels(
+    dir: &std::path::Path,
+    args: &ViewArgs,
+    sidecar: Option<&std::path::Path>,
+    frames: usize,
+) -> Result<Vec<Vec<[f64; 3]>>, CliError> {
+    let side: Option<serde_json::Value> = sidecar
+        .and_then(|p| std::fs::read(p).ok())
+        .and_then(|b| serde_json::from_slice(&b).ok());
+    let z_up = match args.up {
+        Some(super::solve::UpArg::Z) => true,
+        Some(super::solve::UpArg::Y) => false,
+        None => side.as_ref().is_some_and(|s| s["input_up"] == "z"),
+    };
+    let mm_per_unit = match side.as_ref().and_then(|s| s["bvh_units"].as_str()) {
+        Some("mm") => 1.0,
+        Some("cm") => 10.0,
+        Some("m") | None => 1000.0,
+        Some(u) => return Err(format!("unknown bvh_units '{u}' in the sidecar").into()),
+    };
+    let files = voxkin::frames::list_frames(dir)?;
+    if files.len() != frames {
+        return Err(format!(
+            "{}: {} volumes, but the BVH has {frames} frames",
+            dir.display(),
+            files.len()
+        )
+        .into());
+    }
+    files
+        .iter()
+        .map(|f| -> Result<Vec<[f64; 3]>, CliError> {
+            let v = voxkin::ply::read_volume_allow_empty(f, None)?;
+            let up = if z_up {
+                voxkin::synth::Up::Z
+            } else {
+                voxkin::synth::Up::Y
+            };
+            let surface = voxkin::sequence::frame_data(&v, up).points;
+            let step = surface.len().div_ceil(4000).max(1);
+            Ok(surface
+                .iter()
+                .step_by(step)
+                .map(|p| [p.x / mm_per_unit, p.y / mm_per_unit, p.z / mm_per_unit])
+                .collect())
+        })
+        .collect()
 }
 
 pub fn run(args: ViewArgs) -> Result<(), CliError> {
@@ -84,12 +142,22 @@ pub fn run(args: ViewArgs) -> Result<(), CliError> {
             Some(c)
         }
     };
+    let voxels = match &args.volumes {
+        None => None,
+        Some(dir) => Some(load_voxels(
+            dir,
+            &args,
+            sidecar.as_deref(),
+            bvh.frame_count,
+        )?),
+    };
     let title = args
         .bvh
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let page = voxkin::viewer::html(&text, &title, curves.as_deref());
+    let page =
+        voxkin::viewer::html_with_voxels(&text, &title, curves.as_deref(), voxels.as_deref());
     voxkin::fsutil::write_atomic(&out, page.as_bytes())
         .map_err(|e| format!("{}: {e}", out.display()))?;
     let opened = !args.no_open && open_in_browser(&out);

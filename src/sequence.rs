@@ -236,14 +236,22 @@ pub fn model_and_motion(
         Some(t) => t.motion.clone(),
         None => initial.clone(),
     };
+    // Each joint's distal thickness: the radius of its capsule that reaches
+    // farthest from it (a head ends thick, a hand thin, whatever the link
+    // takes in on its way).
     let thickness: Option<Vec<f64>> = tracked.as_ref().map(|t| {
-        let mut r = vec![0.0f64; t.motion.joints.len()];
+        let mut far = vec![(f64::NEG_INFINITY, 0.0f64); t.motion.joints.len()];
         for c in &t.model.capsules {
-            if let Some(x) = r.get_mut(c.joint) {
-                *x = x.max(c.ra.max(c.rb));
+            let reach = nalgebra::Vector3::from(c.a)
+                .norm()
+                .max(nalgebra::Vector3::from(c.b).norm());
+            if let Some(x) = far.get_mut(c.joint) {
+                if reach > x.0 {
+                    *x = (reach, c.ra.max(c.rb));
+                }
             }
         }
-        r
+        far.into_iter().map(|x| x.1).collect()
     });
     crate::naming::apply(&mut raw, params.naming, thickness.as_deref());
     if params.rest_pose == crate::motion::RestPose::Mean {

@@ -172,7 +172,11 @@ fn real_motions_get_humanoid_names_with_left_and_right() {
     // tracking failures, not naming ones (16_36's arms are held against the
     // chest and the model has four limbs; in 14_19 the model's left arm
     // does not follow the hand raised to the face).
-    if tried > 0 {
+    if tried < files.len() {
+        // The excerpts of tests/data are other, shorter windows of four of
+        // the files: the count is checked on the ten of ../shared only.
+        println!("skipped the count check: it needs the ten motions of ../shared");
+    } else {
         assert!(
             right * 10 >= tried * 8,
             "only {right} of {tried} files name all five limbs correctly"

@@ -58,6 +58,32 @@ typedef struct voxkin_solver voxkin_solver;
 // The occupied voxels of one frame.
 typedef struct voxkin_volume voxkin_volume;
 
+// One camera given in memory (OpenCV's model).
+typedef struct voxkin_camera {
+  // Name (UTF-8, NUL-terminated; unique in the rig).
+  const char *name;
+  // Image width in pixels.
+  uint32_t width;
+  // Image height in pixels.
+  uint32_t height;
+  // `{fx, s, cx, 0, fy, cy, 0, 0, 1}`, row-major.
+  double k[9];
+  // `{k1, k2, p1, p2, k3}`.
+  double dist[5];
+  // World-to-camera rotation, row-major (`x_cam = R X + t`); ignored
+  // when `use_rvec` is non-zero.
+  double r[9];
+  // The rotation as a Rodrigues vector (axis times angle, radians), used
+  // when `use_rvec` is non-zero.
+  double rvec[3];
+  // Non-zero: take the rotation from `rvec`.
+  int32_t use_rvec;
+  // World-to-camera translation, in units of `mm_per_unit` mm.
+  double t[3];
+  // Millimetres per unit of `t` (1 for mm, 1000 for m).
+  double mm_per_unit;
+} voxkin_camera;
+
 // A borrowed 8-bit mask: row `y` starts at `data + y * stride`.
 typedef struct voxkin_mask {
   // Pixel bytes.
@@ -192,12 +218,72 @@ enum voxkin_status voxkin_sequence_write_bvh(const struct voxkin_sequence *seq,
 // "body_model" option. Fails when tracking is off.
 enum voxkin_status voxkin_sequence_write_model(const struct voxkin_sequence *seq, const char *path);
 
+// Runs the normaliser, motion and tracking passes on the frames pushed so
+// far and keeps the result in the sequence, for `voxkin_sequence_bvh`,
+// `_joint_count`, `_joint_name`, `_joint_parents` and `_pose`. A later
+// push or option clears it.
+enum voxkin_status voxkin_sequence_finish(struct voxkin_sequence *seq);
+
+// The finished motion as BVH text (lengths in units of `mm_per_unit`
+// mm), copied into `buf` by the copy-out rule: `*needed` gets the length
+// (without the NUL); a NULL `buf` only asks for it; a `buf` of `len <=
+// *needed` bytes fails with `VOXKIN_STATUS_BUFFER_TOO_SMALL`.
+enum voxkin_status voxkin_sequence_bvh(const struct voxkin_sequence *seq,
+                                       double mm_per_unit,
+                                       char *buf,
+                                       size_t len,
+                                       size_t *needed);
+
+// Joints of the finished motion (0 for NULL or before
+// `voxkin_sequence_finish`).
+size_t voxkin_sequence_joint_count(const struct voxkin_sequence *seq);
+
+// The name of joint `joint` of the finished motion, by the copy-out rule
+// of `voxkin_sequence_bvh`.
+enum voxkin_status voxkin_sequence_joint_name(const struct voxkin_sequence *seq,
+                                              size_t joint,
+                                              char *buf,
+                                              size_t len,
+                                              size_t *needed);
+
+// The parent of every joint of the finished motion (-1 at the root) into
+// `parents`, which holds `capacity` entries (at least the joint count).
+enum voxkin_status voxkin_sequence_joint_parents(const struct voxkin_sequence *seq,
+                                                 int64_t *parents,
+                                                 size_t capacity);
+
+// Frame `frame` of the finished (filtered) motion: world joint positions
+// (mm, Y-up; `x y z` per joint) into `xyz` and local joint rotations
+// (unit quaternions `w x y z` per joint, relative to the parent's frame;
+// the root's is its world rotation) into `wxyz`; either may be NULL. Each
+// holds `capacity` joints (at least the joint count).
+enum voxkin_status voxkin_sequence_pose(const struct voxkin_sequence *seq,
+                                        size_t frame,
+                                        double *xyz,
+                                        double *wxyz,
+                                        size_t capacity);
+
 // Frees a sequence (NULL is a no-op).
 void voxkin_sequence_free(struct voxkin_sequence *seq);
 
 // Loads a calibration (anipose/FreeMoCap/Pose2Sim TOML, EasyMocap YAML,
 // Middlebury par); `mm_per_unit` <= 0 uses the format's unit.
 enum voxkin_status voxkin_rig_load(const char *path, double mm_per_unit, struct voxkin_rig **out);
+
+// A rig from `count` cameras given in memory (no file), checked like a
+// calibration file: image sizes, the intrinsic matrix's form, finite
+// numbers, a rotation, unique non-empty names.
+enum voxkin_status voxkin_rig_new(const struct voxkin_camera *cameras,
+                                  size_t count,
+                                  struct voxkin_rig **out);
+
+// The name of camera `index` (rig order, which is mask order), by the
+// copy-out rule of `voxkin_sequence_bvh`.
+enum voxkin_status voxkin_rig_camera_name(const struct voxkin_rig *rig,
+                                          size_t index,
+                                          char *buf,
+                                          size_t len,
+                                          size_t *needed);
 
 // Number of cameras (0 for NULL).
 size_t voxkin_rig_camera_count(const struct voxkin_rig *rig);
@@ -220,6 +306,17 @@ enum voxkin_status voxkin_carver_carve(const struct voxkin_carver *carver,
                                        const struct voxkin_mask *masks,
                                        size_t count,
                                        struct voxkin_volume **out);
+
+// Sets one carve-time option by name: "threshold" (0..=255: mask values
+// above it are foreground), "min_views" (silhouette votes a voxel needs;
+// 0 = every camera that sees it), "min_seen" (>= 1: a voxel fewer cameras
+// see stays empty; default 2), "exhaustive" ("on": test every voxel,
+// "off": skip cells the cameras prove empty; same result). The look-up
+// tables are kept. Not to be called while another thread carves with the
+// carver; unchanged when the value is invalid.
+enum voxkin_status voxkin_carver_set_option(struct voxkin_carver *carver,
+                                            const char *key,
+                                            const char *value);
 
 // Frees a carver (NULL is a no-op).
 void voxkin_carver_free(struct voxkin_carver *carver);

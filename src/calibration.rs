@@ -62,6 +62,8 @@ pub enum CalibFormat {
     EasyMocap,
     /// Middlebury multi-view `*_par.txt`.
     Middlebury,
+    /// Built in memory ([`rig_from_parts`], `voxkin_rig_new`), in mm.
+    Memory,
 }
 
 impl CalibFormat {
@@ -70,6 +72,7 @@ impl CalibFormat {
         match self {
             CalibFormat::Anipose | CalibFormat::FreeMocap => 1.0,
             CalibFormat::Pose2Sim | CalibFormat::EasyMocap | CalibFormat::Middlebury => 1000.0,
+            CalibFormat::Memory => 1.0,
         }
     }
 }
@@ -207,6 +210,72 @@ fn pinhole(
             r,
             t: Vector3::from(t) * mm,
         },
+    })
+}
+
+/// One camera given in memory (OpenCV's model; lengths in mm).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraParts {
+    /// Camera name (unique in the rig).
+    pub name: String,
+    /// Image size in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// `[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`, row-major.
+    pub k: [f64; 9],
+    /// `k1, k2, p1, p2, k3`.
+    pub dist: [f64; 5],
+    /// World-to-camera rotation, row-major (`x_cam = R X + t`).
+    pub r: [f64; 9],
+    /// World-to-camera translation (mm).
+    pub t: [f64; 3],
+}
+
+/// A rig from cameras given in memory, checked like a file's: sizes, the
+/// intrinsic matrix's form, finite numbers, a rotation matrix, and names
+/// that are unique and not empty. Errors name the camera (by index when
+/// its name is the problem).
+pub fn rig_from_parts(parts: &[CameraParts]) -> Result<Rig, CalibError> {
+    let path = Path::new("<memory>");
+    let mut cameras = Vec::with_capacity(parts.len());
+    for (i, p) in parts.iter().enumerate() {
+        let ctx = Ctx {
+            path,
+            camera: if p.name.is_empty() {
+                format!("#{i}")
+            } else {
+                p.name.clone()
+            },
+        };
+        if p.name.is_empty() {
+            return Err(ctx.field("name", "is empty"));
+        }
+        if parts[..i].iter().any(|q| q.name == p.name) {
+            return Err(ctx.field("name", "is used by an earlier camera"));
+        }
+        let r = Matrix3::from_row_slice(&p.r);
+        finite(&ctx, "rotation", &p.r)?;
+        cameras.push(pinhole(
+            &ctx,
+            [p.width as f64, p.height as f64],
+            p.k,
+            &p.dist,
+            r,
+            p.t,
+            1.0,
+        )?);
+    }
+    if cameras.is_empty() {
+        return Err(CalibError::Format {
+            path: path.to_path_buf(),
+            problem: "no cameras".into(),
+        });
+    }
+    Ok(Rig {
+        cameras,
+        format: CalibFormat::Memory,
+        mm_per_unit: 1.0,
     })
 }
 

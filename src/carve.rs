@@ -509,6 +509,37 @@ impl Carver {
         })
     }
 
+    /// The carve-time parameters.
+    pub fn params(&self) -> &CarveParams {
+        &self.params
+    }
+
+    /// Changes the carve-time parameters (votes, `min_seen`, threshold,
+    /// coarse-to-fine) without rebuilding the look-up tables; the coarse
+    /// tables are built when coarse-to-fine is first turned on.
+    /// `max_table_bytes` is kept as it was.
+    pub fn set_params(&mut self, params: CarveParams) -> Result<(), CarveError> {
+        if let Some(k) = params.min_views {
+            if k == 0 || k > self.cameras.len() {
+                return Err(CarveError::BadParameter(format!(
+                    "min_views must be in 1..={}, got {k}",
+                    self.cameras.len()
+                )));
+            }
+        }
+        if params.min_seen == 0 {
+            return Err(CarveError::BadParameter("min_seen must be >= 1".into()));
+        }
+        if params.coarse_to_fine && self.coarse.is_none() {
+            self.coarse = Some(Coarse::build(&self.cameras, self.fine.grid)?);
+        }
+        self.params = CarveParams {
+            max_table_bytes: self.params.max_table_bytes,
+            ..params
+        };
+        Ok(())
+    }
+
     /// Bytes held by the look-up tables.
     pub fn table_bytes(&self) -> usize {
         4 * self.fine.lut.len() + self.coarse.as_ref().map_or(0, Coarse::bytes)

@@ -483,3 +483,312 @@ fn the_abi_refuses_what_the_tool_refuses() {
         );
     }
 }
+
+/// The ring's cameras as the C ABI's in-memory descriptions.
+fn camera_descs(
+    cams: &[voxkin::camera::Camera],
+    names: &[CString],
+    rvec: bool,
+) -> Vec<voxkin_camera> {
+    cams.iter()
+        .zip(names)
+        .map(|(c, name)| {
+            let voxkin::camera::Projection::Pinhole { k, dist, r, t } = &c.projection else {
+                panic!("ring cameras are pinhole")
+            };
+            // Through a quaternion: stable at half-turns (Rotation3's
+            // axis is not, and one ring camera turns by exactly pi).
+            let rv = nalgebra::UnitQuaternion::from_rotation_matrix(
+                &nalgebra::Rotation3::from_matrix_unchecked(*r),
+            )
+            .scaled_axis();
+            voxkin_camera {
+                name: name.as_ptr(),
+                width: c.width,
+                height: c.height,
+                k: std::array::from_fn(|i| k[(i / 3, i % 3)]),
+                dist: *dist,
+                r: std::array::from_fn(|i| r[(i / 3, i % 3)]),
+                rvec: [rv.x, rv.y, rv.z],
+                use_rvec: i32::from(rvec),
+                t: [t.x / 1000.0, t.y / 1000.0, t.z / 1000.0],
+                mm_per_unit: 1000.0,
+            }
+        })
+        .collect()
+}
+
+unsafe fn text(f: impl Fn(*mut std::ffi::c_char, usize, *mut usize) -> voxkin_status) -> String {
+    let mut needed = 0usize;
+    assert_eq!(
+        f(null_mut(), 0, &mut needed),
+        voxkin_status::VOXKIN_STATUS_OK
+    );
+    let mut small = vec![0u8; needed];
+    assert_eq!(
+        f(small.as_mut_ptr() as *mut _, needed, &mut needed),
+        voxkin_status::VOXKIN_STATUS_BUFFER_TOO_SMALL,
+        "no room for the NUL"
+    );
+    assert!(
+        small.iter().all(|&b| b == 0),
+        "nothing written when too small"
+    );
+    let mut buf = vec![0xffu8; needed + 1];
+    assert_eq!(
+        f(buf.as_mut_ptr() as *mut _, buf.len(), &mut needed),
+        voxkin_status::VOXKIN_STATUS_OK
+    );
+    assert_eq!(buf[needed], 0, "NUL-terminated");
+    String::from_utf8(buf[..needed].to_vec()).unwrap()
+}
+
+#[test]
+fn a_rig_from_memory_carves_like_its_file_and_carver_options_take() {
+    let s = preset("human_waving", 1).unwrap();
+    let cams = RingRig {
+        cameras: 4,
+        width: 320,
+        image_height: 240,
+        focal: 350.0,
+        ..RingRig::default()
+    }
+    .build();
+    let masks: Vec<Vec<u8>> = cams.iter().map(|c| s.silhouette(0, c)).collect();
+    let views: Vec<voxkin_mask> = masks
+        .iter()
+        .map(|m| voxkin_mask {
+            data: m.as_ptr(),
+            width: 320,
+            height: 240,
+            stride: 320,
+        })
+        .collect();
+    let names: Vec<CString> = cams
+        .iter()
+        .map(|c| CString::new(c.name.clone()).unwrap())
+        .collect();
+    let bounds = [-1000.0, 0.0, -800.0, 1000.0, 2000.0, 800.0];
+    let carve = |rig: *const voxkin_rig, opts: &[(&str, &str)]| unsafe {
+        let mut carver = null_mut();
+        assert_eq!(
+            voxkin_carver_new(rig, bounds.as_ptr(), 25.0, 0, 127, &mut carver),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        for (k, v) in opts {
+            let (k, v) = (CString::new(*k).unwrap(), CString::new(*v).unwrap());
+            assert_eq!(
+                voxkin_carver_set_option(carver, k.as_ptr(), v.as_ptr()),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+        }
+        let mut vol = null_mut();
+        assert_eq!(
+            voxkin_carver_carve(carver, views.as_ptr(), views.len(), &mut vol),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let n = voxkin_volume_len(vol);
+        voxkin_volume_free(vol);
+        voxkin_carver_free(carver);
+        n
+    };
+    unsafe {
+        let direct = {
+            let grid = voxkin::grid::VoxelGrid::from_bounds(
+                [-1000.0, 0.0, -800.0],
+                [1000.0, 2000.0, 800.0],
+                25.0,
+            )
+            .unwrap();
+            let c = voxkin::carve::Carver::new(&cams, grid, Default::default()).unwrap();
+            let v: Vec<voxkin::carve::MaskView> = masks
+                .iter()
+                .map(|m| voxkin::carve::MaskView::packed(m, 320, 240))
+                .collect();
+            c.carve(&v).unwrap().len()
+        };
+        for rvec in [false, true] {
+            let descs = camera_descs(&cams, &names, rvec);
+            let mut rig = null_mut();
+            assert_eq!(
+                voxkin_rig_new(descs.as_ptr(), descs.len(), &mut rig),
+                voxkin_status::VOXKIN_STATUS_OK,
+                "{}",
+                last_error()
+            );
+            assert_eq!(voxkin_rig_camera_count(rig), 4);
+            for (i, c) in cams.iter().enumerate() {
+                assert_eq!(
+                    text(|b, l, n| voxkin_rig_camera_name(rig, i, b, l, n)),
+                    c.name
+                );
+            }
+            let mut needed = 0;
+            assert_eq!(
+                voxkin_rig_camera_name(rig, 4, null_mut(), 0, &mut needed),
+                voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+            );
+            assert_eq!(carve(rig, &[]), direct, "rvec {rvec}: the same hull");
+            assert_eq!(carve(rig, &[("exhaustive", "on")]), direct);
+            assert!(
+                carve(rig, &[("min_views", "2")]) > direct,
+                "fewer votes keep more"
+            );
+            // Bad options are refused and change nothing.
+            let mut carver = null_mut();
+            voxkin_carver_new(rig, bounds.as_ptr(), 25.0, 0, 127, &mut carver);
+            for (k, v, needle) in [
+                ("threshold", "300", "above 255"),
+                ("min_views", "9", "min_views"),
+                ("min_seen", "0", "min_seen"),
+                ("exhaustive", "maybe", "on or off"),
+                ("colour", "1", "unknown option"),
+            ] {
+                let (k, v) = (CString::new(k).unwrap(), CString::new(v).unwrap());
+                assert_eq!(
+                    voxkin_carver_set_option(carver, k.as_ptr(), v.as_ptr()),
+                    voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+                );
+                assert!(last_error().contains(needle), "{}", last_error());
+            }
+            voxkin_carver_free(carver);
+            voxkin_rig_free(rig);
+        }
+        // What a file would be refused for is refused here, naming the camera.
+        let mut descs = camera_descs(&cams, &names, false);
+        descs[1].name = descs[0].name;
+        let mut rig = null_mut();
+        assert_eq!(
+            voxkin_rig_new(descs.as_ptr(), descs.len(), &mut rig),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("earlier camera"), "{}", last_error());
+        let mut descs = camera_descs(&cams, &names, false);
+        descs[2].r[0] = 2.0;
+        assert_eq!(
+            voxkin_rig_new(descs.as_ptr(), descs.len(), &mut rig),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(
+            last_error().contains("cam2") && last_error().contains("rotation"),
+            "{}",
+            last_error()
+        );
+        let mut descs = camera_descs(&cams, &names, false);
+        descs[0].name = null();
+        assert_eq!(
+            voxkin_rig_new(descs.as_ptr(), descs.len(), &mut rig),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        assert_eq!(
+            voxkin_rig_new(descs.as_ptr(), 0, &mut rig),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(rig.is_null());
+    }
+}
+
+#[test]
+fn a_finished_sequence_gives_its_bvh_joints_and_poses_in_memory() {
+    let s = preset("human_waving", 12).unwrap();
+    unsafe {
+        let mut solver = null_mut();
+        voxkin_solver_new(&mut solver);
+        let mut seq = null_mut();
+        assert_eq!(
+            voxkin_sequence_new(30.0, 6.0, &mut seq),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let push = |seq: *mut voxkin_sequence, t: usize| {
+            let pts: Vec<f64> = s
+                .scan(t, 20.0)
+                .unwrap()
+                .centres()
+                .into_iter()
+                .flatten()
+                .collect();
+            let mut vol = null_mut();
+            voxkin_volume_from_points(pts.as_ptr(), pts.len() / 3, 3, 20.0, &mut vol);
+            let mut frame = null_mut();
+            assert_eq!(
+                voxkin_solver_solve(solver, vol, &mut frame),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            assert_eq!(
+                voxkin_sequence_push(seq, frame),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            voxkin_frame_free(frame);
+            voxkin_volume_free(vol);
+        };
+        for t in 0..12 {
+            push(seq, t);
+        }
+        let mut needed = 0;
+        assert_eq!(
+            voxkin_sequence_bvh(seq, 1.0, null_mut(), 0, &mut needed),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(
+            last_error().contains("voxkin_sequence_finish"),
+            "{}",
+            last_error()
+        );
+        assert_eq!(voxkin_sequence_joint_count(seq), 0);
+        assert_eq!(voxkin_sequence_finish(seq), voxkin_status::VOXKIN_STATUS_OK);
+        let bvh_text = text(|b, l, n| voxkin_sequence_bvh(seq, 1.0, b, l, n));
+        let bvh = voxkin::bvh::Bvh::parse(std::path::Path::new("memory.bvh"), &bvh_text).unwrap();
+        assert_eq!(bvh.frame_count, 12);
+        let n = voxkin_sequence_joint_count(seq);
+        assert_eq!(n, bvh.joints.len());
+        let mut parents = vec![0i64; n];
+        assert_eq!(
+            voxkin_sequence_joint_parents(seq, parents.as_mut_ptr(), n - 1),
+            voxkin_status::VOXKIN_STATUS_BUFFER_TOO_SMALL
+        );
+        assert_eq!(
+            voxkin_sequence_joint_parents(seq, parents.as_mut_ptr(), n),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        for (j, bj) in bvh.joints.iter().enumerate() {
+            assert_eq!(
+                text(|b, l, k| voxkin_sequence_joint_name(seq, j, b, l, k)),
+                bj.name
+            );
+            assert_eq!(parents[j], bj.parent.map_or(-1, |p| p as i64));
+        }
+        // Poses: the BVH's own forward kinematics, and unit quaternions.
+        let mut xyz = vec![0.0; 3 * n];
+        let mut wxyz = vec![0.0; 4 * n];
+        for f in [0, 7, 11] {
+            assert_eq!(
+                voxkin_sequence_pose(seq, f, xyz.as_mut_ptr(), wxyz.as_mut_ptr(), n),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            for (j, p) in bvh.world_positions(f).iter().enumerate() {
+                for a in 0..3 {
+                    assert!((xyz[3 * j + a] - p[a]).abs() < 1e-3, "frame {f} joint {j}");
+                }
+                let q = &wxyz[4 * j..4 * j + 4];
+                assert!((q.iter().map(|x| x * x).sum::<f64>() - 1.0).abs() < 1e-9);
+            }
+        }
+        assert_eq!(
+            voxkin_sequence_pose(seq, 12, xyz.as_mut_ptr(), null_mut(), n),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        // A push makes the result stale: finish is due again.
+        push(seq, 0);
+        assert_eq!(voxkin_sequence_joint_count(seq), 0);
+        assert_eq!(
+            voxkin_sequence_pose(seq, 0, xyz.as_mut_ptr(), null_mut(), n),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert_eq!(
+            voxkin_sequence_finish(null_mut()),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        voxkin_sequence_free(seq);
+        voxkin_solver_free(solver);
+    }
+}

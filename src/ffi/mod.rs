@@ -193,6 +193,38 @@ unsafe fn put<T>(out: *mut *mut T, value: T) {
     *out = Box::into_raw(Box::new(value));
 }
 
+/// The copy-out rule for text: `*needed` receives the text's length in
+/// bytes (without the NUL); a NULL `buf` only asks for it; otherwise the
+/// text is copied NUL-terminated when `len > *needed`, and the call fails
+/// with `VOXKIN_STATUS_BUFFER_TOO_SMALL` (writing nothing to `buf`) when not.
+unsafe fn copy_text(
+    text: &str,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> Result<(), Failure> {
+    if needed.is_null() {
+        return Err(null("needed"));
+    }
+    *needed = text.len();
+    if buf.is_null() {
+        return Ok(());
+    }
+    if len <= text.len() {
+        return Err((
+            VOXKIN_STATUS_BUFFER_TOO_SMALL,
+            format!(
+                "buffer holds {len} bytes, the text needs {} and a NUL",
+                text.len()
+            ),
+        ));
+    }
+    check_span("buf", len, 1)?;
+    std::ptr::copy_nonoverlapping(text.as_ptr(), buf as *mut u8, text.len());
+    *buf.add(text.len()) = 0;
+    Ok(())
+}
+
 /// Copies the calling thread's last error message (NUL-terminated, cut to
 /// fit) into `buf` of `len` bytes, and returns the full message length
 /// (without the NUL). `buf` may be NULL to ask for the length.
@@ -510,6 +542,9 @@ pub struct voxkin_sequence {
     frames: Vec<Option<FrameModel>>,
     /// Surface voxels of every frame in the input world (for tracking).
     data: Vec<Option<FrameData>>,
+    /// The result of `voxkin_sequence_finish` (cleared by a push or an
+    /// option).
+    finished: Option<crate::sequence::ModelAndMotion>,
 }
 
 /// A sequence at `fps` frames per second, low-pass filtered at `cutoff_hz`
@@ -541,6 +576,7 @@ pub unsafe extern "C" fn voxkin_sequence_new(
                 params,
                 frames: Vec::new(),
                 data: Vec::new(),
+                finished: None,
             },
         );
         Ok(())
@@ -644,6 +680,7 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
         }
         p.validate().map_err(|e| invalid(e.to_string()))?;
         s.params = p;
+        s.finished = None;
         Ok(())
     })
 }
@@ -678,6 +715,7 @@ pub unsafe extern "C" fn voxkin_sequence_push(
         s.frames.push(f.map(|f| f.inner.model.clone()));
         s.data
             .push(f.map(|f| crate::track::surface_data(&f.inner.volume, |p| p)));
+        s.finished = None;
         Ok(())
     })
 }
@@ -788,6 +826,162 @@ pub unsafe extern "C" fn voxkin_sequence_write_model(
     })
 }
 
+/// Runs the normaliser, motion and tracking passes on the frames pushed so
+/// far and keeps the result in the sequence, for `voxkin_sequence_bvh`,
+/// `_joint_count`, `_joint_name`, `_joint_parents` and `_pose`. A later
+/// push or option clears it.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_finish(seq: *mut voxkin_sequence) -> voxkin_status {
+    run(|| {
+        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
+        let (frames, data) = sequence_inputs(s)?;
+        let out = model_and_motion(&frames, &data, &s.params)
+            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
+        s.finished = Some(out);
+        Ok(())
+    })
+}
+
+/// The finished result, or an error saying `voxkin_sequence_finish` is due.
+fn finished(s: &voxkin_sequence) -> Result<&crate::sequence::ModelAndMotion, Failure> {
+    s.finished.as_ref().ok_or_else(|| {
+        invalid("the sequence is not finished (call voxkin_sequence_finish after the last push)")
+    })
+}
+
+/// The finished motion as BVH text (lengths in units of `mm_per_unit`
+/// mm), copied into `buf` by the copy-out rule: `*needed` gets the length
+/// (without the NUL); a NULL `buf` only asks for it; a `buf` of `len <=
+/// *needed` bytes fails with `VOXKIN_STATUS_BUFFER_TOO_SMALL`.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_bvh(
+    seq: *const voxkin_sequence,
+    mm_per_unit: f64,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        if !(mm_per_unit.is_finite() && mm_per_unit > 0.0) {
+            return Err(invalid(format!(
+                "mm_per_unit must be finite and > 0, got {}",
+                crate::text::num(mm_per_unit)
+            )));
+        }
+        let text = crate::bvh::Bvh::from_motion(&finished(s)?.motion, mm_per_unit).to_text();
+        copy_text(&text, buf, len, needed)
+    })
+}
+
+/// Joints of the finished motion (0 for NULL or before
+/// `voxkin_sequence_finish`).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_joint_count(seq: *const voxkin_sequence) -> usize {
+    catch_unwind(|| {
+        seq.as_ref()
+            .and_then(|s| s.finished.as_ref())
+            .map_or(0, |f| f.motion.joints.len())
+    })
+    .unwrap_or(0)
+}
+
+/// The name of joint `joint` of the finished motion, by the copy-out rule
+/// of `voxkin_sequence_bvh`.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_joint_name(
+    seq: *const voxkin_sequence,
+    joint: usize,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        let m = &finished(s)?.motion;
+        let j = m.joints.get(joint).ok_or_else(|| {
+            invalid(format!(
+                "joint {joint}: the motion has {} joints",
+                m.joints.len()
+            ))
+        })?;
+        copy_text(&j.name, buf, len, needed)
+    })
+}
+
+/// The parent of every joint of the finished motion (-1 at the root) into
+/// `parents`, which holds `capacity` entries (at least the joint count).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_joint_parents(
+    seq: *const voxkin_sequence,
+    parents: *mut i64,
+    capacity: usize,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        if parents.is_null() {
+            return Err(null("parents"));
+        }
+        let m = &finished(s)?.motion;
+        let n = m.joints.len();
+        if capacity < n {
+            return Err((
+                VOXKIN_STATUS_BUFFER_TOO_SMALL,
+                format!("buffer holds {capacity} joints, the motion has {n}"),
+            ));
+        }
+        let out = std::slice::from_raw_parts_mut(parents, n);
+        for (o, j) in out.iter_mut().zip(&m.joints) {
+            *o = j.parent.map_or(-1, |p| p as i64);
+        }
+        Ok(())
+    })
+}
+
+/// Frame `frame` of the finished (filtered) motion: world joint positions
+/// (mm, Y-up; `x y z` per joint) into `xyz` and local joint rotations
+/// (unit quaternions `w x y z` per joint, relative to the parent's frame;
+/// the root's is its world rotation) into `wxyz`; either may be NULL. Each
+/// holds `capacity` joints (at least the joint count).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_pose(
+    seq: *const voxkin_sequence,
+    frame: usize,
+    xyz: *mut f64,
+    wxyz: *mut f64,
+    capacity: usize,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        let m = &finished(s)?.motion;
+        let (n, frames) = (m.joints.len(), m.frame_count());
+        if frame >= frames {
+            return Err(invalid(format!(
+                "frame {frame}: the motion has {frames} frames"
+            )));
+        }
+        if capacity < n {
+            return Err((
+                VOXKIN_STATUS_BUFFER_TOO_SMALL,
+                format!("buffers hold {capacity} joints, the motion has {n}"),
+            ));
+        }
+        if !xyz.is_null() {
+            let out = std::slice::from_raw_parts_mut(xyz, 3 * n);
+            for (o, p) in out.chunks_mut(3).zip(m.world_positions(frame).0) {
+                o.copy_from_slice(&p);
+            }
+        }
+        if !wxyz.is_null() {
+            let out = std::slice::from_raw_parts_mut(wxyz, 4 * n);
+            for (o, q) in out.chunks_mut(4).zip(&m.rotations[frame]) {
+                o.copy_from_slice(&[q.w, q.i, q.j, q.k]);
+            }
+        }
+        Ok(())
+    })
+}
+
 /// Frees a sequence (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_free(seq: *mut voxkin_sequence) {
@@ -824,6 +1018,117 @@ pub unsafe extern "C" fn voxkin_rig_load(
             .map_err(|e| (VOXKIN_STATUS_IO, e.to_string()))?;
         put(out, voxkin_rig { inner: rig });
         Ok(())
+    })
+}
+
+/// One camera given in memory (OpenCV's model).
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct voxkin_camera {
+    /// Name (UTF-8, NUL-terminated; unique in the rig).
+    pub name: *const c_char,
+    /// Image width in pixels.
+    pub width: u32,
+    /// Image height in pixels.
+    pub height: u32,
+    /// `{fx, s, cx, 0, fy, cy, 0, 0, 1}`, row-major.
+    pub k: [f64; 9],
+    /// `{k1, k2, p1, p2, k3}`.
+    pub dist: [f64; 5],
+    /// World-to-camera rotation, row-major (`x_cam = R X + t`); ignored
+    /// when `use_rvec` is non-zero.
+    pub r: [f64; 9],
+    /// The rotation as a Rodrigues vector (axis times angle, radians), used
+    /// when `use_rvec` is non-zero.
+    pub rvec: [f64; 3],
+    /// Non-zero: take the rotation from `rvec`.
+    pub use_rvec: i32,
+    /// World-to-camera translation, in units of `mm_per_unit` mm.
+    pub t: [f64; 3],
+    /// Millimetres per unit of `t` (1 for mm, 1000 for m).
+    pub mm_per_unit: f64,
+}
+
+/// A rig from `count` cameras given in memory (no file), checked like a
+/// calibration file: image sizes, the intrinsic matrix's form, finite
+/// numbers, a rotation, unique non-empty names.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_rig_new(
+    cameras: *const voxkin_camera,
+    count: usize,
+    out: *mut *mut voxkin_rig,
+) -> voxkin_status {
+    run(|| {
+        if cameras.is_null() || out.is_null() {
+            return Err(null("cameras or out"));
+        }
+        if count == 0 {
+            return Err(invalid("count must be > 0"));
+        }
+        check_span("cameras", count, std::mem::size_of::<voxkin_camera>())?;
+        let cams = std::slice::from_raw_parts(cameras, count);
+        let mut parts = Vec::with_capacity(count);
+        for (i, c) in cams.iter().enumerate() {
+            if c.name.is_null() {
+                return Err(null(&format!("cameras[{i}].name")));
+            }
+            let name = CStr::from_ptr(c.name)
+                .to_str()
+                .map_err(|_| invalid(format!("cameras[{i}].name is not UTF-8")))?
+                .to_string();
+            if !(c.mm_per_unit.is_finite() && c.mm_per_unit > 0.0) {
+                return Err(invalid(format!(
+                    "cameras[{i}] ({name}): mm_per_unit must be finite and > 0, got {}",
+                    crate::text::num(c.mm_per_unit)
+                )));
+            }
+            let r = if c.use_rvec != 0 {
+                if let Some(x) = c.rvec.iter().find(|x| !x.is_finite()) {
+                    return Err(invalid(format!(
+                        "cameras[{i}] ({name}): rvec value {} is not finite",
+                        crate::text::num(*x)
+                    )));
+                }
+                let m = crate::camera::rodrigues(c.rvec);
+                std::array::from_fn(|k| m[(k / 3, k % 3)])
+            } else {
+                c.r
+            };
+            parts.push(crate::calibration::CameraParts {
+                name,
+                width: c.width,
+                height: c.height,
+                k: c.k,
+                dist: c.dist,
+                r,
+                t: c.t.map(|x| x * c.mm_per_unit),
+            });
+        }
+        let rig = crate::calibration::rig_from_parts(&parts).map_err(|e| invalid(e.to_string()))?;
+        put(out, voxkin_rig { inner: rig });
+        Ok(())
+    })
+}
+
+/// The name of camera `index` (rig order, which is mask order), by the
+/// copy-out rule of `voxkin_sequence_bvh`.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_rig_camera_name(
+    rig: *const voxkin_rig,
+    index: usize,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        let r = rig.as_ref().ok_or_else(|| null("rig"))?;
+        let c = r.inner.cameras.get(index).ok_or_else(|| {
+            invalid(format!(
+                "camera {index}: the rig has {} cameras",
+                r.inner.cameras.len()
+            ))
+        })?;
+        copy_text(&c.name, buf, len, needed)
     })
 }
 
@@ -931,6 +1236,62 @@ pub unsafe extern "C" fn voxkin_carver_carve(
         }
         let v = c.inner.carve(&views).map_err(|e| invalid(e.to_string()))?;
         put(out, voxkin_volume { inner: v });
+        Ok(())
+    })
+}
+
+/// Sets one carve-time option by name: "threshold" (0..=255: mask values
+/// above it are foreground), "min_views" (silhouette votes a voxel needs;
+/// 0 = every camera that sees it), "min_seen" (>= 1: a voxel fewer cameras
+/// see stays empty; default 2), "exhaustive" ("on": test every voxel,
+/// "off": skip cells the cameras prove empty; same result). The look-up
+/// tables are kept. Not to be called while another thread carves with the
+/// carver; unchanged when the value is invalid.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_carver_set_option(
+    carver: *mut voxkin_carver,
+    key: *const c_char,
+    value: *const c_char,
+) -> voxkin_status {
+    run(|| {
+        let c = carver.as_mut().ok_or_else(|| null("carver"))?;
+        let (k, v) = option_args(key, value)?;
+        let mut p = c.inner.params().clone();
+        let whole = |v: &str| -> Result<usize, Failure> {
+            let x = option_number(&k, v)?;
+            if !(x >= 0.0 && x.fract() == 0.0 && x <= u32::MAX as f64) {
+                return Err(invalid(format!(
+                    "option {k}: '{v}' is not a whole number >= 0"
+                )));
+            }
+            Ok(x as usize)
+        };
+        match k.as_str() {
+            "threshold" => {
+                let t = whole(&v)?;
+                if t > 255 {
+                    return Err(invalid(format!("option threshold: {t} is above 255")));
+                }
+                p.threshold = t as u8;
+            }
+            "min_views" => p.min_views = Some(whole(&v)?).filter(|&x| x > 0),
+            "min_seen" => p.min_seen = whole(&v)?,
+            "exhaustive" => {
+                p.coarse_to_fine = match v.trim() {
+                    "on" | "1" | "true" => false,
+                    "off" | "0" | "false" => true,
+                    _ => {
+                        return Err(invalid(format!(
+                            "option exhaustive: '{v}' is not on or off"
+                        )))
+                    }
+                }
+            }
+            _ => return Err(invalid(format!("unknown option '{k}'"))),
+        }
+        c.inner
+            .set_params(p)
+            .map_err(|e| invalid(format!("option {k}: {e}")))?;
         Ok(())
     })
 }

@@ -2,7 +2,8 @@
 # Installs the voxkin C library into a prefix, like any C library:
 #   PREFIX/lib/libvoxkin.so.X.Y.Z (SONAME libvoxkin.so.X) with the
 #   libvoxkin.so.X and libvoxkin.so links, PREFIX/lib/libvoxkin.a,
-#   PREFIX/include/voxkin.h, PREFIX/lib/pkgconfig/voxkin.pc and
+#   PREFIX/include/voxkin.h and voxkin.hpp (the C++ layer),
+#   PREFIX/lib/pkgconfig/voxkin.pc and
 #   PREFIX/lib/cmake/voxkin/voxkin{Config,ConfigVersion}.cmake (imported
 #   target voxkin::voxkin, the shared library; voxkin::voxkin_static too).
 # The library is built without the command-line tool's dependencies.
@@ -26,6 +27,7 @@ ln -sf "libvoxkin.so.$version" "$libdir/libvoxkin.so.$major"
 ln -sf "libvoxkin.so.$major" "$libdir/libvoxkin.so"
 install -m 0644 "$lib/libvoxkin.a" "$libdir/libvoxkin.a"
 install -m 0644 include/voxkin.h "$prefix/include/voxkin.h"
+install -m 0644 include/voxkin.hpp "$prefix/include/voxkin.hpp"
 cat > "$libdir/pkgconfig/voxkin.pc" <<PC
 prefix=$prefix
 libdir=\${prefix}/lib

@@ -1,0 +1,59 @@
+// Drives the C++ layer (include/voxkin.hpp) over PLY frames: solver,
+// sequence, finish, the BVH and poses in memory, and an error as an
+// exception carrying the library's message. Run by .ci/run:
+//   raii OUT.bvh FRAME.ply...
+#include "voxkin.hpp"
+
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+
+static int fail(const char *what) {
+  std::fprintf(stderr, "raii: %s\n", what);
+  return 1;
+}
+
+int main(int argc, char **argv) {
+  if (argc < 3) return fail("usage: raii OUT.bvh FRAME.ply...");
+  try {
+    voxkin::Rig::load("no/such/calibration.toml");
+    return fail("loading a missing calibration did not throw");
+  } catch (const voxkin::error &e) {
+    if (e.status() != VOXKIN_STATUS_IO || std::string(e.what()).find("no/such/calibration.toml") == std::string::npos)
+      return fail("the error does not name the file");
+  }
+  try {
+    voxkin::Solver solver;
+    voxkin::Sequence seq(30.0);
+    for (int i = 2; i < argc; ++i) {
+      voxkin::Volume v = voxkin::Volume::read_ply(argv[i]);
+      voxkin::Frame f = solver.solve(v);
+      seq.push(f);
+    }
+    seq.finish();
+    std::string bvh = seq.bvh(1000.0);
+    if (bvh.compare(0, 9, "HIERARCHY") != 0) return fail("the BVH does not start with HIERARCHY");
+    std::ofstream(argv[1]) << bvh;
+    size_t n = seq.joint_count();
+    std::vector<int64_t> parents = seq.joint_parents();
+    if (n < 2 || parents.size() != n || parents[0] != -1) return fail("joints");
+    if (bvh.find("ROOT " + seq.joint_name(0)) == std::string::npos) return fail("root name");
+    for (size_t t = 0; t < seq.frame_count(); ++t) {
+      std::vector<double> q = seq.rotations(t);
+      for (size_t j = 0; j < n; ++j) {
+        double norm = q[4 * j] * q[4 * j] + q[4 * j + 1] * q[4 * j + 1] + q[4 * j + 2] * q[4 * j + 2] +
+                      q[4 * j + 3] * q[4 * j + 3];
+        if (std::fabs(norm - 1.0) > 1e-9) return fail("a rotation is not a unit quaternion");
+      }
+      if (seq.positions(t).size() != 3 * n) return fail("positions");
+    }
+    // Moves keep one owner.
+    voxkin::Sequence moved(std::move(seq));
+    if (moved.joint_count() != n) return fail("move");
+    std::printf("raii: %zu frames, %zu joints, BVH of %zu bytes\n", moved.frame_count(), n, bvh.size());
+  } catch (const voxkin::error &e) {
+    std::fprintf(stderr, "raii: voxkin error %d: %s\n", static_cast<int>(e.status()), e.what());
+    return 1;
+  }
+  return 0;
+}

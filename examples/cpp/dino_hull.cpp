@@ -6,7 +6,9 @@
 // The pattern is that of a capture rig: images arrive as cv::Mat, the masks
 // are handed to voxkin as strided views without copying (here each mask
 // lives inside a wider canvas, so its row step is larger than its width),
-// and voxkin's handles live in std::unique_ptr with their _free functions.
+// through the C++ layer include/voxkin.hpp (owners freed by their
+// destructors, errors as voxkin::error). The camera order, which is mask
+// order, comes from the rig itself.
 //
 // Build (after `cargo build --release`; one line):
 //   g++ -std=c++17 -Wall -Wextra -Werror -Iinclude -I/usr/include/opencv4
@@ -26,46 +28,12 @@
 #include <iostream>
 #include <memory>
 #include <set>
-#include <sstream>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
-#include "voxkin.h"
-
-namespace vk {
-
-// A failed voxkin call, with the library's message.
-struct Error : std::runtime_error {
-    voxkin_status status;
-    Error(const std::string &what, voxkin_status s) : std::runtime_error(what), status(s) {}
-};
-
-void check(voxkin_status s, const std::string &what) {
-    if (s == VOXKIN_STATUS_OK) return;
-    std::vector<char> buf(voxkin_last_error(nullptr, 0) + 1);
-    voxkin_last_error(buf.data(), buf.size());
-    throw Error(what + ": " + buf.data(), s);
-}
-
-template <class T, void (*Free)(T *)>
-struct Deleter {
-    void operator()(T *p) const { Free(p); }
-};
-using Rig = std::unique_ptr<voxkin_rig, Deleter<voxkin_rig, voxkin_rig_free>>;
-using Carver = std::unique_ptr<voxkin_carver, Deleter<voxkin_carver, voxkin_carver_free>>;
-using Volume = std::unique_ptr<voxkin_volume, Deleter<voxkin_volume, voxkin_volume_free>>;
-using Solver = std::unique_ptr<voxkin_solver, Deleter<voxkin_solver, voxkin_solver_free>>;
-using Frame = std::unique_ptr<voxkin_frame, Deleter<voxkin_frame, voxkin_frame_free>>;
-using Sequence = std::unique_ptr<voxkin_sequence, Deleter<voxkin_sequence, voxkin_sequence_free>>;
-
-// A cv::Mat of 8-bit pixels as a borrowed voxkin mask (no copy).
-voxkin_mask view(const cv::Mat &m) {
-    if (m.type() != CV_8UC1) throw std::invalid_argument("masks must be CV_8UC1");
-    return voxkin_mask{m.data, static_cast<size_t>(m.cols), static_cast<size_t>(m.rows), m.step};
-}
-
-}  // namespace vk
+#define VOXKIN_WITH_OPENCV
+#include "voxkin.hpp"
 
 // The silhouette recipe of the data set's README: any channel above 0.19,
 // dilated by 10 pixels, eroded by 7.
@@ -88,37 +56,24 @@ int main(int argc, char **argv) try {
     const std::string dir = argv[1];
     std::cout << "voxkin " << voxkin_version() << ", OpenCV " << CV_VERSION << "\n";
 
-    voxkin_rig *rig_raw = nullptr;
-    vk::check(voxkin_rig_load((dir + "/dinoSR_par.txt").c_str(), 0.0, &rig_raw), "rig");
-    vk::Rig rig(rig_raw);
-    const size_t cameras = voxkin_rig_camera_count(rig.get());
-
-    // Camera names in rig order are the par file's lines; the good
-    // silhouettes are listed by the data set.
+    const voxkin::Rig rig = voxkin::Rig::load(dir + "/dinoSR_par.txt");
+    const size_t cameras = rig.camera_count();
+    // Images in rig order: each camera is named after its image (the par
+    // file's name without its extension); the good silhouettes are listed
+    // by the data set.
     std::vector<std::string> names;
-    {
-        std::ifstream par(dir + "/dinoSR_par.txt");
-        std::string line;
-        std::getline(par, line);  // the camera count
-        while (std::getline(par, line)) {
-            std::istringstream words(line);
-            std::string name;
-            if (words >> name) names.push_back(name);
-        }
-    }
+    for (size_t c = 0; c < cameras; c++) names.push_back(rig.camera_name(c) + ".png");
     std::set<std::string> good;
     {
         std::ifstream list(dir + "/dinoSR_good_silhouette_images.txt");
         std::string name;
         while (list >> name) good.insert(name);
     }
-    if (names.size() != cameras) throw std::runtime_error("par file and rig disagree");
 
     // One mask per camera, each inside a canvas 64 bytes wider than the
     // image: voxkin reads it through its row step. A view without a good
     // silhouette votes foreground everywhere (it carves nothing away).
     std::vector<cv::Mat> canvases, masks;
-    std::vector<voxkin_mask> views;
     for (const auto &name : names) {
         cv::Mat img = cv::imread(dir + "/" + name, cv::IMREAD_COLOR);
         if (img.empty()) throw std::runtime_error("cannot read " + dir + "/" + name);
@@ -127,23 +82,16 @@ int main(int argc, char **argv) try {
         masks.push_back(canvases.back()(cv::Rect(0, 0, img.cols, img.rows)));
         m.copyTo(masks.back());
     }
-    for (const auto &m : masks) views.push_back(vk::view(m));
 
     // The documented tight box (m), padded by 10 mm; 80 voxels across x.
     const std::array<double, 3> lo = {-61.897, -18.874, -57.845}, hi = {10.897, 68.227, 15.495};
     const double bounds[6] = {lo[0] - 10, lo[1] - 10, lo[2] - 10, hi[0] + 10, hi[1] + 10, hi[2] + 10};
     const double size = (bounds[3] - bounds[0]) / 80.0;
-    voxkin_carver *carver_raw = nullptr;
-    vk::check(voxkin_carver_new(rig.get(), bounds, size, 0, 127, &carver_raw), "carver");
-    vk::Carver carver(carver_raw);
-    voxkin_volume *vol_raw = nullptr;
-    vk::check(voxkin_carver_carve(carver.get(), views.data(), views.size(), &vol_raw), "carve");
-    vk::Volume volume(vol_raw);
+    const voxkin::Carver carver(rig, bounds, size);
+    const voxkin::Volume volume = carver.carve(masks);
 
-    const size_t n = voxkin_volume_len(volume.get());
-    std::vector<double> xyz(3 * n);
-    size_t written = 0;
-    vk::check(voxkin_volume_centres(volume.get(), xyz.data(), n, &written), "centres");
+    const std::vector<double> xyz = volume.centres();
+    const size_t written = xyz.size() / 3;
     std::array<double, 3> mn = {INFINITY, INFINITY, INFINITY}, mx = {-INFINITY, -INFINITY, -INFINITY};
     for (size_t i = 0; i < written; i++)
         for (int a = 0; a < 3; a++) {
@@ -164,29 +112,19 @@ int main(int argc, char **argv) try {
     }
 
     // One frame through the NSS solver and the sequence passes.
-    voxkin_solver *solver_raw = nullptr;
-    vk::check(voxkin_solver_new(&solver_raw), "solver");
-    vk::Solver solver(solver_raw);
-    voxkin_frame *frame_raw = nullptr;
-    voxkin_status st = voxkin_solver_solve(solver.get(), volume.get(), &frame_raw);
-    if (st != VOXKIN_STATUS_OK) {
-        try {
-            vk::check(st, "solve");
-        } catch (const vk::Error &e) {
-            std::cout << "no skeleton: " << e.what() << "\n";
+    const voxkin::Solver solver;
+    try {
+        const voxkin::Frame frame = solver.solve(volume);
+        std::printf("skeleton: %zu nodes, %zu leaves\n", frame.node_count(), frame.leaf_count());
+        if (argc > 2) {
+            voxkin::Sequence seq(30.0, 0.0);
+            seq.push(frame);
+            seq.write_bvh(argv[2], 1.0);
+            std::cout << "wrote " << argv[2] << "\n";
         }
-        return 0;
-    }
-    vk::Frame frame(frame_raw);
-    std::printf("skeleton: %zu nodes, %zu leaves\n", voxkin_frame_node_count(frame.get()),
-                voxkin_frame_leaf_count(frame.get()));
-    if (argc > 2) {
-        voxkin_sequence *seq_raw = nullptr;
-        vk::check(voxkin_sequence_new(30.0, 0.0, &seq_raw), "sequence");
-        vk::Sequence seq(seq_raw);
-        vk::check(voxkin_sequence_push(seq.get(), frame.get()), "push");
-        vk::check(voxkin_sequence_write_bvh(seq.get(), argv[2], 1.0), "write");
-        std::cout << "wrote " << argv[2] << "\n";
+    } catch (const voxkin::error &e) {
+        if (e.status() != VOXKIN_STATUS_SOLVE) throw;
+        std::cout << "no skeleton: " << e.what() << "\n";
     }
     return 0;
 } catch (const std::exception &e) {

@@ -58,6 +58,18 @@ typedef struct voxkin_solver voxkin_solver;
 // The occupied voxels of one frame.
 typedef struct voxkin_volume voxkin_volume;
 
+// A borrowed 8-bit mask: row `y` starts at `data + y * stride`.
+typedef struct voxkin_mask {
+  // Pixel bytes.
+  const uint8_t *data;
+  // Width in pixels.
+  size_t width;
+  // Height in pixels.
+  size_t height;
+  // Bytes between row starts (>= width), e.g. `cv::Mat::step`.
+  size_t stride;
+} voxkin_mask;
+
 // One camera given in memory (OpenCV's model).
 typedef struct voxkin_camera {
   // Name (UTF-8, NUL-terminated; unique in the rig).
@@ -84,18 +96,6 @@ typedef struct voxkin_camera {
   double mm_per_unit;
 } voxkin_camera;
 
-// A borrowed 8-bit mask: row `y` starts at `data + y * stride`.
-typedef struct voxkin_mask {
-  // Pixel bytes.
-  const uint8_t *data;
-  // Width in pixels.
-  size_t width;
-  // Height in pixels.
-  size_t height;
-  // Bytes between row starts (>= width), e.g. `cv::Mat::step`.
-  size_t stride;
-} voxkin_mask;
-
 #ifdef __cplusplus
 extern "C" {
 #endif // __cplusplus
@@ -114,68 +114,60 @@ size_t voxkin_last_error(char *buf, size_t len);
 // The library version, e.g. "0.1.0" (static string).
 const char *voxkin_version(void);
 
-// A volume from `count` world points (mm) at `xyz`, `stride` doubles
-// apart (>= 3), snapped to a lattice of `voxel_size` mm.
-enum voxkin_status voxkin_volume_from_points(const double *xyz,
-                                             size_t count,
-                                             size_t stride,
-                                             double voxel_size,
-                                             struct voxkin_volume **out);
+// A carver over `bounds` = {x0, y0, z0, x1, y1, z1} (mm) with `voxel_size`
+// mm voxels; a voxel needs `min_views` silhouette votes (0 = every camera
+// that sees it); mask values above `threshold` are foreground.
+enum voxkin_status voxkin_carver_new(const struct voxkin_rig *rig,
+                                     const double *bounds,
+                                     double voxel_size,
+                                     uint32_t min_views,
+                                     uint8_t threshold,
+                                     struct voxkin_carver **out);
 
-// Reads a PLY volume; `voxel_size` <= 0 takes it from the header or the
-// point spacing.
-enum voxkin_status voxkin_volume_read_ply(const char *path,
-                                          double voxel_size,
-                                          struct voxkin_volume **out);
+// Carves one frame from `count` masks, one per camera in rig order.
+enum voxkin_status voxkin_carver_carve(const struct voxkin_carver *carver,
+                                       const struct voxkin_mask *masks,
+                                       size_t count,
+                                       struct voxkin_volume **out);
 
-// Number of occupied voxels (0 for NULL).
-size_t voxkin_volume_len(const struct voxkin_volume *volume);
-
-// Copies the voxel centres (mm) as `x y z` triples into `xyz`, which holds
-// `capacity` points; `written` receives the number of points.
-enum voxkin_status voxkin_volume_centres(const struct voxkin_volume *volume,
-                                         double *xyz,
-                                         size_t capacity,
-                                         size_t *written);
-
-// Frees a volume (NULL is a no-op).
-void voxkin_volume_free(struct voxkin_volume *volume);
-
-// A solver with the documented defaults.
-enum voxkin_status voxkin_solver_new(struct voxkin_solver **out);
-
-// Sets one option by name: "shells", "landmarks" ("auto", "exact" or a
-// count), "min_branch_shells", "min_branch_voxels", "skew_threshold",
-// "bridge_gap_voxels", "limb_bridge_gap_voxels", "neighbours" ("6", "18",
-// "26" or "knn:K"). The solver is unchanged when the value is invalid.
-enum voxkin_status voxkin_solver_set_option(struct voxkin_solver *solver,
+// Sets one carve-time option by name: "threshold" (0..=255: mask values
+// above it are foreground), "min_views" (silhouette votes a voxel needs;
+// 0 = every camera that sees it), "min_seen" (>= 1: a voxel fewer cameras
+// see stays empty; default 2), "exhaustive" ("on": test every voxel,
+// "off": skip cells the cameras prove empty; same result). The look-up
+// tables are kept. Not to be called while another thread carves with the
+// carver; unchanged when the value is invalid.
+enum voxkin_status voxkin_carver_set_option(struct voxkin_carver *carver,
                                             const char *key,
                                             const char *value);
 
-// Solves one volume.
-enum voxkin_status voxkin_solver_solve(const struct voxkin_solver *solver,
-                                       const struct voxkin_volume *volume,
-                                       struct voxkin_frame **out);
+// Frees a carver (NULL is a no-op).
+void voxkin_carver_free(struct voxkin_carver *carver);
 
-// Frees a solver (NULL is a no-op).
-void voxkin_solver_free(struct voxkin_solver *solver);
+// Loads a calibration (anipose/FreeMoCap/Pose2Sim TOML, EasyMocap YAML,
+// Middlebury par); `mm_per_unit` <= 0 uses the format's unit.
+enum voxkin_status voxkin_rig_load(const char *path, double mm_per_unit, struct voxkin_rig **out);
 
-// Number of leaves of the frame's skeleton curve (0 for NULL).
-size_t voxkin_frame_leaf_count(const struct voxkin_frame *frame);
+// A rig from `count` cameras given in memory (no file), checked like a
+// calibration file: image sizes, the intrinsic matrix's form, finite
+// numbers, a rotation, unique non-empty names.
+enum voxkin_status voxkin_rig_new(const struct voxkin_camera *cameras,
+                                  size_t count,
+                                  struct voxkin_rig **out);
 
-// Number of skeleton-curve nodes (0 for NULL).
-size_t voxkin_frame_node_count(const struct voxkin_frame *frame);
+// The name of camera `index` (rig order, which is mask order), by the
+// copy-out rule of `voxkin_sequence_bvh`.
+enum voxkin_status voxkin_rig_camera_name(const struct voxkin_rig *rig,
+                                          size_t index,
+                                          char *buf,
+                                          size_t len,
+                                          size_t *needed);
 
-// Copies the skeleton curve: node positions (`x y z`, mm) into `xyz` and
-// parent indices into `parents` (-1 for the root); both hold `capacity`
-// nodes.
-enum voxkin_status voxkin_frame_nodes(const struct voxkin_frame *frame,
-                                      double *xyz,
-                                      int64_t *parents,
-                                      size_t capacity);
+// Number of cameras (0 for NULL).
+size_t voxkin_rig_camera_count(const struct voxkin_rig *rig);
 
-// Frees a frame (NULL is a no-op).
-void voxkin_frame_free(struct voxkin_frame *frame);
+// Frees a rig (NULL is a no-op).
+void voxkin_rig_free(struct voxkin_rig *rig);
 
 // A sequence at `fps` frames per second, low-pass filtered at `cutoff_hz`
 // (<= 0 turns filtering off). The input world is Y-up unless the "up"
@@ -266,60 +258,68 @@ enum voxkin_status voxkin_sequence_pose(const struct voxkin_sequence *seq,
 // Frees a sequence (NULL is a no-op).
 void voxkin_sequence_free(struct voxkin_sequence *seq);
 
-// Loads a calibration (anipose/FreeMoCap/Pose2Sim TOML, EasyMocap YAML,
-// Middlebury par); `mm_per_unit` <= 0 uses the format's unit.
-enum voxkin_status voxkin_rig_load(const char *path, double mm_per_unit, struct voxkin_rig **out);
+// A solver with the documented defaults.
+enum voxkin_status voxkin_solver_new(struct voxkin_solver **out);
 
-// A rig from `count` cameras given in memory (no file), checked like a
-// calibration file: image sizes, the intrinsic matrix's form, finite
-// numbers, a rotation, unique non-empty names.
-enum voxkin_status voxkin_rig_new(const struct voxkin_camera *cameras,
-                                  size_t count,
-                                  struct voxkin_rig **out);
-
-// The name of camera `index` (rig order, which is mask order), by the
-// copy-out rule of `voxkin_sequence_bvh`.
-enum voxkin_status voxkin_rig_camera_name(const struct voxkin_rig *rig,
-                                          size_t index,
-                                          char *buf,
-                                          size_t len,
-                                          size_t *needed);
-
-// Number of cameras (0 for NULL).
-size_t voxkin_rig_camera_count(const struct voxkin_rig *rig);
-
-// Frees a rig (NULL is a no-op).
-void voxkin_rig_free(struct voxkin_rig *rig);
-
-// A carver over `bounds` = {x0, y0, z0, x1, y1, z1} (mm) with `voxel_size`
-// mm voxels; a voxel needs `min_views` silhouette votes (0 = every camera
-// that sees it); mask values above `threshold` are foreground.
-enum voxkin_status voxkin_carver_new(const struct voxkin_rig *rig,
-                                     const double *bounds,
-                                     double voxel_size,
-                                     uint32_t min_views,
-                                     uint8_t threshold,
-                                     struct voxkin_carver **out);
-
-// Carves one frame from `count` masks, one per camera in rig order.
-enum voxkin_status voxkin_carver_carve(const struct voxkin_carver *carver,
-                                       const struct voxkin_mask *masks,
-                                       size_t count,
-                                       struct voxkin_volume **out);
-
-// Sets one carve-time option by name: "threshold" (0..=255: mask values
-// above it are foreground), "min_views" (silhouette votes a voxel needs;
-// 0 = every camera that sees it), "min_seen" (>= 1: a voxel fewer cameras
-// see stays empty; default 2), "exhaustive" ("on": test every voxel,
-// "off": skip cells the cameras prove empty; same result). The look-up
-// tables are kept. Not to be called while another thread carves with the
-// carver; unchanged when the value is invalid.
-enum voxkin_status voxkin_carver_set_option(struct voxkin_carver *carver,
+// Sets one option by name: "shells", "landmarks" ("auto", "exact" or a
+// count), "min_branch_shells", "min_branch_voxels", "skew_threshold",
+// "bridge_gap_voxels", "limb_bridge_gap_voxels", "neighbours" ("6", "18",
+// "26" or "knn:K"). The solver is unchanged when the value is invalid.
+enum voxkin_status voxkin_solver_set_option(struct voxkin_solver *solver,
                                             const char *key,
                                             const char *value);
 
-// Frees a carver (NULL is a no-op).
-void voxkin_carver_free(struct voxkin_carver *carver);
+// Solves one volume.
+enum voxkin_status voxkin_solver_solve(const struct voxkin_solver *solver,
+                                       const struct voxkin_volume *volume,
+                                       struct voxkin_frame **out);
+
+// Frees a solver (NULL is a no-op).
+void voxkin_solver_free(struct voxkin_solver *solver);
+
+// Number of leaves of the frame's skeleton curve (0 for NULL).
+size_t voxkin_frame_leaf_count(const struct voxkin_frame *frame);
+
+// Number of skeleton-curve nodes (0 for NULL).
+size_t voxkin_frame_node_count(const struct voxkin_frame *frame);
+
+// Copies the skeleton curve: node positions (`x y z`, mm) into `xyz` and
+// parent indices into `parents` (-1 for the root); both hold `capacity`
+// nodes.
+enum voxkin_status voxkin_frame_nodes(const struct voxkin_frame *frame,
+                                      double *xyz,
+                                      int64_t *parents,
+                                      size_t capacity);
+
+// Frees a frame (NULL is a no-op).
+void voxkin_frame_free(struct voxkin_frame *frame);
+
+// A volume from `count` world points (mm) at `xyz`, `stride` doubles
+// apart (>= 3), snapped to a lattice of `voxel_size` mm.
+enum voxkin_status voxkin_volume_from_points(const double *xyz,
+                                             size_t count,
+                                             size_t stride,
+                                             double voxel_size,
+                                             struct voxkin_volume **out);
+
+// Reads a PLY volume; `voxel_size` <= 0 takes it from the header or the
+// point spacing.
+enum voxkin_status voxkin_volume_read_ply(const char *path,
+                                          double voxel_size,
+                                          struct voxkin_volume **out);
+
+// Number of occupied voxels (0 for NULL).
+size_t voxkin_volume_len(const struct voxkin_volume *volume);
+
+// Copies the voxel centres (mm) as `x y z` triples into `xyz`, which holds
+// `capacity` points; `written` receives the number of points.
+enum voxkin_status voxkin_volume_centres(const struct voxkin_volume *volume,
+                                         double *xyz,
+                                         size_t capacity,
+                                         size_t *written);
+
+// Frees a volume (NULL is a no-op).
+void voxkin_volume_free(struct voxkin_volume *volume);
 
 #ifdef __cplusplus
 }  // extern "C"

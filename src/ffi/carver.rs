@@ -1,0 +1,163 @@
+//! `voxkin_mask` and `voxkin_carver`: the calibrated carver.
+
+#![allow(non_camel_case_types)]
+
+use super::*;
+
+/// A borrowed 8-bit mask: row `y` starts at `data + y * stride`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct voxkin_mask {
+    /// Pixel bytes.
+    pub data: *const u8,
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Bytes between row starts (>= width), e.g. `cv::Mat::step`.
+    pub stride: usize,
+}
+
+/// The carver of one rig and grid (look-up tables built once; immutable).
+pub struct voxkin_carver {
+    pub(super) inner: Carver,
+}
+
+/// A carver over `bounds` = {x0, y0, z0, x1, y1, z1} (mm) with `voxel_size`
+/// mm voxels; a voxel needs `min_views` silhouette votes (0 = every camera
+/// that sees it); mask values above `threshold` are foreground.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_carver_new(
+    rig: *const voxkin_rig,
+    bounds: *const f64,
+    voxel_size: f64,
+    min_views: u32,
+    threshold: u8,
+    out: *mut *mut voxkin_carver,
+) -> voxkin_status {
+    run(|| {
+        let r = rig.as_ref().ok_or_else(|| null("rig"))?;
+        if bounds.is_null() || out.is_null() {
+            return Err(null("bounds or out"));
+        }
+        let b = std::slice::from_raw_parts(bounds, 6);
+        let grid = VoxelGrid::from_bounds([b[0], b[1], b[2]], [b[3], b[4], b[5]], voxel_size)
+            .map_err(|e| invalid(e.to_string()))?;
+        let params = CarveParams {
+            min_views: (min_views > 0).then_some(min_views as usize),
+            threshold,
+            ..CarveParams::default()
+        };
+        let c = Carver::new(&r.inner.cameras, grid, params).map_err(|e| invalid(e.to_string()))?;
+        put(out, voxkin_carver { inner: c });
+        Ok(())
+    })
+}
+
+/// Carves one frame from `count` masks, one per camera in rig order.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_carver_carve(
+    carver: *const voxkin_carver,
+    masks: *const voxkin_mask,
+    count: usize,
+    out: *mut *mut voxkin_volume,
+) -> voxkin_status {
+    run(|| {
+        let c = carver.as_ref().ok_or_else(|| null("carver"))?;
+        if masks.is_null() || out.is_null() {
+            return Err(null("masks or out"));
+        }
+        let cameras = c.inner.cameras().len();
+        if count != cameras {
+            return Err(invalid(format!("got {count} masks for {cameras} cameras")));
+        }
+        let ms = std::slice::from_raw_parts(masks, count);
+        let mut views = Vec::with_capacity(count);
+        for (i, m) in ms.iter().enumerate() {
+            if m.data.is_null() {
+                return Err(null(&format!("masks[{i}].data")));
+            }
+            if m.height == 0 || m.stride < m.width {
+                return Err(invalid(format!(
+                    "masks[{i}]: height must be > 0 and stride >= width"
+                )));
+            }
+            let len = (m.height - 1)
+                .checked_mul(m.stride)
+                .and_then(|v| v.checked_add(m.width))
+                .ok_or_else(|| invalid(format!("masks[{i}]: size overflows")))?;
+            check_span(&format!("masks[{i}]"), len, 1)?;
+            views.push(MaskView {
+                data: std::slice::from_raw_parts(m.data, len),
+                width: m.width,
+                height: m.height,
+                stride: m.stride,
+            });
+        }
+        let v = c.inner.carve(&views).map_err(|e| invalid(e.to_string()))?;
+        put(out, voxkin_volume { inner: v });
+        Ok(())
+    })
+}
+
+/// Sets one carve-time option by name: "threshold" (0..=255: mask values
+/// above it are foreground), "min_views" (silhouette votes a voxel needs;
+/// 0 = every camera that sees it), "min_seen" (>= 1: a voxel fewer cameras
+/// see stays empty; default 2), "exhaustive" ("on": test every voxel,
+/// "off": skip cells the cameras prove empty; same result). The look-up
+/// tables are kept. Not to be called while another thread carves with the
+/// carver; unchanged when the value is invalid.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_carver_set_option(
+    carver: *mut voxkin_carver,
+    key: *const c_char,
+    value: *const c_char,
+) -> voxkin_status {
+    run(|| {
+        let c = carver.as_mut().ok_or_else(|| null("carver"))?;
+        let (k, v) = option_args(key, value)?;
+        let mut p = c.inner.params().clone();
+        let whole = |v: &str| -> Result<usize, Failure> {
+            let x = option_number(&k, v)?;
+            if !(x >= 0.0 && x.fract() == 0.0 && x <= u32::MAX as f64) {
+                return Err(invalid(format!(
+                    "option {k}: '{v}' is not a whole number >= 0"
+                )));
+            }
+            Ok(x as usize)
+        };
+        match k.as_str() {
+            "threshold" => {
+                let t = whole(&v)?;
+                if t > 255 {
+                    return Err(invalid(format!("option threshold: {t} is above 255")));
+                }
+                p.threshold = t as u8;
+            }
+            "min_views" => p.min_views = Some(whole(&v)?).filter(|&x| x > 0),
+            "min_seen" => p.min_seen = whole(&v)?,
+            "exhaustive" => {
+                p.coarse_to_fine = match v.trim() {
+                    "on" | "1" | "true" => false,
+                    "off" | "0" | "false" => true,
+                    _ => {
+                        return Err(invalid(format!(
+                            "option exhaustive: '{v}' is not on or off"
+                        )))
+                    }
+                }
+            }
+            _ => return Err(invalid(format!("unknown option '{k}'"))),
+        }
+        c.inner
+            .set_params(p)
+            .map_err(|e| invalid(format!("option {k}: {e}")))?;
+        Ok(())
+    })
+}
+
+/// Frees a carver (NULL is a no-op).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_carver_free(carver: *mut voxkin_carver) {
+    free_box(carver)
+}

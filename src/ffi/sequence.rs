@@ -1,0 +1,458 @@
+//! `voxkin_sequence`: the sequence normaliser, motion and tracking (passes 2–4),
+//! the BVH and the motion in memory.
+
+#![allow(non_camel_case_types)]
+
+use super::*;
+
+/// The sequence normaliser and motion (one thread at a time).
+pub struct voxkin_sequence {
+    params: SequenceParams,
+    frames: Vec<Option<FrameModel>>,
+    /// Surface voxels of every frame in the input world (for tracking).
+    data: Vec<Option<FrameData>>,
+    /// The result of `voxkin_sequence_finish` (cleared by a push or an
+    /// option).
+    finished: Option<crate::sequence::ModelAndMotion>,
+}
+
+/// A sequence at `fps` frames per second, low-pass filtered at `cutoff_hz`
+/// (<= 0 turns filtering off). The input world is Y-up unless the "up"
+/// option (`voxkin_sequence_set_option`) says Z.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_new(
+    fps: f64,
+    cutoff_hz: f64,
+    out: *mut *mut voxkin_sequence,
+) -> voxkin_status {
+    run(|| {
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        if cutoff_hz.is_nan() {
+            return Err(invalid("cutoff_hz is NaN"));
+        }
+        let params = SequenceParams {
+            fps,
+            cutoff_hz: (cutoff_hz > 0.0).then_some(cutoff_hz),
+            ..SequenceParams::default()
+        };
+        // One rule set for every parameter: the same as set_option's.
+        params.validate().map_err(|e| invalid(e.to_string()))?;
+        put(
+            out,
+            voxkin_sequence {
+                params,
+                frames: Vec::new(),
+                data: Vec::new(),
+                finished: None,
+            },
+        );
+        Ok(())
+    })
+}
+
+/// Sets one option of the sequence passes by name: "cutoff_hz" (a number,
+/// or "off"), "up" ("y" or "z": the input world's up axis), and the
+/// normaliser's "new_track_cost", "min_support", "bandwidth",
+/// "min_peak_mass", "min_joint_rotation_deg" (see `NormaliseParams`), and
+/// "track" ("on" or "off", default on: pass 4, model-based tracking of
+/// the frames' voxels), and "body_model" (the path of a body model written
+/// by `voxkin_sequence_write_model` or `voxkin solve --model-out`, tracked
+/// instead of acquiring one; "none" drops it), and "names" ("humanoid",
+/// the default: humanoid joint names when the tree is one, or
+/// "structural"), and "rest_pose" ("reference", the default: the
+/// reference frame's posture, or "mean": every segment at its mean
+/// orientation). The sequence is unchanged when the
+/// value is invalid.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_set_option(
+    seq: *mut voxkin_sequence,
+    key: *const c_char,
+    value: *const c_char,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
+        let (k, v) = option_args(key, value)?;
+        let num = |v: &str| option_number(&k, v);
+        let mut p = s.params.clone();
+        match k.as_str() {
+            "cutoff_hz" => {
+                p.cutoff_hz = match v.trim() {
+                    "off" => None,
+                    x => {
+                        let c = num(x)?;
+                        if !(c.is_finite() && c > 0.0) {
+                            return Err(invalid(format!(
+                                "option cutoff_hz: must be finite and > 0 (or off), got {v}"
+                            )));
+                        }
+                        Some(c)
+                    }
+                }
+            }
+            "up" => {
+                p.up = match v.trim() {
+                    "y" | "Y" => crate::synth::Up::Y,
+                    "z" | "Z" => crate::synth::Up::Z,
+                    _ => return Err(invalid(format!("option up: '{v}' is not y or z"))),
+                }
+            }
+            "new_track_cost" => p.normalise.new_track_cost = num(&v)?,
+            "min_support" => p.normalise.min_support = num(&v)?,
+            "bandwidth" => p.normalise.bandwidth = num(&v)?,
+            "min_peak_mass" => p.normalise.min_peak_mass = num(&v)?,
+            "min_joint_rotation_deg" => p.normalise.min_joint_rotation_deg = num(&v)?,
+            "body_model" => {
+                p.body_model = match v.trim() {
+                    "none" | "" => None,
+                    path => {
+                        let text = std::fs::read_to_string(path).map_err(|e| {
+                            (VOXKIN_STATUS_IO, format!("option body_model: {path}: {e}"))
+                        })?;
+                        let f = crate::track::ModelFile::parse(&text)
+                            .map_err(|e| invalid(format!("option body_model: {path}: {e}")))?;
+                        Some(f.model)
+                    }
+                }
+            }
+            "names" => {
+                p.naming = match v.trim() {
+                    "humanoid" => crate::naming::Naming::Humanoid,
+                    "structural" => crate::naming::Naming::Structural,
+                    _ => {
+                        return Err(invalid(format!(
+                            "option names: '{v}' is not humanoid or structural"
+                        )))
+                    }
+                }
+            }
+            "rest_pose" => {
+                p.rest_pose = match v.trim() {
+                    "reference" => crate::motion::RestPose::Reference,
+                    "mean" => crate::motion::RestPose::Mean,
+                    _ => {
+                        return Err(invalid(format!(
+                            "option rest_pose: '{v}' is not reference or mean"
+                        )))
+                    }
+                }
+            }
+            "track" => {
+                p.track = match v.trim() {
+                    "on" | "1" | "true" => Some(p.track.unwrap_or_default()),
+                    "off" | "0" | "false" => None,
+                    _ => return Err(invalid(format!("option track: '{v}' is not on or off"))),
+                }
+            }
+            _ => return Err(invalid(format!("unknown option '{k}'"))),
+        }
+        p.validate().map_err(|e| invalid(e.to_string()))?;
+        s.params = p;
+        s.finished = None;
+        Ok(())
+    })
+}
+
+/// Appends a solved frame (copied), or an unsolved one when `frame` is NULL
+/// (it will be interpolated and flagged).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_push(
+    seq: *mut voxkin_sequence,
+    frame: *const voxkin_frame,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
+        let f = frame.as_ref();
+        if let (Some(f), Some(first)) = (f, s.data.iter().flatten().next()) {
+            let (e, g) = (first.voxel_size, f.inner.volume.voxel_size());
+            if (e - g).abs() > 1e-9 * e {
+                return Err(invalid(format!(
+                    "frame {}: voxel size {} mm differs from {} mm of the first frame",
+                    s.frames.len(),
+                    crate::text::num(g),
+                    crate::text::num(e)
+                )));
+            }
+        }
+        s.frames
+            .try_reserve(1)
+            .map_err(|_| invalid("out of memory"))?;
+        s.data
+            .try_reserve(1)
+            .map_err(|_| invalid("out of memory"))?;
+        s.frames.push(f.map(|f| f.inner.model.clone()));
+        s.data
+            .push(f.map(|f| crate::track::surface_data(&f.inner.volume, |p| p)));
+        s.finished = None;
+        Ok(())
+    })
+}
+
+/// Number of frames pushed (0 for NULL).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_frame_count(seq: *const voxkin_sequence) -> usize {
+    catch_unwind(|| seq.as_ref().map_or(0, |s| s.frames.len())).unwrap_or(0)
+}
+
+/// Frame models and surface voxels of a sequence, Y-up.
+type SequenceInputs = (Vec<Option<FrameModel>>, Vec<Option<FrameData>>);
+
+/// The pushed frames' models and surface voxels in the Y-up world; an
+/// error when no frame was solved.
+fn sequence_inputs(s: &voxkin_sequence) -> Result<SequenceInputs, (voxkin_status, String)> {
+    if s.frames.iter().all(|f| f.is_none()) {
+        return Err((
+            VOXKIN_STATUS_SOLVE,
+            "the sequence has no solved frame".into(),
+        ));
+    }
+    let up = s.params.up;
+    let frames: Vec<Option<FrameModel>> = s
+        .frames
+        .iter()
+        .map(|f| {
+            f.as_ref()
+                .map(|m| m.mapped(|p| crate::sequence::to_y_up(up, p)))
+        })
+        .collect();
+    let data: Vec<Option<FrameData>> = s
+        .data
+        .iter()
+        .map(|d| {
+            d.as_ref().map(|d| FrameData {
+                points: d
+                    .points
+                    .iter()
+                    .map(|p| crate::sequence::to_y_up(up, (*p).into()).into())
+                    .collect(),
+                voxel_size: d.voxel_size,
+            })
+        })
+        .collect();
+    Ok((frames, data))
+}
+
+/// Runs the normaliser, motion and tracking passes and writes the BVH to `path`
+/// atomically, lengths in units of `mm_per_unit` mm (1 mm, 10 cm, 1000 m).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_write_bvh(
+    seq: *const voxkin_sequence,
+    path: *const c_char,
+    mm_per_unit: f64,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        let p = path_arg(path, "path")?;
+        if !(mm_per_unit.is_finite() && mm_per_unit > 0.0) {
+            return Err(invalid(format!(
+                "mm_per_unit must be finite and > 0, got {}",
+                crate::text::num(mm_per_unit)
+            )));
+        }
+        let (frames, data) = sequence_inputs(s)?;
+        let motion = model_and_motion(&frames, &data, &s.params)
+            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?
+            .motion;
+        let text = crate::bvh::Bvh::from_motion(&motion, mm_per_unit).to_text();
+        crate::fsutil::write_atomic(&p, text.as_bytes())
+            .map_err(|e| (VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
+        Ok(())
+    })
+}
+
+/// Runs the passes and writes the acquired body model (JSON) to `path`
+/// atomically, to track other takes of the same subject with the
+/// "body_model" option. Fails when tracking is off.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_write_model(
+    seq: *const voxkin_sequence,
+    path: *const c_char,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        let p = path_arg(path, "path")?;
+        if s.params.track.is_none() {
+            return Err(invalid(
+                "tracking is off (option track): no body model to write",
+            ));
+        }
+        let (frames, data) = sequence_inputs(s)?;
+        let out = model_and_motion(&frames, &data, &s.params)
+            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
+        let tr = out.tracked.expect("tracking is on");
+        let voxel = data
+            .iter()
+            .flatten()
+            .map(|d| d.voxel_size)
+            .next()
+            .unwrap_or(1.0);
+        let bytes = serde_json::to_vec_pretty(&crate::track::ModelFile::new(tr.model, voxel))
+            .map_err(|e| (VOXKIN_STATUS_IO, e.to_string()))?;
+        crate::fsutil::write_atomic(&p, &bytes)
+            .map_err(|e| (VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
+        Ok(())
+    })
+}
+
+/// Runs the normaliser, motion and tracking passes on the frames pushed so
+/// far and keeps the result in the sequence, for `voxkin_sequence_bvh`,
+/// `_joint_count`, `_joint_name`, `_joint_parents` and `_pose`. A later
+/// push or option clears it.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_finish(seq: *mut voxkin_sequence) -> voxkin_status {
+    run(|| {
+        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
+        let (frames, data) = sequence_inputs(s)?;
+        let out = model_and_motion(&frames, &data, &s.params)
+            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
+        s.finished = Some(out);
+        Ok(())
+    })
+}
+
+/// The finished result, or an error saying `voxkin_sequence_finish` is due.
+fn finished(s: &voxkin_sequence) -> Result<&crate::sequence::ModelAndMotion, Failure> {
+    s.finished.as_ref().ok_or_else(|| {
+        invalid("the sequence is not finished (call voxkin_sequence_finish after the last push)")
+    })
+}
+
+/// The finished motion as BVH text (lengths in units of `mm_per_unit`
+/// mm), copied into `buf` by the copy-out rule: `*needed` gets the length
+/// (without the NUL); a NULL `buf` only asks for it; a `buf` of `len <=
+/// *needed` bytes fails with `VOXKIN_STATUS_BUFFER_TOO_SMALL`.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_bvh(
+    seq: *const voxkin_sequence,
+    mm_per_unit: f64,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        if !(mm_per_unit.is_finite() && mm_per_unit > 0.0) {
+            return Err(invalid(format!(
+                "mm_per_unit must be finite and > 0, got {}",
+                crate::text::num(mm_per_unit)
+            )));
+        }
+        let text = crate::bvh::Bvh::from_motion(&finished(s)?.motion, mm_per_unit).to_text();
+        copy_text(&text, buf, len, needed)
+    })
+}
+
+/// Joints of the finished motion (0 for NULL or before
+/// `voxkin_sequence_finish`).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_joint_count(seq: *const voxkin_sequence) -> usize {
+    catch_unwind(|| {
+        seq.as_ref()
+            .and_then(|s| s.finished.as_ref())
+            .map_or(0, |f| f.motion.joints.len())
+    })
+    .unwrap_or(0)
+}
+
+/// The name of joint `joint` of the finished motion, by the copy-out rule
+/// of `voxkin_sequence_bvh`.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_joint_name(
+    seq: *const voxkin_sequence,
+    joint: usize,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        let m = &finished(s)?.motion;
+        let j = m.joints.get(joint).ok_or_else(|| {
+            invalid(format!(
+                "joint {joint}: the motion has {} joints",
+                m.joints.len()
+            ))
+        })?;
+        copy_text(&j.name, buf, len, needed)
+    })
+}
+
+/// The parent of every joint of the finished motion (-1 at the root) into
+/// `parents`, which holds `capacity` entries (at least the joint count).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_joint_parents(
+    seq: *const voxkin_sequence,
+    parents: *mut i64,
+    capacity: usize,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        if parents.is_null() {
+            return Err(null("parents"));
+        }
+        let m = &finished(s)?.motion;
+        let n = m.joints.len();
+        if capacity < n {
+            return Err((
+                VOXKIN_STATUS_BUFFER_TOO_SMALL,
+                format!("buffer holds {capacity} joints, the motion has {n}"),
+            ));
+        }
+        let out = std::slice::from_raw_parts_mut(parents, n);
+        for (o, j) in out.iter_mut().zip(&m.joints) {
+            *o = j.parent.map_or(-1, |p| p as i64);
+        }
+        Ok(())
+    })
+}
+
+/// Frame `frame` of the finished (filtered) motion: world joint positions
+/// (mm, Y-up; `x y z` per joint) into `xyz` and local joint rotations
+/// (unit quaternions `w x y z` per joint, relative to the parent's frame;
+/// the root's is its world rotation) into `wxyz`; either may be NULL. Each
+/// holds `capacity` joints (at least the joint count).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_pose(
+    seq: *const voxkin_sequence,
+    frame: usize,
+    xyz: *mut f64,
+    wxyz: *mut f64,
+    capacity: usize,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        let m = &finished(s)?.motion;
+        let (n, frames) = (m.joints.len(), m.frame_count());
+        if frame >= frames {
+            return Err(invalid(format!(
+                "frame {frame}: the motion has {frames} frames"
+            )));
+        }
+        if capacity < n {
+            return Err((
+                VOXKIN_STATUS_BUFFER_TOO_SMALL,
+                format!("buffers hold {capacity} joints, the motion has {n}"),
+            ));
+        }
+        if !xyz.is_null() {
+            let out = std::slice::from_raw_parts_mut(xyz, 3 * n);
+            for (o, p) in out.chunks_mut(3).zip(m.world_positions(frame).0) {
+                o.copy_from_slice(&p);
+            }
+        }
+        if !wxyz.is_null() {
+            let out = std::slice::from_raw_parts_mut(wxyz, 4 * n);
+            for (o, q) in out.chunks_mut(4).zip(&m.rotations[frame]) {
+                o.copy_from_slice(&[q.w, q.i, q.j, q.k]);
+            }
+        }
+        Ok(())
+    })
+}
+
+/// Frees a sequence (NULL is a no-op).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_free(seq: *mut voxkin_sequence) {
+    free_box(seq)
+}

@@ -1,0 +1,120 @@
+//! `voxkin_volume`: one frame's occupied voxels, from points or a PLY file.
+
+#![allow(non_camel_case_types)]
+
+use super::*;
+
+/// The occupied voxels of one frame.
+pub struct voxkin_volume {
+    pub(super) inner: PointVolume,
+}
+
+/// A volume from `count` world points (mm) at `xyz`, `stride` doubles
+/// apart (>= 3), snapped to a lattice of `voxel_size` mm.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_from_points(
+    xyz: *const f64,
+    count: usize,
+    stride: usize,
+    voxel_size: f64,
+    out: *mut *mut voxkin_volume,
+) -> voxkin_status {
+    run(|| {
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        if xyz.is_null() && count > 0 {
+            return Err(null("xyz"));
+        }
+        if stride < 3 {
+            return Err(invalid(format!(
+                "stride must be >= 3 doubles, got {stride}"
+            )));
+        }
+        let total = count
+            .checked_sub(1)
+            .map_or(Some(0), |c| {
+                c.checked_mul(stride).and_then(|v| v.checked_add(3))
+            })
+            .ok_or_else(|| invalid("count * stride overflows"))?;
+        check_span("xyz", total, std::mem::size_of::<f64>())?;
+        let data = if count == 0 {
+            &[][..]
+        } else {
+            std::slice::from_raw_parts(xyz, total)
+        };
+        let mut pts: Vec<[f64; 3]> =
+            crate::limits::try_vec("the volume's points", count).map_err(limit_error)?;
+        pts.extend(
+            (0..count).map(|i| [data[i * stride], data[i * stride + 1], data[i * stride + 2]]),
+        );
+        let v = PointVolume::from_world_points(&pts, voxel_size, None)
+            .map_err(|e| invalid(e.to_string()))?;
+        put(out, voxkin_volume { inner: v });
+        Ok(())
+    })
+}
+
+/// Reads a PLY volume; `voxel_size` <= 0 takes it from the header or the
+/// point spacing.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_read_ply(
+    path: *const c_char,
+    voxel_size: f64,
+    out: *mut *mut voxkin_volume,
+) -> voxkin_status {
+    run(|| {
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        let p = path_arg(path, "path")?;
+        let v = crate::ply::read_volume(&p, (voxel_size > 0.0).then_some(voxel_size))
+            .map_err(|e| (VOXKIN_STATUS_IO, e.to_string()))?;
+        put(out, voxkin_volume { inner: v });
+        Ok(())
+    })
+}
+
+/// Number of occupied voxels (0 for NULL).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_len(volume: *const voxkin_volume) -> usize {
+    catch_unwind(|| volume.as_ref().map_or(0, |v| v.inner.len())).unwrap_or(0)
+}
+
+/// Copies the voxel centres (mm) as `x y z` triples into `xyz`, which holds
+/// `capacity` points; `written` receives the number of points.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_centres(
+    volume: *const voxkin_volume,
+    xyz: *mut f64,
+    capacity: usize,
+    written: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        let v = volume.as_ref().ok_or_else(|| null("volume"))?;
+        if xyz.is_null() || written.is_null() {
+            return Err(null("xyz or written"));
+        }
+        if capacity < v.inner.len() {
+            return Err((
+                VOXKIN_STATUS_BUFFER_TOO_SMALL,
+                format!(
+                    "buffer holds {capacity} points, the volume has {}",
+                    v.inner.len()
+                ),
+            ));
+        }
+        let out = std::slice::from_raw_parts_mut(xyz, 3 * v.inner.len());
+        for (o, c) in out.chunks_mut(3).zip(v.inner.centres()) {
+            o.copy_from_slice(&c);
+        }
+        *written = v.inner.len();
+        Ok(())
+    })
+}
+
+/// Frees a volume (NULL is a no-op).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_free(volume: *mut voxkin_volume) {
+    free_box(volume)
+}

@@ -266,6 +266,14 @@ impl Drop for OutputDir {
     }
 }
 
+/// The command that wrote the voxkin folder `target` (its manifest's
+/// `command`), if it is one.
+pub fn written_by(target: &Path) -> Option<String> {
+    let bytes = std::fs::read(target.join(MANIFEST)).ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
+    v["command"].as_str().map(str::to_string)
+}
+
 /// Natural ordering of file names: runs of digits compare by value, so `f2`
 /// sorts before `f10`. Ties (e.g. `f02` and `f2`) fall back to byte order.
 pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {

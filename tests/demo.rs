@@ -148,6 +148,7 @@ fn demo_runs_and_reports_the_error_its_files_show() {
             );
         }
         let sidecar = read_json(&folder.join("motion.json"));
+        assert_eq!(voxkin::fsutil::written_by(&out).as_deref(), Some("demo"));
         assert_eq!(sidecar["frames"].as_array().unwrap().len(), bvh.frame_count);
     }
 }
@@ -168,4 +169,48 @@ fn demo_refuses_a_folder_of_other_files() {
         std::fs::read_to_string(dir.path().join("mine.txt")).unwrap(),
         "keep"
     );
+}
+
+#[test]
+fn the_demo_runs_again_into_its_own_folder_but_not_into_another_commands() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("d");
+    let demo = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_voxkin"))
+            .args(["demo", "--frames", "12", "--quiet", "--out"])
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    assert!(demo(&[]).status.success());
+    assert!(
+        demo(&[]).status.success(),
+        "an earlier demo's folder is replaced"
+    );
+    // A folder another command wrote needs --force.
+    let synth = dir.path().join("s");
+    let ok = Command::new(env!("CARGO_BIN_EXE_voxkin"))
+        .args([
+            "synth",
+            "--preset",
+            "chain5",
+            "--voxel-size",
+            "40",
+            "--frames",
+            "3",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&synth)
+        .status()
+        .unwrap();
+    assert!(ok.success());
+    let r = Command::new(env!("CARGO_BIN_EXE_voxkin"))
+        .args(["demo", "--frames", "12", "--quiet", "--out"])
+        .arg(&synth)
+        .output()
+        .unwrap();
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("--force"));
 }

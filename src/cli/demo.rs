@@ -41,7 +41,8 @@ pub const DEMO_VOXEL_MM: f64 = 20.0;
 pub struct DemoArgs {
     /// Output folder: one sub-folder per subject (motion.bvh, motion.json,
     /// truth.json, figures/, viewer.html) and summary.json. An existing folder
-    /// must be empty, or written by voxkin and --force given.
+    /// must be empty or an earlier demo's (replaced), or written by another
+    /// voxkin command and --force given.
     #[arg(long, value_name = "DIR", default_value = "voxkin-demo")]
     out: PathBuf,
     /// Frames per subject (at 30 fps).
@@ -265,7 +266,10 @@ pub fn run(args: DemoArgs) -> Result<(), CliError> {
         return Err(format!("--cameras must be in 3..=64, got {}", args.cameras).into());
     }
     let start = Instant::now();
-    let out = voxkin::fsutil::OutputDir::create(&args.out, args.force)?;
+    // An earlier demo's folder is replaced: the README's first command can
+    // be run again. Any other voxkin folder needs --force.
+    let again = voxkin::fsutil::written_by(&args.out).as_deref() == Some("demo");
+    let out = voxkin::fsutil::OutputDir::create(&args.out, args.force || again)?;
     let mut runs = Vec::new();
     for &(folder, name) in DEMO_SUBJECTS {
         runs.push(run_subject(folder, name, &args, out.path())?);

@@ -168,17 +168,16 @@ fn real_motions_get_humanoid_names_with_left_and_right() {
         right += usize::from(ok);
     }
     println!("{right} of {tried} files name all five limbs correctly");
-    // Issue 12 asks for 9 of 10. Measured: 8 of 10; the two others are
-    // tracking failures, not naming ones (16_36's arms are held against the
-    // chest and the model has four limbs; in 14_19 the model's left arm
-    // does not follow the hand raised to the face).
+    // Issue 12 asks for 9 of 10. Measured: 9 of 10; in 14_19 the model's
+    // left arm does not follow the hand raised to the face (a tracking
+    // failure, not a naming one).
     if tried < files.len() {
         // The excerpts of tests/data are other, shorter windows of four of
         // the files: the count is checked on the ten of ../shared only.
         println!("skipped the count check: it needs the ten motions of ../shared");
     } else {
         assert!(
-            right * 10 >= tried * 8,
+            right * 10 >= tried * 9,
             "only {right} of {tried} files name all five limbs correctly"
         );
     }

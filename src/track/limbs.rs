@@ -406,8 +406,9 @@ fn unexplained_pieces(
 /// Per frame the pieces are the 26-connected sets of unexplained surface
 /// voxels with at least `min_points` members; each is carried into the
 /// rest frame of the joint whose capsule is nearest its base (its point
-/// nearest the model). Pieces of one joint whose bases lie within three
-/// voxels of a seed piece's base form a candidate; a candidate seen in
+/// nearest the model). Pieces of one joint with an end (either: a hand
+/// held against the body makes the hand's end the nearer one) within four
+/// voxels of a seed piece's end form a candidate; a candidate seen in
 /// enough frames becomes a joint at the median base, with an End Site at
 /// the median direction and the 90th-percentile length (a limb is seen
 /// shortened where it touches the body), two capsules along it, and no
@@ -440,57 +441,7 @@ pub fn grow_missing_limbs(
         return 0;
     }
     let need = ((params.min_support * seen_frames as f64).ceil() as usize).max(2);
-    let radius = 4.0 * voxel;
-    let mut used = vec![false; pieces.len()];
-    let mut new_limbs: Vec<(usize, Vector3<f64>, Vector3<f64>)> = Vec::new();
-    // Seeds in order of how many others they gather: the densest first.
-    loop {
-        let mut best: Option<(usize, Vec<usize>)> = None;
-        for (i, (_, p)) in pieces.iter().enumerate() {
-            if used[i] {
-                continue;
-            }
-            let mut members: Vec<usize> = Vec::new();
-            let mut frames_in: Vec<usize> = Vec::new();
-            for (j, (tj, q)) in pieces.iter().enumerate() {
-                if !used[j] && q.parent == p.parent && (q.base - p.base).norm() <= radius {
-                    members.push(j);
-                    frames_in.push(*tj);
-                }
-            }
-            frames_in.sort_unstable();
-            frames_in.dedup();
-            let n = frames_in.len();
-            if n >= need && best.as_ref().is_none_or(|(m, _)| n > *m) {
-                best = Some((n, members));
-            }
-        }
-        let Some((_, members)) = best else { break };
-        for &j in &members {
-            used[j] = true;
-        }
-        let parent = pieces[members[0]].1.parent;
-        let med = |f: &dyn Fn(&Piece) -> f64| {
-            let mut v: Vec<f64> = members.iter().map(|&j| f(&pieces[j].1)).collect();
-            v.sort_by(|a, b| a.total_cmp(b));
-            v[v.len() / 2]
-        };
-        let base = Vector3::new(med(&|p| p.base.x), med(&|p| p.base.y), med(&|p| p.base.z));
-        let dir = members
-            .iter()
-            .map(|&j| (pieces[j].1.tip - pieces[j].1.base).normalize())
-            .sum::<Vector3<f64>>();
-        let mut lengths: Vec<f64> = members
-            .iter()
-            .map(|&j| (pieces[j].1.tip - pieces[j].1.base).norm())
-            .collect();
-        lengths.sort_by(|a, b| a.total_cmp(b));
-        let length = lengths[((lengths.len() - 1) as f64 * 0.9).round() as usize];
-        if dir.norm() < 1e-9 || length < 2.0 * voxel {
-            continue;
-        }
-        new_limbs.push((parent, base, dir.normalize() * length));
-    }
+    let new_limbs = attachments(&pieces, need, voxel);
     let first_track = model
         .joints
         .iter()
@@ -520,6 +471,83 @@ pub fn grow_missing_limbs(
         }
     }
     new_limbs.len()
+}
+
+/// Clusters the pieces `(frame, piece)` of [`grow_missing_limbs`] into
+/// limbs: `(parent joint, base, base → end)` in the parent's frame, for
+/// each place of a joint where pieces of at least `need` frames attach.
+fn attachments(
+    pieces: &[(usize, Piece)],
+    need: usize,
+    voxel: f64,
+) -> Vec<(usize, Vector3<f64>, Vector3<f64>)> {
+    let radius = 4.0 * voxel;
+    // Either end of a piece may be where the limb joins the body: the end
+    // nearer the model usually is, but a hand held against the chest makes
+    // the hand's end the nearer one while the shoulder's end is free. A
+    // piece supports an attachment point when one of its ends lies within
+    // `radius` of it; that end is its base for this limb.
+    let ends = |p: &Piece| [(p.base, p.tip), (p.tip, p.base)];
+    let mut used = vec![false; pieces.len()];
+    let mut new_limbs: Vec<(usize, Vector3<f64>, Vector3<f64>)> = Vec::new();
+    // Seeds in order of how many frames they gather: the densest first.
+    loop {
+        // (frames, members as (piece, its base, its tip)).
+        type Members = Vec<(usize, Vector3<f64>, Vector3<f64>)>;
+        let mut best: Option<(usize, Members)> = None;
+        for (i, (_, p)) in pieces.iter().enumerate() {
+            if used[i] {
+                continue;
+            }
+            for (seed, _) in ends(p) {
+                let mut members: Members = Vec::new();
+                let mut frames_in: Vec<usize> = Vec::new();
+                for (j, (tj, q)) in pieces.iter().enumerate() {
+                    if used[j] || q.parent != p.parent {
+                        continue;
+                    }
+                    let near = ends(q)
+                        .into_iter()
+                        .map(|(b, t)| ((b - seed).norm(), b, t))
+                        .min_by(|a, b| a.0.total_cmp(&b.0))
+                        .expect("two ends");
+                    if near.0 <= radius {
+                        members.push((j, near.1, near.2));
+                        frames_in.push(*tj);
+                    }
+                }
+                frames_in.sort_unstable();
+                frames_in.dedup();
+                let n = frames_in.len();
+                if n >= need && best.as_ref().is_none_or(|(m, _)| n > *m) {
+                    best = Some((n, members));
+                }
+            }
+        }
+        let Some((_, members)) = best else { break };
+        for &(j, _, _) in &members {
+            used[j] = true;
+        }
+        let parent = pieces[members[0].0].1.parent;
+        let med = |f: &dyn Fn(&Vector3<f64>) -> f64| {
+            let mut v: Vec<f64> = members.iter().map(|m| f(&m.1)).collect();
+            v.sort_by(|a, b| a.total_cmp(b));
+            v[v.len() / 2]
+        };
+        let base = Vector3::new(med(&|b| b.x), med(&|b| b.y), med(&|b| b.z));
+        let dir = members
+            .iter()
+            .map(|(_, b, t)| (t - b).normalize())
+            .sum::<Vector3<f64>>();
+        let mut lengths: Vec<f64> = members.iter().map(|(_, b, t)| (t - b).norm()).collect();
+        lengths.sort_by(|a, b| a.total_cmp(b));
+        let length = lengths[((lengths.len() - 1) as f64 * 0.9).round() as usize];
+        if dir.norm() < 1e-9 || length < 2.0 * voxel {
+            continue;
+        }
+        new_limbs.push((parent, base, dir.normalize() * length));
+    }
+    new_limbs
 }
 
 /// Variance of the distances of `pts` from the line through `origin` along
@@ -920,6 +948,56 @@ mod tests {
             (end - hand).norm() < 4.0 * VS,
             "grown end {end:?} against the hand {hand:?}"
         );
+    }
+
+    #[test]
+    fn a_limb_whose_hand_touches_the_body_attaches_at_its_free_end() {
+        // An arm of 300 mm from a shoulder at S, seen in 7 frames: in 3 the
+        // hand is free (the shoulder end is nearer the body); in 4 the hand
+        // lies on the chest at a different place each time, so the piece's
+        // end nearer the body is the hand and its far end the shoulder.
+        let s = Vector3::new(-100.0, 120.0, 0.0);
+        let hand = |t: usize| {
+            let a = (20.0 * t as f64).to_radians();
+            s + Vector3::new(-300.0 * a.cos(), -300.0 * a.sin(), 10.0 * t as f64)
+        };
+        let jitter = |t: usize| Vector3::new(0.0, 0.0, 5.0 * t as f64 - 15.0);
+        let pieces: Vec<(usize, Piece)> = (0..7)
+            .map(|t| {
+                let (base, tip) = if t < 3 {
+                    (s + jitter(t), hand(t))
+                } else {
+                    (hand(t), s + jitter(t))
+                };
+                (
+                    t,
+                    Piece {
+                        parent: 0,
+                        base,
+                        tip,
+                    },
+                )
+            })
+            .collect();
+        // Most frames (4 of 7) are needed: the shoulder gathers all 7.
+        let limbs = attachments(&pieces, 4, VS * 2.0);
+        assert_eq!(limbs.len(), 1, "{limbs:?}");
+        let (parent, base, end) = limbs[0];
+        assert_eq!(parent, 0);
+        assert!(
+            (base - s).norm() < 20.0,
+            "attached at {base:?}, not at {s:?}"
+        );
+        assert!((end.norm() - 300.0).abs() < 30.0, "length {}", end.norm());
+        assert!(
+            end.x < -150.0,
+            "it points from the shoulder outwards: {end:?}"
+        );
+        // The hands' places alone (each seen once) make no limb.
+        let hands: Vec<(usize, Piece)> = pieces[3..].to_vec();
+        assert!(attachments(&hands, 2, VS * 2.0)
+            .iter()
+            .all(|(_, b, _)| (b - s).norm() < 20.0));
     }
 
     #[test]

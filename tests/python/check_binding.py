@@ -1,4 +1,4 @@
-"""CI check of the Python ctypes binding (bindings/python/voxkin.py).
+"""CI check of the installed Python package (bindings/python) on CLI-made frames.
 
 usage: check_binding.py OUT.bvh FRAME.ply...
 
@@ -9,8 +9,7 @@ value, an unknown option name, a closed handle).
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bindings" / "python"))
-import voxkin  # noqa: E402
+import voxkin  # the installed package (pip install ./bindings/python)
 
 
 def main():
@@ -24,8 +23,9 @@ def main():
             assert len(vol) > 0
             frame = solver.solve(vol)
             leaves.append(frame.leaf_count)
-            nodes = frame.nodes()
-            assert nodes[0][1] is None and all(p is not None and 0 <= p < len(nodes) for _, p in nodes[1:])
+            xyz, parents = frame.nodes()
+            assert xyz.shape == (len(parents), 3)
+            assert parents[0] == -1 and all(0 <= p < len(parents) for p in parents[1:])
             seq.push(frame)
             frame.close()
     seq.push(None)  # an unsolved frame: interpolated
@@ -37,13 +37,13 @@ def main():
 
     # Error paths: each raises VoxkinError with the library's message.
     for call, status, words in [
-        (lambda: voxkin.Volume.read_ply("/nonexistent/f.ply"), voxkin.IO, "nonexistent"),
-        (lambda: solver.set_option("shells", "1"), voxkin.INVALID_ARGUMENT, "shells"),
-        (lambda: seq.set_option("wobble", "1"), voxkin.INVALID_ARGUMENT, "unknown option"),
-        (lambda: voxkin.Volume.from_points([(0, 0, 0)], -1.0), voxkin.INVALID_ARGUMENT, "voxel_size"),
+        (lambda: voxkin.Volume.read_ply("/nonexistent/f.ply"), voxkin.Status.IO, "nonexistent"),
+        (lambda: solver.set_option("shells", "1"), voxkin.Status.INVALID_ARGUMENT, "shells"),
+        (lambda: seq.set_option("wobble", "1"), voxkin.Status.INVALID_ARGUMENT, "unknown option"),
+        (lambda: voxkin.Volume.from_points([(0, 0, 0)], -1.0), voxkin.Status.INVALID_ARGUMENT, "voxel_size"),
         (
             lambda: solver.solve(voxkin.Volume.from_points([(0, 0, 0)], 20.0)),
-            voxkin.SOLVE,
+            voxkin.Status.SOLVE,
             "voxels",
         ),
     ]:

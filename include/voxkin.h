@@ -38,6 +38,8 @@ typedef enum voxkin_status {
   VOXKIN_STATUS_BUFFER_TOO_SMALL = 5,
   // An internal error (a bug); the handle involved should be freed.
   VOXKIN_STATUS_PANIC = 6,
+  // The progress callback asked to stop; nothing was kept or written.
+  VOXKIN_STATUS_CANCELLED = 7,
 } voxkin_status;
 
 // The carver of one rig and grid (look-up tables built once; immutable).
@@ -95,6 +97,13 @@ typedef struct voxkin_camera {
   // Millimetres per unit of `t` (1 for mm, 1000 for m).
   double mm_per_unit;
 } voxkin_camera;
+
+// Progress of a long call: `stage` ("normalise", "motion", then "track"
+// once per tracking sweep), `done` of `total` steps. Return 0 to go on,
+// non-zero to cancel (the call then fails with `VOXKIN_STATUS_CANCELLED`
+// and keeps or writes nothing). Called from the calling thread or one of
+// voxkin's worker threads, never two calls at once.
+typedef int32_t (*voxkin_progress_fn)(void *user_data, const char *stage, size_t done, size_t total);
 
 #ifdef __cplusplus
 extern "C" {
@@ -199,6 +208,14 @@ enum voxkin_status voxkin_sequence_push(struct voxkin_sequence *seq,
 // Number of frames pushed (0 for NULL).
 size_t voxkin_sequence_frame_count(const struct voxkin_sequence *seq);
 
+// Sets the progress callback of the calls that run passes 2–4
+// (`voxkin_sequence_finish`, `_write_bvh`, `_write_model`), with
+// `user_data` handed back to it; NULL removes it. The callback must stay
+// callable, and `user_data` valid, while those calls run.
+enum voxkin_status voxkin_sequence_set_progress(struct voxkin_sequence *seq,
+                                                voxkin_progress_fn callback,
+                                                void *user_data);
+
 // Runs the normaliser, motion and tracking passes and writes the BVH to `path`
 // atomically, lengths in units of `mm_per_unit` mm (1 mm, 10 cm, 1000 m).
 enum voxkin_status voxkin_sequence_write_bvh(const struct voxkin_sequence *seq,
@@ -225,6 +242,23 @@ enum voxkin_status voxkin_sequence_bvh(const struct voxkin_sequence *seq,
                                        char *buf,
                                        size_t len,
                                        size_t *needed);
+
+// The sidecar JSON of the finished sequence (the derived skeleton,
+// branch identities, per-frame skeleton curves, flags, tracking quality
+// and world joint positions in mm; what `voxkin solve` writes beside the
+// BVH), `mm_per_unit` being the BVH's length unit it records, copied by
+// the copy-out rule of `voxkin_sequence_bvh`.
+enum voxkin_status voxkin_sequence_sidecar(const struct voxkin_sequence *seq,
+                                           double mm_per_unit,
+                                           char *buf,
+                                           size_t len,
+                                           size_t *needed);
+
+// Writes the sidecar JSON of the finished sequence (as
+// `voxkin_sequence_sidecar`) to `path` atomically.
+enum voxkin_status voxkin_sequence_write_sidecar(const struct voxkin_sequence *seq,
+                                                 const char *path,
+                                                 double mm_per_unit);
 
 // Joints of the finished motion (0 for NULL or before
 // `voxkin_sequence_finish`).

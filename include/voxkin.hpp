@@ -231,6 +231,21 @@ public:
   void write_bvh(const std::string &path, double mm_per_unit = 1000.0) const {
     check(voxkin_sequence_write_bvh(p_.get(), path.c_str(), mm_per_unit));
   }
+  /// The finished sequence's sidecar JSON (what `voxkin solve` writes).
+  std::string sidecar(double mm_per_unit = 1000.0) const {
+    const voxkin_sequence *s = p_.get();
+    return detail::text(
+        [s, mm_per_unit](char *b, size_t l, size_t *n) { return voxkin_sequence_sidecar(s, mm_per_unit, b, l, n); });
+  }
+  void write_sidecar(const std::string &path, double mm_per_unit = 1000.0) const {
+    check(voxkin_sequence_write_sidecar(p_.get(), path.c_str(), mm_per_unit));
+  }
+  /// Progress of finish/write_bvh/write_model: `callback(user_data, stage,
+  /// done, total)` returns non-zero to cancel (the call then throws
+  /// voxkin::error with VOXKIN_STATUS_CANCELLED); nullptr removes it.
+  void set_progress(voxkin_progress_fn callback, void *user_data) {
+    check(voxkin_sequence_set_progress(p_.get(), callback, user_data));
+  }
   size_t joint_count() const { return voxkin_sequence_joint_count(p_.get()); }
   std::string joint_name(size_t j) const {
     const voxkin_sequence *s = p_.get();

@@ -36,6 +36,8 @@ pub mod motion;
 pub mod naming;
 pub mod normalise;
 pub mod ply;
+pub mod progress;
+pub mod report;
 pub mod segment;
 pub mod sequence;
 pub mod shells;

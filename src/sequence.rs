@@ -8,11 +8,14 @@ use crate::model::FrameModel;
 use crate::motion::{fit, Motion};
 use crate::naming::Naming;
 use crate::normalise::{normalise, CommonModel, NormaliseError, NormaliseParams};
+use crate::progress::Progress;
 use crate::solver::{FrameSolution, NssSolver, SolveError};
 use crate::synth::Up;
 use crate::track::body::BodyModel;
 use crate::track::fit::FrameData;
-use crate::track::{acquire_and_track, surface_data, track_with_model, TrackParams, Tracked};
+use crate::track::{
+    acquire_and_track_observed, surface_data, track_with_model_observed, TrackParams, Tracked,
+};
 use crate::volume::PointVolume;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -39,6 +42,9 @@ pub enum SequenceError {
     /// A parameter broke its rule.
     #[error("invalid parameter: {0}")]
     BadParameter(String),
+    /// The progress observer asked to stop ([`crate::progress`]).
+    #[error("cancelled by the progress callback")]
+    Cancelled,
 }
 
 /// Parameters of the sequence pipeline.
@@ -194,7 +200,28 @@ pub fn model_and_motion(
     data: &[Option<FrameData>],
     params: &SequenceParams,
 ) -> Result<ModelAndMotion, SequenceError> {
+    model_and_motion_observed(frame_models, data, params, &Progress::none())
+}
+
+/// [`model_and_motion`], reporting to `progress` (stages "normalise",
+/// "motion", then "track" once per tracking sweep) and returning
+/// [`SequenceError::Cancelled`] when its observer asks to stop.
+pub fn model_and_motion_observed(
+    frame_models: &[Option<FrameModel>],
+    data: &[Option<FrameData>],
+    params: &SequenceParams,
+    progress: &Progress,
+) -> Result<ModelAndMotion, SequenceError> {
     params.validate()?;
+    let check = || {
+        if progress.cancelled() {
+            Err(SequenceError::Cancelled)
+        } else {
+            Ok(())
+        }
+    };
+    progress.begin("normalise", 1);
+    check()?;
     if data.len() != frame_models.len() {
         return Err(SequenceError::BadParameter(format!(
             "{} frame models but {} frames of voxels",
@@ -208,8 +235,13 @@ pub fn model_and_motion(
         .map(|m| m.clone().unwrap_or_default())
         .collect();
     let model = normalise(&present, &params.normalise)?;
+    progress.end("normalise", 1);
+    check()?;
     let t1 = Instant::now();
+    progress.begin("motion", 1);
     let initial = fit(&model, frame_models, params.fps);
+    progress.end("motion", 1);
+    check()?;
     let t2 = Instant::now();
     let tracked = match params.track.as_ref() {
         None => None,
@@ -219,7 +251,7 @@ pub fn model_and_motion(
                 .map(|d| d.as_ref().filter(|d| !d.points.is_empty()))
                 .collect();
             Some(match &params.body_model {
-                Some(m) => track_with_model(m, &refs, params.fps, tp)
+                Some(m) => track_with_model_observed(m, &refs, params.fps, tp, progress)
                     .map_err(|e| SequenceError::BadParameter(format!("body model: {e}")))?,
                 None => {
                     let trusted: Vec<bool> = initial
@@ -227,11 +259,19 @@ pub fn model_and_motion(
                         .iter()
                         .map(|q| q.missing_tracks.is_empty() && !q.unsolved)
                         .collect();
-                    acquire_and_track(&initial, &refs, &trusted, model.reference_frame, tp)
+                    acquire_and_track_observed(
+                        &initial,
+                        &refs,
+                        &trusted,
+                        model.reference_frame,
+                        tp,
+                        progress,
+                    )
                 }
             })
         }
     };
+    check()?;
     let mut raw = match &tracked {
         Some(t) => t.motion.clone(),
         None => initial.clone(),

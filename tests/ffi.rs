@@ -792,3 +792,212 @@ fn a_finished_sequence_gives_its_bvh_joints_and_poses_in_memory() {
         voxkin_solver_free(solver);
     }
 }
+
+/// A sequence of `n` solved frames of `name` pushed through the ABI, and
+/// an unsolved one at the end.
+unsafe fn pushed_sequence(name: &str, n: usize) -> *mut voxkin_sequence {
+    let s = preset(name, n).unwrap();
+    let mut solver = null_mut();
+    voxkin_solver_new(&mut solver);
+    let mut seq = null_mut();
+    assert_eq!(
+        voxkin_sequence_new(30.0, 6.0, &mut seq),
+        voxkin_status::VOXKIN_STATUS_OK
+    );
+    for t in 0..n {
+        let pts: Vec<f64> = s
+            .scan(t, 20.0)
+            .unwrap()
+            .centres()
+            .into_iter()
+            .flatten()
+            .collect();
+        let mut vol = null_mut();
+        voxkin_volume_from_points(pts.as_ptr(), pts.len() / 3, 3, 20.0, &mut vol);
+        let mut frame = null_mut();
+        assert_eq!(
+            voxkin_solver_solve(solver, vol, &mut frame),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(
+            voxkin_sequence_push(seq, frame),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        voxkin_frame_free(frame);
+        voxkin_volume_free(vol);
+    }
+    assert_eq!(
+        voxkin_sequence_push(seq, null()),
+        voxkin_status::VOXKIN_STATUS_OK
+    );
+    voxkin_solver_free(solver);
+    seq
+}
+
+/// What the progress callback saw, and the stage at which it cancels.
+struct Seen {
+    calls: Vec<(String, usize, usize)>,
+    cancel_at: Option<&'static str>,
+}
+
+unsafe extern "C" fn observe(
+    user: *mut std::ffi::c_void,
+    stage: *const std::ffi::c_char,
+    done: usize,
+    total: usize,
+) -> i32 {
+    let seen = &mut *(user as *mut Seen);
+    let stage = std::ffi::CStr::from_ptr(stage)
+        .to_str()
+        .unwrap()
+        .to_string();
+    let stop = seen.cancel_at == Some(stage.as_str()) && done > 0;
+    seen.calls.push((stage, done, total));
+    i32::from(stop)
+}
+
+#[test]
+fn progress_is_reported_stage_by_stage_and_a_callback_can_cancel() {
+    unsafe {
+        let seq = pushed_sequence("human_waving", 10);
+        let mut seen = Seen {
+            calls: Vec::new(),
+            cancel_at: None,
+        };
+        let user = &mut seen as *mut Seen as *mut std::ffi::c_void;
+        assert_eq!(
+            voxkin_sequence_set_progress(null_mut(), Some(observe), user),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        assert_eq!(
+            voxkin_sequence_set_progress(seq, Some(observe), user),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(voxkin_sequence_finish(seq), voxkin_status::VOXKIN_STATUS_OK);
+        let stages: Vec<&str> = seen.calls.iter().map(|c| c.0.as_str()).collect();
+        assert_eq!(&stages[..4], ["normalise", "normalise", "motion", "motion"]);
+        assert!(stages[4..].iter().all(|s| *s == "track"), "{stages:?}");
+        // Every tracking sweep runs from 0 to the frame count (11 frames).
+        let ends = seen
+            .calls
+            .iter()
+            .filter(|c| c.0 == "track" && c.1 == c.2)
+            .count();
+        assert!(ends >= 1, "{:?}", seen.calls);
+        assert!(seen
+            .calls
+            .iter()
+            .all(|c| c.1 <= c.2 && (c.0 != "track" || c.2 == 11)));
+        let joints = voxkin_sequence_joint_count(seq);
+        assert!(joints > 0);
+        // Cancelled in the first tracking sweep: the call fails, keeps
+        // nothing and writes nothing.
+        seen.calls.clear();
+        seen.cancel_at = Some("track");
+        assert_eq!(
+            voxkin_sequence_finish(seq),
+            voxkin_status::VOXKIN_STATUS_CANCELLED
+        );
+        assert!(last_error().contains("cancelled"), "{}", last_error());
+        assert_eq!(voxkin_sequence_joint_count(seq), 0, "nothing kept");
+        let calls = seen.calls.len();
+        // The sweep's start and its first frame, which cancels; no report
+        // after it.
+        assert_eq!(
+            seen.calls[calls - 2..],
+            [("track".to_string(), 0, 11), ("track".to_string(), 1, 11)],
+            "{:?}",
+            seen.calls
+        );
+        assert_eq!(seen.calls.iter().filter(|c| c.0 == "track").count(), 2);
+        let dir = tempfile::tempdir().unwrap();
+        let path = CString::new(dir.path().join("c.bvh").to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_sequence_write_bvh(seq, path.as_ptr(), 1000.0),
+            voxkin_status::VOXKIN_STATUS_CANCELLED
+        );
+        assert!(seen.calls.len() > calls);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "no file");
+        // NULL removes the callback.
+        assert_eq!(
+            voxkin_sequence_set_progress(seq, None, null_mut()),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let calls = seen.calls.len();
+        assert_eq!(voxkin_sequence_finish(seq), voxkin_status::VOXKIN_STATUS_OK);
+        assert_eq!(seen.calls.len(), calls);
+        assert_eq!(voxkin_sequence_joint_count(seq), joints);
+        voxkin_sequence_free(seq);
+    }
+}
+
+#[test]
+fn the_sidecar_comes_in_memory_and_as_a_file_and_matches_the_motion() {
+    unsafe {
+        let seq = pushed_sequence("human_jumping_jacks", 8);
+        let mut needed = 0usize;
+        assert_eq!(
+            voxkin_sequence_sidecar(seq, 1000.0, null_mut(), 0, &mut needed),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("voxkin_sequence_finish"));
+        assert_eq!(voxkin_sequence_finish(seq), voxkin_status::VOXKIN_STATUS_OK);
+        assert_eq!(
+            voxkin_sequence_sidecar(seq, f64::NAN, null_mut(), 0, &mut needed),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        let json = text(|b, l, n| voxkin_sequence_sidecar(seq, 1000.0, b, l, n));
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!(v["bvh_units"], "m");
+        assert_eq!(v["fps"], 30.0);
+        let frames = v["frames"].as_array().unwrap();
+        assert_eq!(frames.len(), 9);
+        assert_eq!(frames[8]["unsolved"], true);
+        assert!(frames[0]["voxels"].as_u64().unwrap() > 100);
+        assert!(
+            frames[0]["skeleton_curve"]["points"]
+                .as_array()
+                .unwrap()
+                .len()
+                > 10
+        );
+        // The sidecar's world joint positions are the pose call's.
+        let n = voxkin_sequence_joint_count(seq);
+        let mut xyz = vec![0.0; 3 * n];
+        assert_eq!(
+            voxkin_sequence_pose(seq, 3, xyz.as_mut_ptr(), null_mut(), n),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        for j in 0..n {
+            let name = text(|b, l, k| voxkin_sequence_joint_name(seq, j, b, l, k));
+            let p = &frames[3]["joint_positions_mm"][&name];
+            for a in 0..3 {
+                assert!(
+                    (p[a].as_f64().unwrap() - xyz[3 * j + a]).abs() < 1e-6,
+                    "{name}"
+                );
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = CString::new(dir.path().join("m.json").to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_sequence_write_sidecar(seq, path.as_ptr(), 1000.0),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(
+            std::fs::read_to_string(dir.path().join("m.json")).unwrap(),
+            json
+        );
+        let bad = CString::new("/nonexistent-dir/m.json").unwrap();
+        assert_eq!(
+            voxkin_sequence_write_sidecar(seq, bad.as_ptr(), 1000.0),
+            voxkin_status::VOXKIN_STATUS_IO
+        );
+        assert!(last_error().contains("nonexistent-dir"));
+        assert_eq!(
+            voxkin_sequence_write_sidecar(null(), path.as_ptr(), 1000.0),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        voxkin_sequence_free(seq);
+    }
+}

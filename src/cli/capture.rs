@@ -110,13 +110,13 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     let text = Bvh::from_motion(motion, cmd.units.mm_per_unit()).to_text();
     outputs.write(0, text.as_bytes())?;
     let names: Vec<String> = (0..n).map(|t| format!("frame_{t:04}")).collect();
-    let report = super::solve::sidecar(
-        &names,
-        &results,
+    let report = voxkin::report::sidecar(
+        &super::solve::records(&names, &results),
         &out,
-        &super::solve::SidecarMeta {
+        &voxkin::report::SidecarMeta {
             fps,
-            bvh_units: cmd.units,
+            bvh_mm_per_unit: cmd.units.mm_per_unit(),
+            rest_pose: params.rest_pose,
             up,
             cutoff_hz: params.cutoff_hz,
             timings: serde_json::json!({

@@ -8,7 +8,7 @@
 //! figures and a viewer page. The summary compares the result with the
 //! subject's ground truth.
 
-use super::solve::{sidecar, SidecarMeta, Units};
+use super::solve::Units;
 use super::CliError;
 use clap::Args;
 use rayon::prelude::*;
@@ -200,13 +200,13 @@ fn run_subject(
     );
     std::fs::write(sub.join("viewer.html"), page)?;
     let names: Vec<String> = (0..n).map(|t| format!("frame_{t:04}")).collect();
-    let report = sidecar(
-        &names,
-        &results,
+    let report = voxkin::report::sidecar(
+        &super::solve::records(&names, &results),
         &out,
-        &SidecarMeta {
+        &voxkin::report::SidecarMeta {
             fps: subject.fps,
-            bvh_units: Units::M,
+            bvh_mm_per_unit: Units::M.mm_per_unit(),
+            rest_pose: params.rest_pose,
             up: Up::Y,
             cutoff_hz: params.cutoff_hz,
             timings: json!(&seconds),

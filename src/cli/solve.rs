@@ -135,14 +135,6 @@ pub struct SolveArgs {
     quiet: bool,
 }
 
-fn skeleton_json(sol: &FrameSolution) -> serde_json::Value {
-    json!({
-        "points": sol.skeleton.nodes.iter().map(|n| n.position).collect::<Vec<_>>(),
-        "parents": sol.skeleton.nodes.iter().map(|n| n.parent).collect::<Vec<_>>(),
-        "kinds": sol.skeleton.nodes.iter().map(|n| n.kind).collect::<Vec<_>>(),
-    })
-}
-
 /// True when `a` and `b` name the same existing or future file.
 fn identity_eq(a: &std::path::Path, b: &std::path::Path) -> bool {
     let norm = |p: &std::path::Path| {
@@ -232,96 +224,22 @@ pub fn units_note(units: Units) -> &'static str {
     }
 }
 
-/// What the sidecar records besides the frames and the model.
-pub struct SidecarMeta {
-    pub fps: f64,
-    pub bvh_units: Units,
-    /// Up axis of the input world.
-    pub up: Up,
-    /// Low-pass cut-off (`None`: unfiltered).
-    pub cutoff_hz: Option<f64>,
-    /// Per-stage wall-clock seconds.
-    pub timings: serde_json::Value,
-}
-
-/// The sidecar JSON of a solved sequence: the derived skeleton, branch
-/// identities, per-frame skeleton curves, flags, tracking quality and the
-/// BVH's own world joint positions.
-pub fn sidecar(
+/// The sidecar's records of the CLI's frames.
+pub fn records(
     names: &[String],
     results: &[Result<FrameSolution, SolveError>],
-    out: &voxkin::sequence::ModelAndMotion,
-    meta: &SidecarMeta,
-) -> serde_json::Value {
-    let (model, motion) = (&out.model, &out.motion);
-    let frames_json: Vec<serde_json::Value> = names
+) -> Vec<voxkin::report::FrameRecord> {
+    names
         .iter()
         .zip(results)
-        .zip(&motion.quality)
-        .enumerate()
-        .map(|(t, ((name, r), q))| {
-            // The BVH's own forward kinematics, in mm: joints and End Sites by name.
-            let (pos, ends) = motion.world_positions(t);
-            let mut fk = serde_json::Map::new();
-            for (j, mj) in motion.joints.iter().enumerate() {
-                fk.insert(mj.name.clone(), json!(pos[j]));
-                if let Some(e) = ends[j] {
-                    fk.insert(format!("{}_end", mj.name), json!(e));
-                }
-            }
-            let fit = out.tracked.as_ref().map(|tr| tr.fits[t]);
-            let with_fk = |mut v: serde_json::Value| {
-                v["joint_positions_mm"] = serde_json::Value::Object(fk.clone());
-                if let Some(f) = fit {
-                    v["tracking"] = json!({
-                        "fit_cost": f.cost, "coverage": f.coverage,
-                        "restarted": f.restarted, "predicted": f.no_data,
-                    });
-                }
-                v
-            };
-            with_fk(match r {
-                Ok(sol) => json!({
-                    "file": name, "voxels": sol.volume.len(), "dropped_voxels": sol.dropped_voxels,
-                    "leaves": sol.skeleton.leaves().len(), "loops": sol.loops,
-                    "skeleton_curve": skeleton_json(sol), "missing_branches": q.missing_tracks,
-                    "interpolated": !q.missing_tracks.is_empty(), "extra_branches": q.extra_branches,
-                    "timings_s": sol.timings,
-                }),
-                Err(e) => json!({"file": name, "error": e.to_string(), "interpolated": true, "unsolved": true}),
-            })
+        .map(|(name, r)| voxkin::report::FrameRecord {
+            name: name.clone(),
+            result: r
+                .as_ref()
+                .map(voxkin::report::FrameSummary::of)
+                .map_err(|e| e.to_string()),
         })
-        .collect();
-    json!({
-        "units": "mm",
-        "bvh_units": match meta.bvh_units { Units::Mm => "mm", Units::Cm => "cm", Units::M => "m" },
-        "input_up": match meta.up { Up::Y => "y", Up::Z => "z" },
-        "output_up": "y",
-        "fps": meta.fps,
-        "filter": match meta.cutoff_hz { None => json!(null), Some(c) => json!({"type": "butterworth zero-phase", "order": 4, "cutoff_hz": c}) },
-        "rotation_channels": "Zrotation Yrotation Xrotation: intrinsic R = Rz*Ry*Rx, degrees, relative to the parent joint frame; rest pose = reference frame posture",
-        "skeleton": {
-            "joints": motion.joints.iter().map(|j| json!({
-                "name": j.name, "parent": j.parent, "offset_mm": j.offset, "end_site_mm": j.end_site,
-                "branch": j.track_link.map(|t| t.0), "link": j.track_link.map(|t| t.1),
-            })).collect::<Vec<_>>(),
-            "branches": model.tracks.iter().enumerate().map(|(k, t)| json!({
-                "id": k, "parent": t.parent, "leaf": t.is_leaf, "length_mm": t.mean_length,
-                "joints_at": t.joints, "seen_in_frames": t.support, "root_body": t.root_body,
-            })).collect::<Vec<_>>(),
-            "reference_frame": model.reference_frame,
-        },
-        "tracking": out.tracked.as_ref().map(|tr| json!({
-            "capsules": tr.model.capsules.iter().map(|c| json!({
-                "joint": tr.model.joints[c.joint].name, "a_mm": c.a, "b_mm": c.b,
-                "radius_a_mm": c.ra, "radius_b_mm": c.rb,
-            })).collect::<Vec<_>>(),
-            "restarted_frames": tr.fits.iter().filter(|f| f.restarted).count(),
-            "mean_coverage": tr.fits.iter().map(|f| f.coverage).sum::<f64>() / tr.fits.len().max(1) as f64,
-        })),
-        "frames": frames_json,
-        "timings_s": meta.timings,
-    })
+        .collect()
 }
 
 pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
@@ -485,13 +403,13 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
                 .into_owned()
         })
         .collect();
-    let report = sidecar(
-        &names,
-        &results,
+    let report = voxkin::report::sidecar(
+        &super::solve::records(&names, &results),
         &out,
-        &SidecarMeta {
+        &voxkin::report::SidecarMeta {
             fps,
-            bvh_units: args.units,
+            bvh_mm_per_unit: args.units.mm_per_unit(),
+            rest_pose: params.rest_pose,
             up,
             cutoff_hz: (!args.no_filter).then_some(args.cutoff),
             timings: json!({"pass1_per_frame_total": t_pass1, "pass2_normalise": t_norm, "pass3_motion": t_motion, "pass4_track": t_track, "write": t_write0.elapsed().as_secs_f64()}),

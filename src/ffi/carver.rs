@@ -41,14 +41,13 @@ pub unsafe extern "C" fn voxkin_carver_new(
             return Err(null("bounds or out"));
         }
         let b = std::slice::from_raw_parts(bounds, 6);
-        let grid = VoxelGrid::from_bounds([b[0], b[1], b[2]], [b[3], b[4], b[5]], voxel_size)
-            .map_err(|e| invalid(e.to_string()))?;
+        let grid = VoxelGrid::from_bounds([b[0], b[1], b[2]], [b[3], b[4], b[5]], voxel_size)?;
         let params = CarveParams {
             min_views: (min_views > 0).then_some(min_views as usize),
             threshold,
             ..CarveParams::default()
         };
-        let c = Carver::new(&r.inner.cameras, grid, params).map_err(|e| invalid(e.to_string()))?;
+        let c = Carver::new(&r.inner.cameras, grid, params)?;
         put(out, voxkin_carver { inner: c });
         Ok(())
     })
@@ -94,7 +93,7 @@ pub unsafe extern "C" fn voxkin_carver_carve(
                 stride: m.stride,
             });
         }
-        let v = c.inner.carve(&views).map_err(|e| invalid(e.to_string()))?;
+        let v = c.inner.carve(&views)?;
         put(out, voxkin_volume { inner: v });
         Ok(())
     })

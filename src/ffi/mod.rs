@@ -25,7 +25,7 @@ use crate::carve::{CarveParams, Carver, MaskView};
 use crate::graph::Connectivity;
 use crate::grid::VoxelGrid;
 use crate::model::FrameModel;
-use crate::sequence::{model_and_motion, SequenceParams};
+use crate::sequence::SequenceParams;
 use crate::solver::{FrameSolution, IsomapMethod, NssParams, NssSolver};
 use crate::track::fit::FrameData;
 use crate::volume::PointVolume;
@@ -51,6 +51,8 @@ pub enum voxkin_status {
     VOXKIN_STATUS_BUFFER_TOO_SMALL = 5,
     /// An internal error (a bug); the handle involved should be freed.
     VOXKIN_STATUS_PANIC = 6,
+    /// The progress callback asked to stop; nothing was kept or written.
+    VOXKIN_STATUS_CANCELLED = 7,
 }
 use voxkin_status::*;
 
@@ -84,7 +86,80 @@ fn install_quiet_panic_hook() {
     });
 }
 
-type Failure = (voxkin_status, String);
+/// A failed call: the status it returns and the message
+/// `voxkin_last_error` gives. Core errors become one through the `From`
+/// impls below (one mapping per error type), so entry points use `?`.
+struct Failure {
+    status: voxkin_status,
+    message: String,
+}
+
+fn fail(status: voxkin_status, message: impl Into<String>) -> Failure {
+    Failure {
+        status,
+        message: message.into(),
+    }
+}
+
+impl From<crate::sequence::SequenceError> for Failure {
+    fn from(e: crate::sequence::SequenceError) -> Self {
+        use crate::sequence::SequenceError as E;
+        let status = match &e {
+            E::BadParameter(_) => VOXKIN_STATUS_INVALID_ARGUMENT,
+            E::Cancelled => VOXKIN_STATUS_CANCELLED,
+            E::NoFrames | E::NothingSolved { .. } | E::Normalise(_) => VOXKIN_STATUS_SOLVE,
+        };
+        fail(status, e.to_string())
+    }
+}
+
+impl From<crate::solver::SolveError> for Failure {
+    fn from(e: crate::solver::SolveError) -> Self {
+        let status = match &e {
+            crate::solver::SolveError::BadParameter(_) => VOXKIN_STATUS_INVALID_ARGUMENT,
+            _ => VOXKIN_STATUS_SOLVE,
+        };
+        fail(status, e.to_string())
+    }
+}
+
+/// A calibration file that cannot be read or parsed, or has a bad field
+/// (a rig given in memory maps its field errors to an invalid argument).
+impl From<crate::calibration::CalibError> for Failure {
+    fn from(e: crate::calibration::CalibError) -> Self {
+        fail(VOXKIN_STATUS_IO, e.to_string())
+    }
+}
+
+impl From<crate::ply::PlyError> for Failure {
+    fn from(e: crate::ply::PlyError) -> Self {
+        fail(VOXKIN_STATUS_IO, e.to_string())
+    }
+}
+
+impl From<crate::limits::LimitError> for Failure {
+    fn from(e: crate::limits::LimitError) -> Self {
+        fail(VOXKIN_STATUS_INVALID_ARGUMENT, e.to_string())
+    }
+}
+
+impl From<crate::carve::CarveError> for Failure {
+    fn from(e: crate::carve::CarveError) -> Self {
+        fail(VOXKIN_STATUS_INVALID_ARGUMENT, e.to_string())
+    }
+}
+
+impl From<crate::grid::GridError> for Failure {
+    fn from(e: crate::grid::GridError) -> Self {
+        fail(VOXKIN_STATUS_INVALID_ARGUMENT, e.to_string())
+    }
+}
+
+impl From<crate::volume::VolumeError> for Failure {
+    fn from(e: crate::volume::VolumeError) -> Self {
+        fail(VOXKIN_STATUS_INVALID_ARGUMENT, e.to_string())
+    }
+}
 
 fn run(f: impl FnOnce() -> Result<(), Failure>) -> voxkin_status {
     install_quiet_panic_hook();
@@ -93,7 +168,10 @@ fn run(f: impl FnOnce() -> Result<(), Failure>) -> voxkin_status {
     IN_CALL.with(|c| c.set(outer));
     match result {
         Ok(Ok(())) => VOXKIN_STATUS_OK,
-        Ok(Err((code, msg))) => {
+        Ok(Err(Failure {
+            status: code,
+            message: msg,
+        })) => {
             // Messages quote file contents: control bytes are escaped.
             LAST_ERROR.with(|e| *e.borrow_mut() = crate::text::escape_message(&msg));
             code
@@ -125,10 +203,6 @@ fn check_span(what: &str, count: usize, size: usize) -> Result<(), Failure> {
     }
 }
 
-fn limit_error(e: crate::limits::LimitError) -> Failure {
-    (VOXKIN_STATUS_INVALID_ARGUMENT, e.to_string())
-}
-
 /// Sets the process-wide memory limit in bytes (> 0): a call whose estimated
 /// allocation is larger fails with a message giving both figures instead of
 /// allocating. The default is 8 GiB or the VOXKIN_MEMORY_LIMIT environment
@@ -145,11 +219,11 @@ pub extern "C" fn voxkin_set_memory_limit(bytes: u64) -> voxkin_status {
 }
 
 fn null(what: &str) -> Failure {
-    (VOXKIN_STATUS_NULL_POINTER, format!("{what} is NULL"))
+    fail(VOXKIN_STATUS_NULL_POINTER, format!("{what} is NULL"))
 }
 
 fn invalid(msg: impl Into<String>) -> Failure {
-    (VOXKIN_STATUS_INVALID_ARGUMENT, msg.into())
+    fail(VOXKIN_STATUS_INVALID_ARGUMENT, msg)
 }
 
 unsafe fn path_arg(p: *const c_char, what: &str) -> Result<std::path::PathBuf, Failure> {
@@ -213,7 +287,7 @@ unsafe fn copy_text(
         return Ok(());
     }
     if len <= text.len() {
-        return Err((
+        return Err(fail(
             VOXKIN_STATUS_BUFFER_TOO_SMALL,
             format!(
                 "buffer holds {len} bytes, the text needs {} and a NUL",

@@ -28,8 +28,7 @@ pub unsafe extern "C" fn voxkin_rig_load(
                 crate::text::num(mm_per_unit)
             )));
         }
-        let rig = load_rig(&p, (mm_per_unit > 0.0).then_some(mm_per_unit))
-            .map_err(|e| (VOXKIN_STATUS_IO, e.to_string()))?;
+        let rig = load_rig(&p, (mm_per_unit > 0.0).then_some(mm_per_unit))?;
         put(out, voxkin_rig { inner: rig });
         Ok(())
     })

@@ -11,10 +11,32 @@ pub struct voxkin_sequence {
     frames: Vec<Option<FrameModel>>,
     /// Surface voxels of every frame in the input world (for tracking).
     data: Vec<Option<FrameData>>,
+    /// What the sidecar keeps of each pushed frame.
+    summaries: Vec<crate::report::FrameRecord>,
+    /// The progress callback and its user data (as an address).
+    progress: Option<(ProgressCallback, usize)>,
     /// The result of `voxkin_sequence_finish` (cleared by a push or an
     /// option).
     finished: Option<crate::sequence::ModelAndMotion>,
 }
+
+/// The callback of `voxkin_sequence_set_progress` (non-NULL).
+type ProgressCallback =
+    unsafe extern "C" fn(*mut std::ffi::c_void, *const c_char, usize, usize) -> i32;
+
+/// Progress of a long call: `stage` ("normalise", "motion", then "track"
+/// once per tracking sweep), `done` of `total` steps. Return 0 to go on,
+/// non-zero to cancel (the call then fails with `VOXKIN_STATUS_CANCELLED`
+/// and keeps or writes nothing). Called from the calling thread or one of
+/// voxkin's worker threads, never two calls at once.
+pub type voxkin_progress_fn = Option<
+    unsafe extern "C" fn(
+        user_data: *mut std::ffi::c_void,
+        stage: *const c_char,
+        done: usize,
+        total: usize,
+    ) -> i32,
+>;
 
 /// A sequence at `fps` frames per second, low-pass filtered at `cutoff_hz`
 /// (<= 0 turns filtering off). The input world is Y-up unless the "up"
@@ -45,6 +67,8 @@ pub unsafe extern "C" fn voxkin_sequence_new(
                 params,
                 frames: Vec::new(),
                 data: Vec::new(),
+                summaries: Vec::new(),
+                progress: None,
                 finished: None,
             },
         );
@@ -108,7 +132,7 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
                     "none" | "" => None,
                     path => {
                         let text = std::fs::read_to_string(path).map_err(|e| {
-                            (VOXKIN_STATUS_IO, format!("option body_model: {path}: {e}"))
+                            fail(VOXKIN_STATUS_IO, format!("option body_model: {path}: {e}"))
                         })?;
                         let f = crate::track::ModelFile::parse(&text)
                             .map_err(|e| invalid(format!("option body_model: {path}: {e}")))?;
@@ -181,7 +205,16 @@ pub unsafe extern "C" fn voxkin_sequence_push(
         s.data
             .try_reserve(1)
             .map_err(|_| invalid("out of memory"))?;
+        s.summaries
+            .try_reserve(1)
+            .map_err(|_| invalid("out of memory"))?;
         s.frames.push(f.map(|f| f.inner.model.clone()));
+        s.summaries.push(crate::report::FrameRecord {
+            name: format!("frame_{:04}", s.summaries.len()),
+            result: f
+                .map(|f| crate::report::FrameSummary::of(&f.inner))
+                .ok_or_else(|| "unsolved (pushed as NULL)".to_string()),
+        });
         s.data
             .push(f.map(|f| crate::track::surface_data(&f.inner.volume, |p| p)));
         s.finished = None;
@@ -200,11 +233,11 @@ type SequenceInputs = (Vec<Option<FrameModel>>, Vec<Option<FrameData>>);
 
 /// The pushed frames' models and surface voxels in the Y-up world; an
 /// error when no frame was solved.
-fn sequence_inputs(s: &voxkin_sequence) -> Result<SequenceInputs, (voxkin_status, String)> {
+fn sequence_inputs(s: &voxkin_sequence) -> Result<SequenceInputs, Failure> {
     if s.frames.iter().all(|f| f.is_none()) {
-        return Err((
+        return Err(fail(
             VOXKIN_STATUS_SOLVE,
-            "the sequence has no solved frame".into(),
+            "the sequence has no solved frame",
         ));
     }
     let up = s.params.up;
@@ -233,6 +266,46 @@ fn sequence_inputs(s: &voxkin_sequence) -> Result<SequenceInputs, (voxkin_status
     Ok((frames, data))
 }
 
+/// Runs passes 2–4 on the pushed frames, reporting to the sequence's
+/// progress callback.
+fn passes(s: &voxkin_sequence) -> Result<crate::sequence::ModelAndMotion, Failure> {
+    let (frames, data) = sequence_inputs(s)?;
+    let observer = s.progress.map(|(callback, user)| {
+        move |stage: &str, done: usize, total: usize| -> bool {
+            let stage = std::ffi::CString::new(stage).unwrap_or_default();
+            // SAFETY: the caller registered `callback` with `user` for this
+            // sequence and keeps both valid while it is used (the
+            // documented contract of voxkin_sequence_set_progress);
+            // `Progress` never calls it twice at once.
+            unsafe { callback(user as *mut std::ffi::c_void, stage.as_ptr(), done, total) == 0 }
+        }
+    });
+    let progress = match &observer {
+        Some(f) => crate::progress::Progress::new(f),
+        None => crate::progress::Progress::none(),
+    };
+    Ok(crate::sequence::model_and_motion_observed(
+        &frames, &data, &s.params, &progress,
+    )?)
+}
+
+/// Sets the progress callback of the calls that run passes 2–4
+/// (`voxkin_sequence_finish`, `_write_bvh`, `_write_model`), with
+/// `user_data` handed back to it; NULL removes it. The callback must stay
+/// callable, and `user_data` valid, while those calls run.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_set_progress(
+    seq: *mut voxkin_sequence,
+    callback: voxkin_progress_fn,
+    user_data: *mut std::ffi::c_void,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
+        s.progress = callback.map(|c| (c as ProgressCallback, user_data as usize));
+        Ok(())
+    })
+}
+
 /// Runs the normaliser, motion and tracking passes and writes the BVH to `path`
 /// atomically, lengths in units of `mm_per_unit` mm (1 mm, 10 cm, 1000 m).
 #[no_mangle]
@@ -250,13 +323,10 @@ pub unsafe extern "C" fn voxkin_sequence_write_bvh(
                 crate::text::num(mm_per_unit)
             )));
         }
-        let (frames, data) = sequence_inputs(s)?;
-        let motion = model_and_motion(&frames, &data, &s.params)
-            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?
-            .motion;
+        let motion = passes(s)?.motion;
         let text = crate::bvh::Bvh::from_motion(&motion, mm_per_unit).to_text();
         crate::fsutil::write_atomic(&p, text.as_bytes())
-            .map_err(|e| (VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
+            .map_err(|e| fail(VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
         Ok(())
     })
 }
@@ -277,20 +347,19 @@ pub unsafe extern "C" fn voxkin_sequence_write_model(
                 "tracking is off (option track): no body model to write",
             ));
         }
-        let (frames, data) = sequence_inputs(s)?;
-        let out = model_and_motion(&frames, &data, &s.params)
-            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
+        let out = passes(s)?;
         let tr = out.tracked.expect("tracking is on");
-        let voxel = data
+        let voxel = s
+            .data
             .iter()
             .flatten()
             .map(|d| d.voxel_size)
             .next()
             .unwrap_or(1.0);
         let bytes = serde_json::to_vec_pretty(&crate::track::ModelFile::new(tr.model, voxel))
-            .map_err(|e| (VOXKIN_STATUS_IO, e.to_string()))?;
+            .map_err(|e| fail(VOXKIN_STATUS_IO, e.to_string()))?;
         crate::fsutil::write_atomic(&p, &bytes)
-            .map_err(|e| (VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
+            .map_err(|e| fail(VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
         Ok(())
     })
 }
@@ -303,10 +372,8 @@ pub unsafe extern "C" fn voxkin_sequence_write_model(
 pub unsafe extern "C" fn voxkin_sequence_finish(seq: *mut voxkin_sequence) -> voxkin_status {
     run(|| {
         let s = seq.as_mut().ok_or_else(|| null("seq"))?;
-        let (frames, data) = sequence_inputs(s)?;
-        let out = model_and_motion(&frames, &data, &s.params)
-            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
-        s.finished = Some(out);
+        s.finished = None;
+        s.finished = Some(passes(s)?);
         Ok(())
     })
 }
@@ -341,6 +408,67 @@ pub unsafe extern "C" fn voxkin_sequence_bvh(
         let text = crate::bvh::Bvh::from_motion(&finished(s)?.motion, mm_per_unit).to_text();
         copy_text(&text, buf, len, needed)
     })
+}
+
+/// The sidecar JSON of the finished sequence (the derived skeleton,
+/// branch identities, per-frame skeleton curves, flags, tracking quality
+/// and world joint positions in mm; what `voxkin solve` writes beside the
+/// BVH), `mm_per_unit` being the BVH's length unit it records, copied by
+/// the copy-out rule of `voxkin_sequence_bvh`.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_sidecar(
+    seq: *const voxkin_sequence,
+    mm_per_unit: f64,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        let text = sidecar_text(s, mm_per_unit)?;
+        copy_text(&text, buf, len, needed)
+    })
+}
+
+/// Writes the sidecar JSON of the finished sequence (as
+/// `voxkin_sequence_sidecar`) to `path` atomically.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_write_sidecar(
+    seq: *const voxkin_sequence,
+    path: *const c_char,
+    mm_per_unit: f64,
+) -> voxkin_status {
+    run(|| {
+        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        let p = path_arg(path, "path")?;
+        let text = sidecar_text(s, mm_per_unit)?;
+        crate::fsutil::write_atomic(&p, text.as_bytes())
+            .map_err(|e| fail(VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))
+    })
+}
+
+fn sidecar_text(s: &voxkin_sequence, mm_per_unit: f64) -> Result<String, Failure> {
+    if !(mm_per_unit.is_finite() && mm_per_unit > 0.0) {
+        return Err(invalid(format!(
+            "mm_per_unit must be finite and > 0, got {}",
+            crate::text::num(mm_per_unit)
+        )));
+    }
+    let out = finished(s)?;
+    let meta = crate::report::SidecarMeta {
+        fps: s.params.fps,
+        bvh_mm_per_unit: mm_per_unit,
+        up: s.params.up,
+        cutoff_hz: s.params.cutoff_hz,
+        rest_pose: s.params.rest_pose,
+        timings: serde_json::json!({
+            "pass2_normalise": out.timings.normalise,
+            "pass3_motion": out.timings.motion,
+            "pass4_track": out.timings.track,
+        }),
+    };
+    serde_json::to_string_pretty(&crate::report::sidecar(&s.summaries, out, &meta))
+        .map_err(|e| fail(VOXKIN_STATUS_IO, e.to_string()))
 }
 
 /// Joints of the finished motion (0 for NULL or before
@@ -394,7 +522,7 @@ pub unsafe extern "C" fn voxkin_sequence_joint_parents(
         let m = &finished(s)?.motion;
         let n = m.joints.len();
         if capacity < n {
-            return Err((
+            return Err(fail(
                 VOXKIN_STATUS_BUFFER_TOO_SMALL,
                 format!("buffer holds {capacity} joints, the motion has {n}"),
             ));
@@ -430,7 +558,7 @@ pub unsafe extern "C" fn voxkin_sequence_pose(
             )));
         }
         if capacity < n {
-            return Err((
+            return Err(fail(
                 VOXKIN_STATUS_BUFFER_TOO_SMALL,
                 format!("buffers hold {capacity} joints, the motion has {n}"),
             ));

@@ -95,10 +95,7 @@ pub unsafe extern "C" fn voxkin_solver_solve(
         if out.is_null() {
             return Err(null("out"));
         }
-        let f = s
-            .inner
-            .solve(&v.inner)
-            .map_err(|e| (VOXKIN_STATUS_SOLVE, e.to_string()))?;
+        let f = s.inner.solve(&v.inner)?;
         put(out, voxkin_frame { inner: f });
         Ok(())
     })
@@ -144,7 +141,7 @@ pub unsafe extern "C" fn voxkin_frame_nodes(
         }
         let nodes = &f.inner.skeleton.nodes;
         if capacity < nodes.len() {
-            return Err((
+            return Err(fail(
                 VOXKIN_STATUS_BUFFER_TOO_SMALL,
                 format!(
                     "buffers hold {capacity} nodes, the curve has {}",

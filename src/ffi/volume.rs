@@ -43,13 +43,11 @@ pub unsafe extern "C" fn voxkin_volume_from_points(
         } else {
             std::slice::from_raw_parts(xyz, total)
         };
-        let mut pts: Vec<[f64; 3]> =
-            crate::limits::try_vec("the volume's points", count).map_err(limit_error)?;
+        let mut pts: Vec<[f64; 3]> = crate::limits::try_vec("the volume's points", count)?;
         pts.extend(
             (0..count).map(|i| [data[i * stride], data[i * stride + 1], data[i * stride + 2]]),
         );
-        let v = PointVolume::from_world_points(&pts, voxel_size, None)
-            .map_err(|e| invalid(e.to_string()))?;
+        let v = PointVolume::from_world_points(&pts, voxel_size, None)?;
         put(out, voxkin_volume { inner: v });
         Ok(())
     })
@@ -68,8 +66,7 @@ pub unsafe extern "C" fn voxkin_volume_read_ply(
             return Err(null("out"));
         }
         let p = path_arg(path, "path")?;
-        let v = crate::ply::read_volume(&p, (voxel_size > 0.0).then_some(voxel_size))
-            .map_err(|e| (VOXKIN_STATUS_IO, e.to_string()))?;
+        let v = crate::ply::read_volume(&p, (voxel_size > 0.0).then_some(voxel_size))?;
         put(out, voxkin_volume { inner: v });
         Ok(())
     })
@@ -96,7 +93,7 @@ pub unsafe extern "C" fn voxkin_volume_centres(
             return Err(null("xyz or written"));
         }
         if capacity < v.inner.len() {
-            return Err((
+            return Err(fail(
                 VOXKIN_STATUS_BUFFER_TOO_SMALL,
                 format!(
                     "buffer holds {capacity} points, the volume has {}",

@@ -38,6 +38,7 @@ pub mod fit;
 pub mod limbs;
 
 use crate::motion::{FrameQuality, Motion, MotionJoint};
+use crate::progress::Progress;
 use crate::volume::PointVolume;
 use body::{segment_parameter, BodyModel, Pose};
 use fit::{data_cost, fit_pose, FitParams, FrameData};
@@ -438,7 +439,22 @@ pub fn track_poses(
     anchor: usize,
     params: &FitParams,
 ) -> (Vec<Pose>, Vec<FrameFit>) {
+    track_poses_observed(model, data, seeds, anchor, params, &Progress::none())
+}
+
+/// [`track_poses`], reporting each fitted frame to `progress` (stage
+/// "track", `total` the frame count); once cancelled, the remaining
+/// frames keep their starting pose unfitted.
+pub fn track_poses_observed(
+    model: &BodyModel,
+    data: &[Option<&FrameData>],
+    seeds: &[Option<Pose>],
+    anchor: usize,
+    params: &FitParams,
+    progress: &Progress,
+) -> (Vec<Pose>, Vec<FrameFit>) {
     let nt = data.len();
+    progress.begin("track", nt);
     let chains = model.chains();
     let mut poses: Vec<Option<Pose>> = vec![None; nt];
     let mut fits = vec![FrameFit::default(); nt];
@@ -463,7 +479,8 @@ pub fn track_poses(
             (Some((a, _, _)), _) => Some(a.clone()),
             _ => None,
         };
-        let Some(d) = data[t] else {
+        progress.tick("track", nt);
+        let Some(d) = data[t].filter(|_| !progress.cancelled()) else {
             let fit = FrameFit {
                 no_data: true,
                 ..FrameFit::default()
@@ -724,6 +741,19 @@ pub fn acquire_and_track(
     anchor: usize,
     params: &TrackParams,
 ) -> Tracked {
+    acquire_and_track_observed(initial, data, trusted, anchor, params, &Progress::none())
+}
+
+/// [`acquire_and_track`], reporting every tracking sweep to `progress`
+/// (see [`track_poses_observed`]); a cancelled result is to be discarded.
+pub fn acquire_and_track_observed(
+    initial: &Motion,
+    data: &[Option<&FrameData>],
+    trusted: &[bool],
+    anchor: usize,
+    params: &TrackParams,
+    progress: &Progress,
+) -> Tracked {
     let nt = data.len();
     let voxel = data
         .iter()
@@ -753,7 +783,8 @@ pub fn acquire_and_track(
     };
     let mut seeds = seeds;
     if params.refine_shapes || params.merge_below_deg > 0.0 {
-        let (mut poses, _) = track_poses(&model, data, &seeds, anchor, &params.fit);
+        let (mut poses, _) =
+            track_poses_observed(&model, data, &seeds, anchor, &params.fit, progress);
         // Limbs the voxels do not need (copies, ghosts) go first.
         if params.min_limb_share > 0.0 {
             let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
@@ -810,7 +841,8 @@ pub fn acquire_and_track(
             measure_shapes(&mut model, data, &poses, &sample);
         }
     }
-    let (mut poses, mut fits) = track_poses(&model, data, &seeds, anchor, &params.fit);
+    let (mut poses, mut fits) =
+        track_poses_observed(&model, data, &seeds, anchor, &params.fit, progress);
     if params.split_bends || params.split_lone_limbs {
         // Links that bend get the joint the model missed; re-track.
         let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
@@ -825,7 +857,8 @@ pub fn acquire_and_track(
         ) > 0
         {
             measure_shapes(&mut model, data, &poses, &sample);
-            (poses, fits) = track_poses(&model, data, &seeds, anchor, &params.fit);
+            (poses, fits) =
+                track_poses_observed(&model, data, &seeds, anchor, &params.fit, progress);
         }
     }
     rebase(&mut model, &mut poses, anchor);
@@ -912,6 +945,17 @@ pub fn track_with_model(
     fps: f64,
     params: &TrackParams,
 ) -> Result<Tracked, String> {
+    track_with_model_observed(model, data, fps, params, &Progress::none())
+}
+
+/// [`track_with_model`], reporting the sweep to `progress`.
+pub fn track_with_model_observed(
+    model: &BodyModel,
+    data: &[Option<&FrameData>],
+    fps: f64,
+    params: &TrackParams,
+    progress: &Progress,
+) -> Result<Tracked, String> {
     model.validate()?;
     let nt = data.len();
     let Some(anchor) = (0..nt).find(|&t| data[t].is_some()) else {
@@ -945,7 +989,7 @@ pub fn track_with_model(
     let first = best.expect("eight starts");
     let mut seeds: Vec<Option<Pose>> = vec![None; nt];
     seeds[anchor] = Some(first.pose);
-    let (poses, fits) = track_poses(model, data, &seeds, anchor, &params.fit);
+    let (poses, fits) = track_poses_observed(model, data, &seeds, anchor, &params.fit, progress);
     let with_data: Vec<&FrameFit> = fits.iter().filter(|f| !f.no_data).collect();
     let coverage =
         with_data.iter().map(|f| f.coverage).sum::<f64>() / with_data.len().max(1) as f64;

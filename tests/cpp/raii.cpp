@@ -30,8 +30,26 @@ int main(int argc, char **argv) {
       voxkin::Frame f = solver.solve(v);
       seq.push(f);
     }
+    // A callback that cancels at the first tracked frame: finish throws
+    // VOXKIN_STATUS_CANCELLED and keeps nothing; without it, it runs.
+    int calls = 0;
+    seq.set_progress(
+        [](void *user, const char *stage, size_t done, size_t) -> int32_t {
+          ++*static_cast<int *>(user);
+          return std::string(stage) == "track" && done > 0;
+        },
+        &calls);
+    try {
+      seq.finish();
+      return fail("a cancelling callback did not cancel");
+    } catch (const voxkin::error &e) {
+      if (e.status() != VOXKIN_STATUS_CANCELLED || calls < 5 || seq.joint_count() != 0) return fail("cancel");
+    }
+    seq.set_progress(nullptr, nullptr);
     seq.finish();
     std::string bvh = seq.bvh(1000.0);
+    std::string side = seq.sidecar(1000.0);
+    if (side.find("\"joint_positions_mm\"") == std::string::npos) return fail("sidecar");
     if (bvh.compare(0, 9, "HIERARCHY") != 0) return fail("the BVH does not start with HIERARCHY");
     std::ofstream(argv[1]) << bvh;
     size_t n = seq.joint_count();

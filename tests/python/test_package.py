@@ -191,3 +191,37 @@ def test_errors_carry_the_library_message_and_closed_handles_refuse():
         s.set_option("shells", 20)
     with pytest.raises(ValueError, match="positive byte count"):
         voxkin.set_memory_limit(0)
+
+
+def test_progress_cancel_and_the_sidecar():
+    solver = voxkin.Solver()
+    seq = voxkin.Sequence(fps=30.0)
+    for t in range(10):
+        with voxkin.Volume.from_points(star(t), VS) as vol, solver.solve(vol) as f:
+            seq.push(f)
+    seen = []
+    seq.set_progress(lambda stage, done, total: seen.append((stage, done, total)))
+    seq.finish()
+    assert [s for s, _, _ in seen[:4]] == ["normalise", "normalise", "motion", "motion"]
+    assert ("track", 10, 10) in seen
+    side = seq.sidecar(mm_per_unit=10.0)
+    assert side["bvh_units"] == "cm" and len(side["frames"]) == 10
+    names = seq.joint_names
+    xyz, _ = seq.pose(4)
+    for j, name in enumerate(names):
+        assert np.allclose(side["frames"][4]["joint_positions_mm"][name], xyz[j])
+    # False cancels; the result is dropped.
+    seq.set_progress(lambda stage, done, total: stage != "track")
+    with pytest.raises(voxkin.VoxkinError) as e:
+        seq.finish()
+    assert e.value.status == voxkin.Status.CANCELLED
+    assert seq.joint_count == 0
+    # An exception in the callback cancels and comes back from the call.
+    def boom(stage, done, total):
+        raise KeyError("from the callback")
+    seq.set_progress(boom)
+    with pytest.raises(KeyError, match="from the callback"):
+        seq.finish()
+    seq.set_progress(None)
+    seq.finish()
+    assert seq.joint_count == len(names)

@@ -32,10 +32,11 @@ from __future__ import annotations
 
 import ctypes
 import enum
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, List, Optional, Sequence as _Seq, Tuple, Union
+from typing import Callable, Iterable, List, Optional, Sequence as _Seq, Tuple, Union
 
 import numpy as np
 
@@ -66,6 +67,7 @@ class Status(enum.IntEnum):
     SOLVE = 4
     BUFFER_TOO_SMALL = 5
     PANIC = 6
+    CANCELLED = 7
 
 
 class VoxkinError(RuntimeError):
@@ -136,6 +138,9 @@ class _Camera(ctypes.Structure):
     ]
 
 
+# voxkin_progress_fn: (user_data, stage, done, total) -> non-zero to cancel.
+_PROGRESS = ctypes.CFUNCTYPE(ctypes.c_int32, _p, _c, _sz, _sz)
+
 # Every entry point of voxkin.h: (name, argument types, result type).
 _SIGNATURES = [
     ("voxkin_set_memory_limit", [ctypes.c_uint64], _i),
@@ -166,6 +171,9 @@ _SIGNATURES = [
     ("voxkin_sequence_joint_name", [_p, _sz, _c, _sz, _psz], _i),
     ("voxkin_sequence_joint_parents", [_p, _pi64, _sz], _i),
     ("voxkin_sequence_pose", [_p, _sz, _pd, _pd, _sz], _i),
+    ("voxkin_sequence_sidecar", [_p, _d, _c, _sz, _psz], _i),
+    ("voxkin_sequence_write_sidecar", [_p, _c, _d], _i),
+    ("voxkin_sequence_set_progress", [_p, _PROGRESS, _p], _i),
     ("voxkin_sequence_free", [_p], None),
     ("voxkin_rig_load", [_c, _d, _pp], _i),
     ("voxkin_rig_new", [ctypes.POINTER(_Camera), _sz, _pp], _i),
@@ -381,6 +389,8 @@ class Sequence(_Configurable):
 
     _free = _lib.voxkin_sequence_free
     _set = _lib.voxkin_sequence_set_option
+    _progress = None  # the ctypes callback, kept alive while registered
+    _progress_error = None
 
     def __init__(self, fps: float = 30.0, cutoff_hz: Optional[float] = 6.0, **options):
         out = _p()
@@ -394,21 +404,64 @@ class Sequence(_Configurable):
     def __len__(self) -> int:
         return _lib.voxkin_sequence_frame_count(self._live())
 
+    def set_progress(self, callback: Optional[Callable[[str, int, int], Optional[bool]]]) -> None:
+        """Calls ``callback(stage, done, total)`` as :meth:`finish`,
+        :meth:`write_bvh` and :meth:`write_model` advance (stages
+        "normalise", "motion", then "track" once per tracking sweep),
+        possibly from a worker thread, never twice at once. Returning
+        ``False`` cancels: the call raises :class:`VoxkinError` with
+        ``Status.CANCELLED`` and keeps nothing. An exception in the
+        callback cancels too and is raised again by the call. ``None``
+        removes the callback."""
+        if callback is None:
+            _check(_lib.voxkin_sequence_set_progress(self._live(), _PROGRESS(), None))
+            self._progress = None
+            return
+
+        def trampoline(_user, stage, done, total):
+            try:
+                keep = callback(stage.decode(), done, total)
+                return 0 if keep is None or keep else 1
+            except BaseException as e:  # noqa: BLE001 - raised again by the call
+                self._progress_error = e
+                return 1
+
+        fn = _PROGRESS(trampoline)
+        _check(_lib.voxkin_sequence_set_progress(self._live(), fn, None))
+        self._progress = fn
+
+    def _passes(self, status: int) -> None:
+        error, self._progress_error = self._progress_error, None
+        if error is not None:
+            raise error
+        _check(status)
+
     def write_bvh(self, path: PathLike, mm_per_unit: float = 1000.0) -> None:
         """Runs passes 2–4 and writes the BVH atomically (``mm_per_unit``:
         1 mm, 10 cm, 1000 m)."""
-        _check(_lib.voxkin_sequence_write_bvh(self._live(), os.fsencode(path), float(mm_per_unit)))
+        self._passes(
+            _lib.voxkin_sequence_write_bvh(self._live(), os.fsencode(path), float(mm_per_unit))
+        )
 
     def write_model(self, path: PathLike) -> None:
         """Writes the acquired body model (JSON) for the ``body_model``
         option of later takes."""
-        _check(_lib.voxkin_sequence_write_model(self._live(), os.fsencode(path)))
+        self._passes(_lib.voxkin_sequence_write_model(self._live(), os.fsencode(path)))
 
     def finish(self) -> None:
         """Runs passes 2–4 on the frames pushed so far and keeps the result
-        for :meth:`bvh`, :attr:`joint_names`, :meth:`joint_parents`,
-        :meth:`pose` and :meth:`poses`."""
-        _check(_lib.voxkin_sequence_finish(self._live()))
+        for :meth:`bvh`, :meth:`sidecar`, :attr:`joint_names`,
+        :meth:`joint_parents`, :meth:`pose` and :meth:`poses`."""
+        self._passes(_lib.voxkin_sequence_finish(self._live()))
+
+    def sidecar(self, mm_per_unit: float = 1000.0) -> dict:
+        """The finished sequence's sidecar (what ``voxkin solve`` writes
+        beside the BVH), parsed."""
+        return json.loads(_copy_out(_lib.voxkin_sequence_sidecar, self._live(), float(mm_per_unit)))
+
+    def write_sidecar(self, path: PathLike, mm_per_unit: float = 1000.0) -> None:
+        """Writes the finished sequence's sidecar JSON atomically."""
+        _check(_lib.voxkin_sequence_write_sidecar(self._live(), os.fsencode(path), float(mm_per_unit)))
 
     def bvh(self, mm_per_unit: float = 1000.0) -> str:
         """The finished motion as BVH text."""

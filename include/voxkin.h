@@ -175,6 +175,13 @@ enum voxkin_status voxkin_rig_camera_name(const struct voxkin_rig *rig,
 // Number of cameras (0 for NULL).
 size_t voxkin_rig_camera_count(const struct voxkin_rig *rig);
 
+// The image size of camera `index` in pixels: the size its masks must
+// have.
+enum voxkin_status voxkin_rig_camera_size(const struct voxkin_rig *rig,
+                                          size_t index,
+                                          uint32_t *width,
+                                          uint32_t *height);
+
 // Frees a rig (NULL is a no-op).
 void voxkin_rig_free(struct voxkin_rig *rig);
 

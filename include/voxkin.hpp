@@ -156,6 +156,12 @@ public:
     const voxkin_rig *r = p_.get();
     return detail::text([r, i](char *b, size_t l, size_t *n) { return voxkin_rig_camera_name(r, i, b, l, n); });
   }
+  /// Camera `i`'s image size {width, height}: its masks' size.
+  std::pair<uint32_t, uint32_t> camera_size(size_t i) const {
+    uint32_t w = 0, h = 0;
+    check(voxkin_rig_camera_size(p_.get(), i, &w, &h));
+    return std::make_pair(w, h);
+  }
   const voxkin_rig *get() const { return p_.get(); }
 
 private:

@@ -307,6 +307,21 @@ fn carve_through_the_abi_with_padded_masks() {
             voxkin_status::VOXKIN_STATUS_OK
         );
         assert_eq!(voxkin_rig_camera_count(rig), 4);
+        let (mut w, mut h) = (0u32, 0u32);
+        assert_eq!(
+            voxkin_rig_camera_size(rig, 3, &mut w, &mut h),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert!(w > 0 && h > 0);
+        assert_eq!(
+            voxkin_rig_camera_size(rig, 4, &mut w, &mut h),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("4 cameras"), "{}", last_error());
+        assert_eq!(
+            voxkin_rig_camera_size(rig, 0, null_mut(), &mut h),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
         let bounds = [-1000.0, 0.0, -800.0, 1000.0, 2000.0, 800.0];
         let mut carver = null_mut();
         let bad = [1000.0, 0.0, -800.0, -1000.0, 2000.0, 800.0];

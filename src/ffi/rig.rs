@@ -151,6 +151,32 @@ pub unsafe extern "C" fn voxkin_rig_camera_count(rig: *const voxkin_rig) -> usiz
     catch_unwind(|| rig.as_ref().map_or(0, |r| r.inner.cameras.len())).unwrap_or(0)
 }
 
+/// The image size of camera `index` in pixels: the size its masks must
+/// have.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_rig_camera_size(
+    rig: *const voxkin_rig,
+    index: usize,
+    width: *mut u32,
+    height: *mut u32,
+) -> voxkin_status {
+    run(|| {
+        let r = rig.as_ref().ok_or_else(|| null("rig"))?;
+        if width.is_null() || height.is_null() {
+            return Err(null("width or height"));
+        }
+        let n = r.inner.cameras.len();
+        let c = r
+            .inner
+            .cameras
+            .get(index)
+            .ok_or_else(|| invalid(format!("camera index {index}: the rig has {n} cameras")))?;
+        *width = c.width;
+        *height = c.height;
+        Ok(())
+    })
+}
+
 /// Frees a rig (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_rig_free(rig: *mut voxkin_rig) {

@@ -136,6 +136,9 @@ def ring_rig(n=4, f=800.0, size=(640, 480), distance=4000.0):
 def test_rig_and_carver_with_numpy_masks():
     rig = ring_rig()
     assert len(rig) == 4 and rig.camera_names == ["cam0", "cam1", "cam2", "cam3"]
+    assert rig.camera_size(2) == (640, 480)
+    with pytest.raises(voxkin.VoxkinError, match="4 cameras"):
+        rig.camera_size(4)
     bounds = (-200, -200, -200, 200, 200, 200)  # 20 x 20 x 20 voxels of 20 mm
     carver = voxkin.Carver(rig, bounds, VS, min_views=0, threshold=127)
     full = [np.full((480, 640), 255, np.uint8) for _ in range(4)]

@@ -179,6 +179,7 @@ _SIGNATURES = [
     ("voxkin_rig_new", [ctypes.POINTER(_Camera), _sz, _pp], _i),
     ("voxkin_rig_camera_name", [_p, _sz, _c, _sz, _psz], _i),
     ("voxkin_rig_camera_count", [_p], _sz),
+    ("voxkin_rig_camera_size", [_p, _sz, ctypes.POINTER(ctypes.c_uint32), ctypes.POINTER(ctypes.c_uint32)], _i),
     ("voxkin_rig_free", [_p], None),
     ("voxkin_carver_new", [_p, _pd, _d, ctypes.c_uint32, ctypes.c_uint8, _pp], _i),
     ("voxkin_carver_carve", [_p, ctypes.POINTER(_Mask), _sz, _pp], _i),
@@ -577,6 +578,13 @@ class Rig(_Handle):
 
     def __len__(self) -> int:
         return _lib.voxkin_rig_camera_count(self._live())
+
+    def camera_size(self, index: int) -> Tuple[int, int]:
+        """Camera ``index``'s image size ``(width, height)``: the size of
+        its masks (arrays of shape ``(height, width)``)."""
+        w, h = ctypes.c_uint32(0), ctypes.c_uint32(0)
+        _check(_lib.voxkin_rig_camera_size(self._live(), index, ctypes.byref(w), ctypes.byref(h)))
+        return w.value, h.value
 
     @property
     def camera_names(self) -> List[str]:

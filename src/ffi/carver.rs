@@ -36,11 +36,15 @@ pub unsafe extern "C" fn voxkin_carver_new(
     out: *mut *mut voxkin_carver,
 ) -> voxkin_status {
     run(|| {
-        let r = rig.as_ref().ok_or_else(|| null("rig"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let r = unsafe { rig.as_ref() }.ok_or_else(|| null("rig"))?;
         if bounds.is_null() || out.is_null() {
             return Err(null("bounds or out"));
         }
-        let b = std::slice::from_raw_parts(bounds, 6);
+        // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+        // checked non-NULL and its span against isize::MAX above.
+        let b = unsafe { std::slice::from_raw_parts(bounds, 6) };
         let grid = VoxelGrid::from_bounds([b[0], b[1], b[2]], [b[3], b[4], b[5]], voxel_size)?;
         let params = CarveParams {
             min_views: (min_views > 0).then_some(min_views as usize),
@@ -48,7 +52,9 @@ pub unsafe extern "C" fn voxkin_carver_new(
             ..CarveParams::default()
         };
         let c = Carver::new(&r.inner.cameras, grid, params)?;
-        put(out, voxkin_carver { inner: c });
+        // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
+        // API's contract.
+        unsafe { put(out, voxkin_carver { inner: c }) };
         Ok(())
     })
 }
@@ -62,7 +68,9 @@ pub unsafe extern "C" fn voxkin_carver_carve(
     out: *mut *mut voxkin_volume,
 ) -> voxkin_status {
     run(|| {
-        let c = carver.as_ref().ok_or_else(|| null("carver"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let c = unsafe { carver.as_ref() }.ok_or_else(|| null("carver"))?;
         if masks.is_null() || out.is_null() {
             return Err(null("masks or out"));
         }
@@ -70,7 +78,9 @@ pub unsafe extern "C" fn voxkin_carver_carve(
         if count != cameras {
             return Err(invalid(format!("got {count} masks for {cameras} cameras")));
         }
-        let ms = std::slice::from_raw_parts(masks, count);
+        // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+        // checked non-NULL and its span against isize::MAX above.
+        let ms = unsafe { std::slice::from_raw_parts(masks, count) };
         let mut views = Vec::with_capacity(count);
         for (i, m) in ms.iter().enumerate() {
             if m.data.is_null() {
@@ -87,14 +97,18 @@ pub unsafe extern "C" fn voxkin_carver_carve(
                 .ok_or_else(|| invalid(format!("masks[{i}]: size overflows")))?;
             check_span(&format!("masks[{i}]"), len, 1)?;
             views.push(MaskView {
-                data: std::slice::from_raw_parts(m.data, len),
+                // SAFETY: the caller's buffer holds the documented number of elements; its pointer
+                // was checked non-NULL and its span against isize::MAX above.
+                data: unsafe { std::slice::from_raw_parts(m.data, len) },
                 width: m.width,
                 height: m.height,
                 stride: m.stride,
             });
         }
         let v = c.inner.carve(&views)?;
-        put(out, voxkin_volume { inner: v });
+        // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
+        // API's contract.
+        unsafe { put(out, voxkin_volume { inner: v }) };
         Ok(())
     })
 }
@@ -113,8 +127,12 @@ pub unsafe extern "C" fn voxkin_carver_set_option(
     value: *const c_char,
 ) -> voxkin_status {
     run(|| {
-        let c = carver.as_mut().ok_or_else(|| null("carver"))?;
-        let (k, v) = option_args(key, value)?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let c = unsafe { carver.as_mut() }.ok_or_else(|| null("carver"))?;
+        // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+        // API's contract.
+        let (k, v) = unsafe { option_args(key, value) }?;
         let mut p = c.inner.params().clone();
         let whole = |v: &str| -> Result<usize, Failure> {
             let x = option_number(&k, v)?;
@@ -158,5 +176,6 @@ pub unsafe extern "C" fn voxkin_carver_set_option(
 /// Frees a carver (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_carver_free(carver: *mut voxkin_carver) {
-    free_box(carver)
+    // SAFETY: the pointer is NULL or a handle from its `_new`, freed once: the C API's contract.
+    unsafe { free_box(carver) }
 }

@@ -16,9 +16,15 @@
 //!   `VOXKIN_STATUS_PANIC`.
 //! * Lengths are mm; arrays of points are `xyz` doubles with a stride in
 //!   doubles between consecutive points (>= 3).
+//! * Every raw-pointer use is an `unsafe {}` block with a `// SAFETY:`
+//!   note saying which part of the contract makes it sound
+//!   (`unsafe_op_in_unsafe_fn` and clippy's `undocumented_unsafe_blocks`
+//!   are denied here).
 
 #![allow(non_camel_case_types)]
 #![allow(clippy::missing_safety_doc)]
+#![deny(unsafe_op_in_unsafe_fn)]
+#![deny(clippy::undocumented_unsafe_blocks)]
 
 use crate::calibration::{load_rig, Rig};
 use crate::carve::{CarveParams, Carver, MaskView};
@@ -230,7 +236,9 @@ unsafe fn path_arg(p: *const c_char, what: &str) -> Result<std::path::PathBuf, F
     if p.is_null() {
         return Err(null(what));
     }
-    let s = CStr::from_ptr(p)
+    // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+    // API's contract.
+    let s = unsafe { CStr::from_ptr(p) }
         .to_str()
         .map_err(|_| invalid(format!("{what} is not UTF-8")))?;
     Ok(std::path::PathBuf::from(s))
@@ -245,8 +253,16 @@ unsafe fn option_args(
         return Err(null("key or value"));
     }
     Ok((
-        CStr::from_ptr(key).to_string_lossy().into_owned(),
-        CStr::from_ptr(value).to_string_lossy().into_owned(),
+        // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+        // API's contract.
+        unsafe { CStr::from_ptr(key) }
+            .to_string_lossy()
+            .into_owned(),
+        // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+        // API's contract.
+        unsafe { CStr::from_ptr(value) }
+            .to_string_lossy()
+            .into_owned(),
     ))
 }
 
@@ -261,12 +277,15 @@ fn option_number(key: &str, v: &str) -> Result<f64, Failure> {
 /// contained.
 unsafe fn free_box<T>(p: *mut T) {
     if !p.is_null() {
-        let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(p))));
+        // SAFETY: the pointer came from `Box::into_raw` in `put` and is freed once.
+        let _ = catch_unwind(AssertUnwindSafe(|| drop(unsafe { Box::from_raw(p) })));
     }
 }
 
 unsafe fn put<T>(out: *mut *mut T, value: T) {
-    *out = Box::into_raw(Box::new(value));
+    // SAFETY: the out-pointer was checked non-NULL above and points to writable storage: the C
+    // API's contract.
+    unsafe { *out = Box::into_raw(Box::new(value)) };
 }
 
 /// The copy-out rule for text: `*needed` receives the text's length in
@@ -282,7 +301,9 @@ unsafe fn copy_text(
     if needed.is_null() {
         return Err(null("needed"));
     }
-    *needed = text.len();
+    // SAFETY: the out-pointer was checked non-NULL above and points to writable storage: the C
+    // API's contract.
+    unsafe { *needed = text.len() };
     if buf.is_null() {
         return Ok(());
     }
@@ -296,8 +317,12 @@ unsafe fn copy_text(
         ));
     }
     check_span("buf", len, 1)?;
-    std::ptr::copy_nonoverlapping(text.as_ptr(), buf as *mut u8, text.len());
-    *buf.add(text.len()) = 0;
+    // SAFETY: `buf` holds `len > text.len()` bytes (checked above) and cannot overlap the Rust
+    // string.
+    unsafe { std::ptr::copy_nonoverlapping(text.as_ptr(), buf as *mut u8, text.len()) };
+    // SAFETY: the out-pointer was checked non-NULL above and points to writable storage: the C
+    // API's contract.
+    unsafe { *buf.add(text.len()) = 0 };
     Ok(())
 }
 
@@ -312,8 +337,12 @@ pub unsafe extern "C" fn voxkin_last_error(buf: *mut c_char, len: usize) -> usiz
             let bytes = msg.as_bytes();
             if !buf.is_null() && len > 0 {
                 let n = bytes.len().min(len - 1);
-                std::ptr::copy_nonoverlapping(bytes.as_ptr(), buf as *mut u8, n);
-                *buf.add(n) = 0;
+                // SAFETY: `buf` holds `len > text.len()` bytes (checked above) and cannot overlap
+                // the Rust string.
+                unsafe { std::ptr::copy_nonoverlapping(bytes.as_ptr(), buf as *mut u8, n) };
+                // SAFETY: the out-pointer was checked non-NULL above and points to writable
+                // storage: the C API's contract.
+                unsafe { *buf.add(n) = 0 };
             }
             bytes.len()
         })
@@ -343,6 +372,8 @@ pub use volume::*;
 /// (`cargo +nightly miri test --lib ffi::tests`), which checks every raw
 /// read and write against the buffers' real bounds.
 #[cfg(test)]
+// The tests call the C API with pointers they own.
+#[allow(clippy::undocumented_unsafe_blocks)]
 mod tests {
     use super::*;
     use std::ptr::{null, null_mut};

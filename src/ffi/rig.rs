@@ -21,7 +21,9 @@ pub unsafe extern "C" fn voxkin_rig_load(
         if out.is_null() {
             return Err(null("out"));
         }
-        let p = path_arg(path, "path")?;
+        // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+        // API's contract.
+        let p = unsafe { path_arg(path, "path") }?;
         if mm_per_unit.is_nan() || mm_per_unit == f64::INFINITY {
             return Err(invalid(format!(
                 "mm_per_unit must be finite (or <= 0 for the format's unit), got {}",
@@ -29,7 +31,9 @@ pub unsafe extern "C" fn voxkin_rig_load(
             )));
         }
         let rig = load_rig(&p, (mm_per_unit > 0.0).then_some(mm_per_unit))?;
-        put(out, voxkin_rig { inner: rig });
+        // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
+        // API's contract.
+        unsafe { put(out, voxkin_rig { inner: rig }) };
         Ok(())
     })
 }
@@ -79,13 +83,17 @@ pub unsafe extern "C" fn voxkin_rig_new(
             return Err(invalid("count must be > 0"));
         }
         check_span("cameras", count, std::mem::size_of::<voxkin_camera>())?;
-        let cams = std::slice::from_raw_parts(cameras, count);
+        // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+        // checked non-NULL and its span against isize::MAX above.
+        let cams = unsafe { std::slice::from_raw_parts(cameras, count) };
         let mut parts = Vec::with_capacity(count);
         for (i, c) in cams.iter().enumerate() {
             if c.name.is_null() {
                 return Err(null(&format!("cameras[{i}].name")));
             }
-            let name = CStr::from_ptr(c.name)
+            // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call:
+            // the C API's contract.
+            let name = unsafe { CStr::from_ptr(c.name) }
                 .to_str()
                 .map_err(|_| invalid(format!("cameras[{i}].name is not UTF-8")))?
                 .to_string();
@@ -118,7 +126,9 @@ pub unsafe extern "C" fn voxkin_rig_new(
             });
         }
         let rig = crate::calibration::rig_from_parts(&parts).map_err(|e| invalid(e.to_string()))?;
-        put(out, voxkin_rig { inner: rig });
+        // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
+        // API's contract.
+        unsafe { put(out, voxkin_rig { inner: rig }) };
         Ok(())
     })
 }
@@ -134,21 +144,27 @@ pub unsafe extern "C" fn voxkin_rig_camera_name(
     needed: *mut usize,
 ) -> voxkin_status {
     run(|| {
-        let r = rig.as_ref().ok_or_else(|| null("rig"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let r = unsafe { rig.as_ref() }.ok_or_else(|| null("rig"))?;
         let c = r.inner.cameras.get(index).ok_or_else(|| {
             invalid(format!(
                 "camera {index}: the rig has {} cameras",
                 r.inner.cameras.len()
             ))
         })?;
-        copy_text(&c.name, buf, len, needed)
+        // SAFETY: `buf` is NULL or holds `len` bytes, `needed` is NULL (checked) or writable: the C
+        // API's contract.
+        unsafe { copy_text(&c.name, buf, len, needed) }
     })
 }
 
 /// Number of cameras (0 for NULL).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_rig_camera_count(rig: *const voxkin_rig) -> usize {
-    catch_unwind(|| rig.as_ref().map_or(0, |r| r.inner.cameras.len())).unwrap_or(0)
+    // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during the
+    // call: the C API's contract.
+    catch_unwind(|| unsafe { rig.as_ref() }.map_or(0, |r| r.inner.cameras.len())).unwrap_or(0)
 }
 
 /// The image size of camera `index` in pixels: the size its masks must
@@ -161,7 +177,9 @@ pub unsafe extern "C" fn voxkin_rig_camera_size(
     height: *mut u32,
 ) -> voxkin_status {
     run(|| {
-        let r = rig.as_ref().ok_or_else(|| null("rig"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let r = unsafe { rig.as_ref() }.ok_or_else(|| null("rig"))?;
         if width.is_null() || height.is_null() {
             return Err(null("width or height"));
         }
@@ -171,8 +189,12 @@ pub unsafe extern "C" fn voxkin_rig_camera_size(
             .cameras
             .get(index)
             .ok_or_else(|| invalid(format!("camera index {index}: the rig has {n} cameras")))?;
-        *width = c.width;
-        *height = c.height;
+        // SAFETY: the out-pointer was checked non-NULL above and points to writable storage: the C
+        // API's contract.
+        unsafe { *width = c.width };
+        // SAFETY: the out-pointer was checked non-NULL above and points to writable storage: the C
+        // API's contract.
+        unsafe { *height = c.height };
         Ok(())
     })
 }
@@ -180,5 +202,6 @@ pub unsafe extern "C" fn voxkin_rig_camera_size(
 /// Frees a rig (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_rig_free(rig: *mut voxkin_rig) {
-    free_box(rig)
+    // SAFETY: the pointer is NULL or a handle from its `_new`, freed once: the C API's contract.
+    unsafe { free_box(rig) }
 }

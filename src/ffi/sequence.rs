@@ -61,17 +61,21 @@ pub unsafe extern "C" fn voxkin_sequence_new(
         };
         // One rule set for every parameter: the same as set_option's.
         params.validate().map_err(|e| invalid(e.to_string()))?;
-        put(
-            out,
-            voxkin_sequence {
-                params,
-                frames: Vec::new(),
-                data: Vec::new(),
-                summaries: Vec::new(),
-                progress: None,
-                finished: None,
-            },
-        );
+        // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
+        // API's contract.
+        unsafe {
+            put(
+                out,
+                voxkin_sequence {
+                    params,
+                    frames: Vec::new(),
+                    data: Vec::new(),
+                    summaries: Vec::new(),
+                    progress: None,
+                    finished: None,
+                },
+            )
+        };
         Ok(())
     })
 }
@@ -96,8 +100,12 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
     value: *const c_char,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
-        let (k, v) = option_args(key, value)?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_mut() }.ok_or_else(|| null("seq"))?;
+        // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+        // API's contract.
+        let (k, v) = unsafe { option_args(key, value) }?;
         let num = |v: &str| option_number(&k, v);
         let mut p = s.params.clone();
         match k.as_str() {
@@ -186,8 +194,12 @@ pub unsafe extern "C" fn voxkin_sequence_push(
     frame: *const voxkin_frame,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
-        let f = frame.as_ref();
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_mut() }.ok_or_else(|| null("seq"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let f = unsafe { frame.as_ref() };
         if let (Some(f), Some(first)) = (f, s.data.iter().flatten().next()) {
             let (e, g) = (first.voxel_size, f.inner.volume.voxel_size());
             if (e - g).abs() > 1e-9 * e {
@@ -225,7 +237,9 @@ pub unsafe extern "C" fn voxkin_sequence_push(
 /// Number of frames pushed (0 for NULL).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_frame_count(seq: *const voxkin_sequence) -> usize {
-    catch_unwind(|| seq.as_ref().map_or(0, |s| s.frames.len())).unwrap_or(0)
+    // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during the
+    // call: the C API's contract.
+    catch_unwind(|| unsafe { seq.as_ref() }.map_or(0, |s| s.frames.len())).unwrap_or(0)
 }
 
 /// Frame models and surface voxels of a sequence, Y-up.
@@ -300,7 +314,9 @@ pub unsafe extern "C" fn voxkin_sequence_set_progress(
     user_data: *mut std::ffi::c_void,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_mut() }.ok_or_else(|| null("seq"))?;
         s.progress = callback.map(|c| (c as ProgressCallback, user_data as usize));
         Ok(())
     })
@@ -315,8 +331,12 @@ pub unsafe extern "C" fn voxkin_sequence_write_bvh(
     mm_per_unit: f64,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
-        let p = path_arg(path, "path")?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_ref() }.ok_or_else(|| null("seq"))?;
+        // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+        // API's contract.
+        let p = unsafe { path_arg(path, "path") }?;
         if !(mm_per_unit.is_finite() && mm_per_unit > 0.0) {
             return Err(invalid(format!(
                 "mm_per_unit must be finite and > 0, got {}",
@@ -340,8 +360,12 @@ pub unsafe extern "C" fn voxkin_sequence_write_model(
     path: *const c_char,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
-        let p = path_arg(path, "path")?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_ref() }.ok_or_else(|| null("seq"))?;
+        // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+        // API's contract.
+        let p = unsafe { path_arg(path, "path") }?;
         if s.params.track.is_none() {
             return Err(invalid(
                 "tracking is off (option track): no body model to write",
@@ -371,7 +395,9 @@ pub unsafe extern "C" fn voxkin_sequence_write_model(
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_finish(seq: *mut voxkin_sequence) -> voxkin_status {
     run(|| {
-        let s = seq.as_mut().ok_or_else(|| null("seq"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_mut() }.ok_or_else(|| null("seq"))?;
         s.finished = None;
         s.finished = Some(passes(s)?);
         Ok(())
@@ -398,7 +424,9 @@ pub unsafe extern "C" fn voxkin_sequence_bvh(
     needed: *mut usize,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_ref() }.ok_or_else(|| null("seq"))?;
         if !(mm_per_unit.is_finite() && mm_per_unit > 0.0) {
             return Err(invalid(format!(
                 "mm_per_unit must be finite and > 0, got {}",
@@ -406,7 +434,9 @@ pub unsafe extern "C" fn voxkin_sequence_bvh(
             )));
         }
         let text = crate::bvh::Bvh::from_motion(&finished(s)?.motion, mm_per_unit).to_text();
-        copy_text(&text, buf, len, needed)
+        // SAFETY: `buf` is NULL or holds `len` bytes, `needed` is NULL (checked) or writable: the C
+        // API's contract.
+        unsafe { copy_text(&text, buf, len, needed) }
     })
 }
 
@@ -424,9 +454,13 @@ pub unsafe extern "C" fn voxkin_sequence_sidecar(
     needed: *mut usize,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_ref() }.ok_or_else(|| null("seq"))?;
         let text = sidecar_text(s, mm_per_unit)?;
-        copy_text(&text, buf, len, needed)
+        // SAFETY: `buf` is NULL or holds `len` bytes, `needed` is NULL (checked) or writable: the C
+        // API's contract.
+        unsafe { copy_text(&text, buf, len, needed) }
     })
 }
 
@@ -439,8 +473,12 @@ pub unsafe extern "C" fn voxkin_sequence_write_sidecar(
     mm_per_unit: f64,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
-        let p = path_arg(path, "path")?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_ref() }.ok_or_else(|| null("seq"))?;
+        // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+        // API's contract.
+        let p = unsafe { path_arg(path, "path") }?;
         let text = sidecar_text(s, mm_per_unit)?;
         crate::fsutil::write_atomic(&p, text.as_bytes())
             .map_err(|e| fail(VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))
@@ -476,7 +514,9 @@ fn sidecar_text(s: &voxkin_sequence, mm_per_unit: f64) -> Result<String, Failure
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_joint_count(seq: *const voxkin_sequence) -> usize {
     catch_unwind(|| {
-        seq.as_ref()
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        unsafe { seq.as_ref() }
             .and_then(|s| s.finished.as_ref())
             .map_or(0, |f| f.motion.joints.len())
     })
@@ -494,7 +534,9 @@ pub unsafe extern "C" fn voxkin_sequence_joint_name(
     needed: *mut usize,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_ref() }.ok_or_else(|| null("seq"))?;
         let m = &finished(s)?.motion;
         let j = m.joints.get(joint).ok_or_else(|| {
             invalid(format!(
@@ -502,7 +544,9 @@ pub unsafe extern "C" fn voxkin_sequence_joint_name(
                 m.joints.len()
             ))
         })?;
-        copy_text(&j.name, buf, len, needed)
+        // SAFETY: `buf` is NULL or holds `len` bytes, `needed` is NULL (checked) or writable: the C
+        // API's contract.
+        unsafe { copy_text(&j.name, buf, len, needed) }
     })
 }
 
@@ -515,7 +559,9 @@ pub unsafe extern "C" fn voxkin_sequence_joint_parents(
     capacity: usize,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_ref() }.ok_or_else(|| null("seq"))?;
         if parents.is_null() {
             return Err(null("parents"));
         }
@@ -527,7 +573,9 @@ pub unsafe extern "C" fn voxkin_sequence_joint_parents(
                 format!("buffer holds {capacity} joints, the motion has {n}"),
             ));
         }
-        let out = std::slice::from_raw_parts_mut(parents, n);
+        // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+        // checked non-NULL and its span against isize::MAX above.
+        let out = unsafe { std::slice::from_raw_parts_mut(parents, n) };
         for (o, j) in out.iter_mut().zip(&m.joints) {
             *o = j.parent.map_or(-1, |p| p as i64);
         }
@@ -549,7 +597,9 @@ pub unsafe extern "C" fn voxkin_sequence_pose(
     capacity: usize,
 ) -> voxkin_status {
     run(|| {
-        let s = seq.as_ref().ok_or_else(|| null("seq"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { seq.as_ref() }.ok_or_else(|| null("seq"))?;
         let m = &finished(s)?.motion;
         let (n, frames) = (m.joints.len(), m.frame_count());
         if frame >= frames {
@@ -564,13 +614,17 @@ pub unsafe extern "C" fn voxkin_sequence_pose(
             ));
         }
         if !xyz.is_null() {
-            let out = std::slice::from_raw_parts_mut(xyz, 3 * n);
+            // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+            // checked non-NULL and its span against isize::MAX above.
+            let out = unsafe { std::slice::from_raw_parts_mut(xyz, 3 * n) };
             for (o, p) in out.chunks_mut(3).zip(m.world_positions(frame).0) {
                 o.copy_from_slice(&p);
             }
         }
         if !wxyz.is_null() {
-            let out = std::slice::from_raw_parts_mut(wxyz, 4 * n);
+            // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+            // checked non-NULL and its span against isize::MAX above.
+            let out = unsafe { std::slice::from_raw_parts_mut(wxyz, 4 * n) };
             for (o, q) in out.chunks_mut(4).zip(&m.rotations[frame]) {
                 o.copy_from_slice(&[q.w, q.i, q.j, q.k]);
             }
@@ -582,5 +636,6 @@ pub unsafe extern "C" fn voxkin_sequence_pose(
 /// Frees a sequence (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_free(seq: *mut voxkin_sequence) {
-    free_box(seq)
+    // SAFETY: the pointer is NULL or a handle from its `_new`, freed once: the C API's contract.
+    unsafe { free_box(seq) }
 }

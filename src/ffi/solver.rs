@@ -22,7 +22,9 @@ pub unsafe extern "C" fn voxkin_solver_new(out: *mut *mut voxkin_solver) -> voxk
             .clone()
             .validate()
             .map_err(|e| invalid(e.to_string()))?;
-        put(out, voxkin_solver { params, inner });
+        // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
+        // API's contract.
+        unsafe { put(out, voxkin_solver { params, inner }) };
         Ok(())
     })
 }
@@ -38,8 +40,12 @@ pub unsafe extern "C" fn voxkin_solver_set_option(
     value: *const c_char,
 ) -> voxkin_status {
     run(|| {
-        let s = solver.as_mut().ok_or_else(|| null("solver"))?;
-        let (k, v) = option_args(key, value)?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { solver.as_mut() }.ok_or_else(|| null("solver"))?;
+        // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+        // API's contract.
+        let (k, v) = unsafe { option_args(key, value) }?;
         let mut p = s.params.clone();
         let num = |v: &str| option_number(&k, v);
         let int = |v: &str| {
@@ -90,13 +96,19 @@ pub unsafe extern "C" fn voxkin_solver_solve(
     out: *mut *mut voxkin_frame,
 ) -> voxkin_status {
     run(|| {
-        let s = solver.as_ref().ok_or_else(|| null("solver"))?;
-        let v = volume.as_ref().ok_or_else(|| null("volume"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let s = unsafe { solver.as_ref() }.ok_or_else(|| null("solver"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let v = unsafe { volume.as_ref() }.ok_or_else(|| null("volume"))?;
         if out.is_null() {
             return Err(null("out"));
         }
         let f = s.inner.solve(&v.inner)?;
-        put(out, voxkin_frame { inner: f });
+        // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
+        // API's contract.
+        unsafe { put(out, voxkin_frame { inner: f }) };
         Ok(())
     })
 }
@@ -104,16 +116,17 @@ pub unsafe extern "C" fn voxkin_solver_solve(
 /// Frees a solver (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_solver_free(solver: *mut voxkin_solver) {
-    free_box(solver)
+    // SAFETY: the pointer is NULL or a handle from its `_new`, freed once: the C API's contract.
+    unsafe { free_box(solver) }
 }
 
 /// Number of leaves of the frame's skeleton curve (0 for NULL).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_frame_leaf_count(frame: *const voxkin_frame) -> usize {
     catch_unwind(|| {
-        frame
-            .as_ref()
-            .map_or(0, |f| f.inner.skeleton.leaves().len())
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        unsafe { frame.as_ref() }.map_or(0, |f| f.inner.skeleton.leaves().len())
     })
     .unwrap_or(0)
 }
@@ -121,7 +134,10 @@ pub unsafe extern "C" fn voxkin_frame_leaf_count(frame: *const voxkin_frame) -> 
 /// Number of skeleton-curve nodes (0 for NULL).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_frame_node_count(frame: *const voxkin_frame) -> usize {
-    catch_unwind(|| frame.as_ref().map_or(0, |f| f.inner.skeleton.nodes.len())).unwrap_or(0)
+    // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during the
+    // call: the C API's contract.
+    catch_unwind(|| unsafe { frame.as_ref() }.map_or(0, |f| f.inner.skeleton.nodes.len()))
+        .unwrap_or(0)
 }
 
 /// Copies the skeleton curve: node positions (`x y z`, mm) into `xyz` and
@@ -135,7 +151,9 @@ pub unsafe extern "C" fn voxkin_frame_nodes(
     capacity: usize,
 ) -> voxkin_status {
     run(|| {
-        let f = frame.as_ref().ok_or_else(|| null("frame"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let f = unsafe { frame.as_ref() }.ok_or_else(|| null("frame"))?;
         if xyz.is_null() || parents.is_null() {
             return Err(null("xyz or parents"));
         }
@@ -149,8 +167,12 @@ pub unsafe extern "C" fn voxkin_frame_nodes(
                 ),
             ));
         }
-        let pos = std::slice::from_raw_parts_mut(xyz, 3 * nodes.len());
-        let par = std::slice::from_raw_parts_mut(parents, nodes.len());
+        // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+        // checked non-NULL and its span against isize::MAX above.
+        let pos = unsafe { std::slice::from_raw_parts_mut(xyz, 3 * nodes.len()) };
+        // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+        // checked non-NULL and its span against isize::MAX above.
+        let par = unsafe { std::slice::from_raw_parts_mut(parents, nodes.len()) };
         for (i, n) in nodes.iter().enumerate() {
             pos[3 * i..3 * i + 3].copy_from_slice(&n.position);
             par[i] = n.parent.map_or(-1, |p| p as i64);
@@ -162,5 +184,6 @@ pub unsafe extern "C" fn voxkin_frame_nodes(
 /// Frees a frame (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_frame_free(frame: *mut voxkin_frame) {
-    free_box(frame)
+    // SAFETY: the pointer is NULL or a handle from its `_new`, freed once: the C API's contract.
+    unsafe { free_box(frame) }
 }

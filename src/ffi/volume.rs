@@ -41,14 +41,18 @@ pub unsafe extern "C" fn voxkin_volume_from_points(
         let data = if count == 0 {
             &[][..]
         } else {
-            std::slice::from_raw_parts(xyz, total)
+            // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+            // checked non-NULL and its span against isize::MAX above.
+            unsafe { std::slice::from_raw_parts(xyz, total) }
         };
         let mut pts: Vec<[f64; 3]> = crate::limits::try_vec("the volume's points", count)?;
         pts.extend(
             (0..count).map(|i| [data[i * stride], data[i * stride + 1], data[i * stride + 2]]),
         );
         let v = PointVolume::from_world_points(&pts, voxel_size, None)?;
-        put(out, voxkin_volume { inner: v });
+        // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
+        // API's contract.
+        unsafe { put(out, voxkin_volume { inner: v }) };
         Ok(())
     })
 }
@@ -65,9 +69,13 @@ pub unsafe extern "C" fn voxkin_volume_read_ply(
         if out.is_null() {
             return Err(null("out"));
         }
-        let p = path_arg(path, "path")?;
+        // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
+        // API's contract.
+        let p = unsafe { path_arg(path, "path") }?;
         let v = crate::ply::read_volume(&p, (voxel_size > 0.0).then_some(voxel_size))?;
-        put(out, voxkin_volume { inner: v });
+        // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
+        // API's contract.
+        unsafe { put(out, voxkin_volume { inner: v }) };
         Ok(())
     })
 }
@@ -75,7 +83,9 @@ pub unsafe extern "C" fn voxkin_volume_read_ply(
 /// Number of occupied voxels (0 for NULL).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_volume_len(volume: *const voxkin_volume) -> usize {
-    catch_unwind(|| volume.as_ref().map_or(0, |v| v.inner.len())).unwrap_or(0)
+    // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during the
+    // call: the C API's contract.
+    catch_unwind(|| unsafe { volume.as_ref() }.map_or(0, |v| v.inner.len())).unwrap_or(0)
 }
 
 /// Copies the voxel centres (mm) as `x y z` triples into `xyz`, which holds
@@ -88,7 +98,9 @@ pub unsafe extern "C" fn voxkin_volume_centres(
     written: *mut usize,
 ) -> voxkin_status {
     run(|| {
-        let v = volume.as_ref().ok_or_else(|| null("volume"))?;
+        // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
+        // the call: the C API's contract.
+        let v = unsafe { volume.as_ref() }.ok_or_else(|| null("volume"))?;
         if xyz.is_null() || written.is_null() {
             return Err(null("xyz or written"));
         }
@@ -101,11 +113,15 @@ pub unsafe extern "C" fn voxkin_volume_centres(
                 ),
             ));
         }
-        let out = std::slice::from_raw_parts_mut(xyz, 3 * v.inner.len());
+        // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+        // checked non-NULL and its span against isize::MAX above.
+        let out = unsafe { std::slice::from_raw_parts_mut(xyz, 3 * v.inner.len()) };
         for (o, c) in out.chunks_mut(3).zip(v.inner.centres()) {
             o.copy_from_slice(&c);
         }
-        *written = v.inner.len();
+        // SAFETY: the out-pointer was checked non-NULL above and points to writable storage: the C
+        // API's contract.
+        unsafe { *written = v.inner.len() };
         Ok(())
     })
 }
@@ -113,5 +129,6 @@ pub unsafe extern "C" fn voxkin_volume_centres(
 /// Frees a volume (NULL is a no-op).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_volume_free(volume: *mut voxkin_volume) {
-    free_box(volume)
+    // SAFETY: the pointer is NULL or a handle from its `_new`, freed once: the C API's contract.
+    unsafe { free_box(volume) }
 }

@@ -36,6 +36,7 @@ pub mod body;
 pub mod centres;
 pub mod fit;
 pub mod limbs;
+pub mod live;
 
 use crate::motion::{FrameQuality, Motion, MotionJoint};
 use crate::progress::Progress;
@@ -932,6 +933,51 @@ impl ModelFile {
     }
 }
 
+/// Fits `model` to one frame with no previous pose: from its rest posture
+/// placed on the voxels' centroid and turned about the up (Y) axis in
+/// steps of 45 degrees, the fit of lowest cost, fitted again from its
+/// result while that lowers the cost (up to three times; the first fit
+/// starts far from the pose and stops at its iteration limit).
+pub fn acquire_pose(
+    model: &BodyModel,
+    chains: &[Vec<usize>],
+    d: &FrameData,
+    params: &FitParams,
+) -> fit::FitResult {
+    let centroid = d.points.iter().sum::<Vector3<f64>>() / d.points.len().max(1) as f64;
+    let rest = Pose::rest(model.joint_count(), Vector3::zeros());
+    let w = model.world(&rest);
+    let axes = model.capsule_axes(&w);
+    let body_centre = axes
+        .iter()
+        .map(|(a, b)| (a + b) * 0.5)
+        .sum::<Vector3<f64>>()
+        / axes.len().max(1) as f64;
+    let mut best: Option<fit::FitResult> = None;
+    for k in 0..8 {
+        let yaw = UnitQuaternion::from_axis_angle(
+            &Vector3::y_axis(),
+            k as f64 * std::f64::consts::FRAC_PI_4,
+        );
+        let mut start = rest.clone();
+        start.local[0] = yaw;
+        start.root = centroid - yaw * body_centre;
+        let r = fit_pose(model, chains, d, &start, None, params);
+        if best.as_ref().is_none_or(|b| r.cost < b.cost) {
+            best = Some(r);
+        }
+    }
+    let mut r = best.expect("eight starts");
+    for _ in 0..3 {
+        let next = fit_pose(model, chains, d, &r.pose, None, params);
+        if next.cost >= r.cost * (1.0 - 1e-3) {
+            break;
+        }
+        r = next;
+    }
+    r
+}
+
 /// Tracks a given model (acquired from another take) through `data`: the
 /// first frame with voxels is fitted from the model's rest posture placed
 /// on the voxels' centroid and turned about the up (Y) axis in steps of
@@ -962,31 +1008,7 @@ pub fn track_with_model_observed(
         return Err("the take has no voxels to track".into());
     };
     let d = data[anchor].expect("anchor has data");
-    let centroid = d.points.iter().sum::<Vector3<f64>>() / d.points.len().max(1) as f64;
-    let rest = Pose::rest(model.joint_count(), Vector3::zeros());
-    let w = model.world(&rest);
-    let axes = model.capsule_axes(&w);
-    let body_centre = axes
-        .iter()
-        .map(|(a, b)| (a + b) * 0.5)
-        .sum::<Vector3<f64>>()
-        / axes.len().max(1) as f64;
-    let chains = model.chains();
-    let mut best: Option<fit::FitResult> = None;
-    for k in 0..8 {
-        let yaw = UnitQuaternion::from_axis_angle(
-            &Vector3::y_axis(),
-            k as f64 * std::f64::consts::FRAC_PI_4,
-        );
-        let mut start = rest.clone();
-        start.local[0] = yaw;
-        start.root = centroid - yaw * body_centre;
-        let r = fit_pose(model, &chains, d, &start, None, &params.fit);
-        if best.as_ref().is_none_or(|b| r.cost < b.cost) {
-            best = Some(r);
-        }
-    }
-    let first = best.expect("eight starts");
+    let first = acquire_pose(model, &model.chains(), d, &params.fit);
     let mut seeds: Vec<Option<Pose>> = vec![None; nt];
     seeds[anchor] = Some(first.pose);
     let (poses, fits) = track_poses_observed(model, data, &seeds, anchor, &params.fit, progress);

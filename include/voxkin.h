@@ -57,6 +57,9 @@ typedef struct voxkin_sequence voxkin_sequence;
 // The per-frame NSS solver (immutable; shareable across threads).
 typedef struct voxkin_solver voxkin_solver;
 
+// A live tracker of one body model (one thread at a time).
+typedef struct voxkin_tracker voxkin_tracker;
+
 // The occupied voxels of one frame.
 typedef struct voxkin_volume voxkin_volume;
 
@@ -104,6 +107,19 @@ typedef struct voxkin_camera {
 // and keeps or writes nothing). Called from the calling thread or one of
 // voxkin's worker threads, never two calls at once.
 typedef int32_t (*voxkin_progress_fn)(void *user_data, const char *stage, size_t done, size_t total);
+
+// Fit quality of one tracked frame.
+typedef struct voxkin_track_quality {
+  // Mean robust data cost per surface voxel (voxels squared).
+  double cost;
+  // Share of the surface voxels within a voxel of the model's surface.
+  double coverage;
+  // Non-zero: the fit was re-acquired (the tracked one explained too
+  // little).
+  int32_t restarted;
+  // Non-zero: the volume was empty; the pose is the prediction.
+  int32_t predicted;
+} voxkin_track_quality;
 
 #ifdef __cplusplus
 extern "C" {
@@ -334,6 +350,54 @@ enum voxkin_status voxkin_frame_nodes(const struct voxkin_frame *frame,
 
 // Frees a frame (NULL is a no-op).
 void voxkin_frame_free(struct voxkin_frame *frame);
+
+// A tracker of the body model in `path` (written by
+// `voxkin_sequence_write_model` or `voxkin solve --model-out`). The input
+// world is Y-up unless the "up" option says Z; poses come out Y-up.
+enum voxkin_status voxkin_tracker_new(const char *path, struct voxkin_tracker **out);
+
+// Sets one option by name: "up" ("y" or "z": the input world's up
+// axis). Unchanged when the value is invalid.
+enum voxkin_status voxkin_tracker_set_option(struct voxkin_tracker *tracker,
+                                             const char *key,
+                                             const char *value);
+
+// Tracks the next frame: world joint positions (mm, Y-up; `x y z` per
+// joint) into `xyz` and local rotations (unit quaternions `w x y z`,
+// relative to the parent's frame; the root's is its world rotation) into
+// `wxyz`, each holding `capacity` joints (at least the joint count);
+// either may be NULL, as may `quality`. An empty volume gets the
+// prediction from the previous frames (`quality->predicted`).
+enum voxkin_status voxkin_tracker_track(struct voxkin_tracker *tracker,
+                                        const struct voxkin_volume *volume,
+                                        double *xyz,
+                                        double *wxyz,
+                                        size_t capacity,
+                                        struct voxkin_track_quality *quality);
+
+// Forgets the previous frames: the next one is acquired afresh (a new
+// take, or after the subject left the volume).
+enum voxkin_status voxkin_tracker_reset(struct voxkin_tracker *tracker);
+
+// Joints of the tracked model (0 for NULL).
+size_t voxkin_tracker_joint_count(const struct voxkin_tracker *tracker);
+
+// The name of joint `joint`, by the copy-out rule of
+// `voxkin_sequence_bvh`.
+enum voxkin_status voxkin_tracker_joint_name(const struct voxkin_tracker *tracker,
+                                             size_t joint,
+                                             char *buf,
+                                             size_t len,
+                                             size_t *needed);
+
+// The parent of every joint (-1 at the root) into `parents`, which holds
+// `capacity` entries (at least the joint count).
+enum voxkin_status voxkin_tracker_joint_parents(const struct voxkin_tracker *tracker,
+                                                int64_t *parents,
+                                                size_t capacity);
+
+// Frees a tracker (NULL is a no-op).
+void voxkin_tracker_free(struct voxkin_tracker *tracker);
 
 // A volume from `count` world points (mm) at `xyz`, `stride` doubles
 // apart (>= 3), snapped to a lattice of `voxel_size` mm.

@@ -237,6 +237,9 @@ public:
   void write_bvh(const std::string &path, double mm_per_unit = 1000.0) const {
     check(voxkin_sequence_write_bvh(p_.get(), path.c_str(), mm_per_unit));
   }
+  /// Runs the passes and writes the acquired body model (JSON), for
+  /// Tracker and the "body_model" option of later takes.
+  void write_model(const std::string &path) const { check(voxkin_sequence_write_model(p_.get(), path.c_str())); }
   /// The finished sequence's sidecar JSON (what `voxkin solve` writes).
   std::string sidecar(double mm_per_unit = 1000.0) const {
     const voxkin_sequence *s = p_.get();
@@ -278,6 +281,39 @@ public:
 
 private:
   detail::owner<voxkin_sequence, voxkin_sequence_free> p_;
+};
+
+/// Live tracking of an acquired body model, one volume per call.
+class Tracker {
+public:
+  /// The model written by Sequence::write_model or `voxkin solve --model-out`.
+  explicit Tracker(const std::string &model_path) {
+    voxkin_tracker *t = nullptr;
+    check(voxkin_tracker_new(model_path.c_str(), &t));
+    p_.reset(t);
+  }
+  void set_option(const std::string &key, const std::string &value) {
+    check(voxkin_tracker_set_option(p_.get(), key.c_str(), value.c_str()));
+  }
+  size_t joint_count() const { return voxkin_tracker_joint_count(p_.get()); }
+  std::string joint_name(size_t j) const {
+    const voxkin_tracker *t = p_.get();
+    return detail::text([t, j](char *b, size_t l, size_t *n) { return voxkin_tracker_joint_name(t, j, b, l, n); });
+  }
+  /// The next frame: world joint positions (x y z per joint, mm, Y-up) and
+  /// local rotations (w x y z per joint) into the vectors, resized.
+  voxkin_track_quality track(const Volume &v, std::vector<double> &xyz, std::vector<double> &wxyz) {
+    const size_t n = joint_count();
+    xyz.resize(3 * n);
+    wxyz.resize(4 * n);
+    voxkin_track_quality q;
+    check(voxkin_tracker_track(p_.get(), v.get(), xyz.data(), wxyz.data(), n, &q));
+    return q;
+  }
+  void reset() { check(voxkin_tracker_reset(p_.get())); }
+
+private:
+  detail::owner<voxkin_tracker, voxkin_tracker_free> p_;
 };
 
 } // namespace voxkin

@@ -178,6 +178,22 @@ pub struct ModelAndMotion {
     pub timings: PassTimings,
 }
 
+impl ModelAndMotion {
+    /// The acquired body model (pass 4) with the output's joint names
+    /// (humanoid ones when the naming gave them), as `--model-out` and
+    /// `voxkin_sequence_write_model` save it; `None` when tracking is off.
+    pub fn body_model(&self) -> Option<BodyModel> {
+        let tr = self.tracked.as_ref()?;
+        let mut model = tr.model.clone();
+        if self.raw.joints.len() == model.joints.len() {
+            for (j, named) in model.joints.iter_mut().zip(&self.raw.joints) {
+                j.name = named.name.clone();
+            }
+        }
+        Some(model)
+    }
+}
+
 /// The tracker's input for one solved frame: its surface voxels in the
 /// output (Y-up) world.
 pub fn frame_data(volume: &PointVolume, up: Up) -> FrameData {

@@ -1016,3 +1016,125 @@ fn the_sidecar_comes_in_memory_and_as_a_file_and_matches_the_motion() {
         voxkin_sequence_free(seq);
     }
 }
+
+#[test]
+fn a_live_tracker_follows_the_take_its_model_came_from_frame_by_frame() {
+    unsafe {
+        let seq = pushed_sequence("human_waving", 16);
+        let (k, v) = (
+            CString::new("cutoff_hz").unwrap(),
+            CString::new("off").unwrap(),
+        );
+        assert_eq!(
+            voxkin_sequence_set_option(seq, k.as_ptr(), v.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let model = CString::new(dir.path().join("actor.json").to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_sequence_write_model(seq, model.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(voxkin_sequence_finish(seq), voxkin_status::VOXKIN_STATUS_OK);
+        let mut tr = null_mut();
+        let missing = CString::new(dir.path().join("none.json").to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_tracker_new(missing.as_ptr(), &mut tr),
+            voxkin_status::VOXKIN_STATUS_IO
+        );
+        assert!(last_error().contains("none.json"));
+        assert_eq!(
+            voxkin_tracker_new(model.as_ptr(), null_mut()),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        assert_eq!(
+            voxkin_tracker_new(model.as_ptr(), &mut tr),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let n = voxkin_tracker_joint_count(tr);
+        assert_eq!(n, voxkin_sequence_joint_count(seq));
+        let mut parents = vec![0i64; n];
+        assert_eq!(
+            voxkin_tracker_joint_parents(tr, parents.as_mut_ptr(), n),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(parents[0], -1);
+        assert_eq!(
+            text(|b, l, k| voxkin_tracker_joint_name(tr, 0, b, l, k)),
+            text(|b, l, k| voxkin_sequence_joint_name(seq, 0, b, l, k))
+        );
+        let (bad_k, bad_v) = (CString::new("up").unwrap(), CString::new("x").unwrap());
+        assert_eq!(
+            voxkin_tracker_set_option(tr, bad_k.as_ptr(), bad_v.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        // The same take, one volume per call: the poses of the batch track.
+        let s = preset("human_waving", 16).unwrap();
+        let (mut xyz, mut wxyz) = (vec![0.0; 3 * n], vec![0.0; 4 * n]);
+        let mut batch = vec![0.0; 3 * n];
+        let mut worst: f64 = 0.0;
+        for t in 0..16 {
+            let pts: Vec<f64> = s
+                .scan(t, 20.0)
+                .unwrap()
+                .centres()
+                .into_iter()
+                .flatten()
+                .collect();
+            let mut vol = null_mut();
+            voxkin_volume_from_points(pts.as_ptr(), pts.len() / 3, 3, 20.0, &mut vol);
+            let mut q = voxkin_track_quality::default();
+            assert_eq!(
+                voxkin_tracker_track(tr, vol, xyz.as_mut_ptr(), wxyz.as_mut_ptr(), n, &mut q),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            if t == 0 {
+                assert_eq!(
+                    voxkin_tracker_track(tr, vol, xyz.as_mut_ptr(), null_mut(), n - 1, null_mut()),
+                    voxkin_status::VOXKIN_STATUS_BUFFER_TOO_SMALL
+                );
+            }
+            assert!(q.coverage > 0.7 && q.predicted == 0, "frame {t}: {q:?}");
+            voxkin_sequence_pose(seq, t, batch.as_mut_ptr(), null_mut(), n);
+            let mean = (0..n)
+                .map(|j| {
+                    (0..3)
+                        .map(|a| (xyz[3 * j + a] - batch[3 * j + a]).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .sum::<f64>()
+                / n as f64;
+            worst = worst.max(mean);
+            for j in 0..n {
+                let norm: f64 = wxyz[4 * j..4 * j + 4].iter().map(|x| x * x).sum();
+                assert!((norm - 1.0).abs() < 1e-9);
+            }
+            voxkin_volume_free(vol);
+        }
+        assert!(
+            worst < 10.0,
+            "live against batch: worst mean joint distance {worst:.1} mm"
+        );
+        // An empty volume: the prediction, flagged.
+        let mut empty = null_mut();
+        voxkin_volume_from_points(null(), 0, 3, 20.0, &mut empty);
+        let mut q = voxkin_track_quality::default();
+        if !empty.is_null() {
+            assert_eq!(
+                voxkin_tracker_track(tr, empty, xyz.as_mut_ptr(), null_mut(), n, &mut q),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            assert_eq!(q.predicted, 1);
+            voxkin_volume_free(empty);
+        }
+        assert_eq!(voxkin_tracker_reset(tr), voxkin_status::VOXKIN_STATUS_OK);
+        assert_eq!(
+            voxkin_tracker_track(null_mut(), null(), null_mut(), null_mut(), 0, null_mut()),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        voxkin_tracker_free(tr);
+        voxkin_tracker_free(null_mut());
+        voxkin_sequence_free(seq);
+    }
+}

@@ -387,11 +387,10 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
         next += 1;
     }
     if args.model_out.is_some() {
-        let tr = out
-            .tracked
-            .as_ref()
+        let model = out
+            .body_model()
             .ok_or("--model-out: tracking produced no model")?;
-        let file = ModelFile::new(tr.model.clone(), first_size);
+        let file = ModelFile::new(model, first_size);
         outputs.write(next, &serde_json::to_vec_pretty(&file)?)?;
     }
     let names: Vec<String> = files

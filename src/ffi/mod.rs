@@ -2,7 +2,8 @@
 //!
 //! Conventions (`include/voxkin.h` is generated from `src/ffi/` by cbindgen;
 //! one file per C type: `volume.rs`, `solver.rs` (solver and frame),
-//! `sequence.rs`, `rig.rs` (rig and camera), `carver.rs` (mask and carver)):
+//! `sequence.rs`, `rig.rs` (rig and camera), `carver.rs` (mask and carver),
+//! `tracker.rs` (live tracker)):
 //! * Handles are `voxkin_<type>`, created by `voxkin_<type>_new` / `_load` /
 //!   `_read` and released by `voxkin_<type>_free`; `_free(NULL)` is a no-op.
 //!   All handles are Box-owned.
@@ -11,7 +12,7 @@
 //!   are written only on success.
 //! * Threads: a handle passed as `const` may be shared by threads at once
 //!   (rig, carver, solver, volume, frame are immutable); a non-const handle
-//!   (sequence) is used by one thread at a time.
+//!   (sequence, tracker) is used by one thread at a time.
 //! * No panic crosses the boundary: each entry point catches it and returns
 //!   `VOXKIN_STATUS_PANIC`.
 //! * Lengths are mm; arrays of points are `xyz` doubles with a stride in
@@ -360,12 +361,14 @@ mod carver;
 mod rig;
 mod sequence;
 mod solver;
+mod tracker;
 mod volume;
 
 pub use carver::*;
 pub use rig::*;
 pub use sequence::*;
 pub use solver::*;
+pub use tracker::*;
 pub use volume::*;
 
 /// Tests of the pointer handling itself: small enough to run under Miri

@@ -372,7 +372,7 @@ pub unsafe extern "C" fn voxkin_sequence_write_model(
             ));
         }
         let out = passes(s)?;
-        let tr = out.tracked.expect("tracking is on");
+        let model = out.body_model().expect("tracking is on");
         let voxel = s
             .data
             .iter()
@@ -380,7 +380,7 @@ pub unsafe extern "C" fn voxkin_sequence_write_model(
             .map(|d| d.voxel_size)
             .next()
             .unwrap_or(1.0);
-        let bytes = serde_json::to_vec_pretty(&crate::track::ModelFile::new(tr.model, voxel))
+        let bytes = serde_json::to_vec_pretty(&crate::track::ModelFile::new(model, voxel))
             .map_err(|e| fail(VOXKIN_STATUS_IO, e.to_string()))?;
         crate::fsutil::write_atomic(&p, &bytes)
             .map_err(|e| fail(VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;

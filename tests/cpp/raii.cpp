@@ -65,6 +65,16 @@ int main(int argc, char **argv) {
       }
       if (seq.positions(t).size() != 3 * n) return fail("positions");
     }
+    // The acquired model, tracked live over the same frames.
+    const std::string model = std::string(argv[1]) + ".model.json";
+    seq.write_model(model);
+    voxkin::Tracker tracker(model);
+    if (tracker.joint_count() != n || tracker.joint_name(0) != seq.joint_name(0)) return fail("tracker joints");
+    std::vector<double> xyz, wxyz;
+    for (int i = 2; i < argc; ++i) {
+      voxkin_track_quality q = tracker.track(voxkin::Volume::read_ply(argv[i]), xyz, wxyz);
+      if (xyz.size() != 3 * n || q.predicted || !(q.coverage > 0.5)) return fail("live tracking");
+    }
     // Moves keep one owner.
     voxkin::Sequence moved(std::move(seq));
     if (moved.joint_count() != n) return fail("move");

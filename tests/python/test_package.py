@@ -228,3 +228,29 @@ def test_progress_cancel_and_the_sidecar():
     seq.set_progress(None)
     seq.finish()
     assert seq.joint_count == len(names)
+
+
+def test_a_live_tracker_follows_the_take_of_its_model(tmp_path):
+    solver = voxkin.Solver()
+    seq = voxkin.Sequence(fps=30.0, cutoff_hz=None)
+    vols = [voxkin.Volume.from_points(star(t), VS) for t in range(12)]
+    for v in vols:
+        with solver.solve(v) as f:
+            seq.push(f)
+    seq.write_model(tmp_path / "star.json")
+    seq.finish()
+    with voxkin.Tracker(tmp_path / "star.json", up="y") as tr:
+        assert tr.joint_names == seq.joint_names
+        assert np.array_equal(tr.joint_parents(), seq.joint_parents())
+        for t, v in enumerate(vols):
+            xyz, wxyz, q = tr.track(v)
+            assert q.coverage > 0.7 and not q.predicted
+            batch, _ = seq.pose(t)
+            assert np.mean(np.linalg.norm(xyz - batch, axis=1)) < 10.0, t
+            assert np.allclose(np.linalg.norm(wxyz, axis=1), 1.0)
+        tr.reset()
+        with pytest.raises(voxkin.VoxkinError, match="up"):
+            tr.set_option("up", "x")
+    with pytest.raises(voxkin.VoxkinError) as e:
+        voxkin.Tracker(tmp_path / "nothing.json")
+    assert e.value.status == voxkin.Status.IO

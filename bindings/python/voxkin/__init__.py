@@ -52,6 +52,8 @@ __all__ = [
     "Camera",
     "Rig",
     "Carver",
+    "Tracker",
+    "TrackQuality",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -138,6 +140,10 @@ class _Camera(ctypes.Structure):
     ]
 
 
+class _TrackQuality(ctypes.Structure):
+    _fields_ = [("cost", _d), ("coverage", _d), ("restarted", ctypes.c_int32), ("predicted", ctypes.c_int32)]
+
+
 # voxkin_progress_fn: (user_data, stage, done, total) -> non-zero to cancel.
 _PROGRESS = ctypes.CFUNCTYPE(ctypes.c_int32, _p, _c, _sz, _sz)
 
@@ -185,6 +191,14 @@ _SIGNATURES = [
     ("voxkin_carver_carve", [_p, ctypes.POINTER(_Mask), _sz, _pp], _i),
     ("voxkin_carver_set_option", [_p, _c, _c], _i),
     ("voxkin_carver_free", [_p], None),
+    ("voxkin_tracker_new", [_c, _pp], _i),
+    ("voxkin_tracker_set_option", [_p, _c, _c], _i),
+    ("voxkin_tracker_track", [_p, _p, _pd, _pd, _sz, ctypes.POINTER(_TrackQuality)], _i),
+    ("voxkin_tracker_reset", [_p], _i),
+    ("voxkin_tracker_joint_count", [_p], _sz),
+    ("voxkin_tracker_joint_name", [_p, _sz, _c, _sz, _psz], _i),
+    ("voxkin_tracker_joint_parents", [_p, _pi64, _sz], _i),
+    ("voxkin_tracker_free", [_p], None),
 ]
 
 for _name, _args, _res in _SIGNATURES:
@@ -635,3 +649,62 @@ class Carver(_Configurable):
         out = _p()
         _check(_lib.voxkin_carver_carve(self._live(), arr, len(structs), ctypes.byref(out)))
         return Volume(out)
+
+
+@dataclass
+class TrackQuality:
+    """Fit quality of one tracked frame."""
+
+    cost: float
+    coverage: float
+    restarted: bool
+    predicted: bool
+
+
+class Tracker(_Configurable):
+    """Live tracking of an acquired body model (from
+    :meth:`Sequence.write_model` or ``voxkin solve --model-out``), one
+    volume per call; one thread at a time. Options: ``up`` ("y" or "z")."""
+
+    _free = _lib.voxkin_tracker_free
+    _set = _lib.voxkin_tracker_set_option
+
+    def __init__(self, model_path: PathLike, **options):
+        out = _p()
+        _check(_lib.voxkin_tracker_new(os.fsencode(model_path), ctypes.byref(out)))
+        self._configure(out, options)
+
+    @property
+    def joint_count(self) -> int:
+        return _lib.voxkin_tracker_joint_count(self._live())
+
+    @property
+    def joint_names(self) -> List[str]:
+        return [
+            _copy_out(_lib.voxkin_tracker_joint_name, self._live(), j) for j in range(self.joint_count)
+        ]
+
+    def joint_parents(self) -> np.ndarray:
+        n = self.joint_count
+        a = np.empty(n, dtype=np.int64)
+        _check(_lib.voxkin_tracker_joint_parents(self._live(), _ptr(a, ctypes.c_int64), n))
+        return a
+
+    def track(self, volume: Volume) -> Tuple[np.ndarray, np.ndarray, TrackQuality]:
+        """The next frame's pose: world joint positions ``(J, 3)`` (mm,
+        Y-up), local rotations ``(J, 4)`` (``w x y z``) and the fit's
+        quality. An empty volume gets the prediction (``predicted``)."""
+        n = self.joint_count
+        xyz = np.empty((n, 3), dtype=np.float64)
+        wxyz = np.empty((n, 4), dtype=np.float64)
+        q = _TrackQuality()
+        _check(
+            _lib.voxkin_tracker_track(
+                self._live(), volume._live(), _ptr(xyz, _d), _ptr(wxyz, _d), n, ctypes.byref(q)
+            )
+        )
+        return xyz, wxyz, TrackQuality(q.cost, q.coverage, bool(q.restarted), bool(q.predicted))
+
+    def reset(self) -> None:
+        """Forgets the previous frames: the next is acquired afresh."""
+        _check(_lib.voxkin_tracker_reset(self._live()))

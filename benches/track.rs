@@ -1,6 +1,7 @@
 //! Pass 4 (model-based tracking) on one core: one frame's pose fit from
 //! the previous frame's pose, at 20 mm (about 7.5k voxels) and 10 mm,
-//! against pass 1 (the NSS solver) on the same frame in the same run; and
+//! against pass 1 (the NSS solver) on the same frame in the same run; the
+//! live tracker's call per frame; and
 //! the whole tracking pass (shapes, two tracks) over 60 frames at 20 mm.
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -46,6 +47,21 @@ fn bench(c: &mut Criterion) {
                     Some(&prev),
                     &params,
                 )
+            })
+        });
+        // The live tracker: one frame per call from the two before (what a
+        // rig's loop pays per frame, from surface voxels to the pose).
+        g.bench_function(format!("live_track_one_frame_{vs}mm_1core"), |b| {
+            let mut live =
+                voxkin::track::live::LiveTracker::new(tr.model.clone(), TrackParams::default())
+                    .unwrap();
+            live.track(&data[t - 2]);
+            live.track(&data[t - 1]);
+            let mut k = 0usize;
+            b.iter(|| {
+                k += 1;
+                // Alternate frames so the history keeps moving like a take.
+                one.install(|| live.track(black_box(&data[t - 1 + k % 2])))
             })
         });
         g.bench_function(format!("baseline_pass1_one_frame_{vs}mm_1core"), |b| {

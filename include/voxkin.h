@@ -131,6 +131,18 @@ extern "C" {
 // variable.
 enum voxkin_status voxkin_set_memory_limit(uint64_t bytes);
 
+// The options of one table ("solver", "sequence", "carver" or
+// "tracker") as JSON text: an array of `{"key", "values", "default",
+// "help"}` objects, in the order of the handle's `_set_option` docs,
+// under the copy-out rule of `voxkin_last_error_message`'s siblings
+// (`*needed` gets the length, a NULL `buf` only asks for it). What the
+// command line's flags and the Python binding's keyword arguments are
+// made from.
+enum voxkin_status voxkin_options_describe(const char *table,
+                                           char *buf,
+                                           size_t len,
+                                           size_t *needed);
+
 // Copies the calling thread's last error message (NUL-terminated, cut to
 // fit) into `buf` of `len` bytes, and returns the full message length
 // (without the NUL). `buf` may be NULL to ask for the length.
@@ -157,14 +169,24 @@ enum voxkin_status voxkin_carver_carve(const struct voxkin_carver *carver,
 
 // Sets one carve-time option by name: "threshold" (0..=255: mask values
 // above it are foreground), "min_views" (silhouette votes a voxel needs;
-// 0 = every camera that sees it), "min_seen" (>= 1: a voxel fewer cameras
-// see stays empty; default 2), "exhaustive" ("on": test every voxel,
-// "off": skip cells the cameras prove empty; same result). The look-up
+// "all" or 0 = every camera that sees it), "min_seen" (>= 1: a voxel
+// fewer cameras see stays empty; default 2), "exhaustive" ("on": test
+// every voxel, "off": skip cells the cameras prove empty; same result);
+// `voxkin_options_describe("carver", ...)` lists them. The look-up
 // tables are kept. Not to be called while another thread carves with the
 // carver; unchanged when the value is invalid.
 enum voxkin_status voxkin_carver_set_option(struct voxkin_carver *carver,
                                             const char *key,
                                             const char *value);
+
+// Reads one option's current value as text, in a form `_set_option`
+// accepts, under the copy-out rule of `voxkin_last_error_message`'s
+// siblings: `*needed` gets the length, a NULL `buf` only asks for it.
+enum voxkin_status voxkin_carver_get_option(const struct voxkin_carver *carver,
+                                            const char *key,
+                                            char *buf,
+                                            size_t len,
+                                            size_t *needed);
 
 // Frees a carver (NULL is a no-op).
 void voxkin_carver_free(struct voxkin_carver *carver);
@@ -206,22 +228,33 @@ void voxkin_rig_free(struct voxkin_rig *rig);
 // option (`voxkin_sequence_set_option`) says Z.
 enum voxkin_status voxkin_sequence_new(double fps, double cutoff_hz, struct voxkin_sequence **out);
 
-// Sets one option of the sequence passes by name: "cutoff_hz" (a number,
-// or "off"), "up" ("y" or "z": the input world's up axis), and the
-// normaliser's "new_track_cost", "min_support", "bandwidth",
-// "min_peak_mass", "min_joint_rotation_deg" (see `NormaliseParams`), and
-// "track" ("on" or "off", default on: pass 4, model-based tracking of
-// the frames' voxels), and "body_model" (the path of a body model written
-// by `voxkin_sequence_write_model` or `voxkin solve --model-out`, tracked
-// instead of acquiring one; "none" drops it), and "names" ("humanoid",
-// the default: humanoid joint names when the tree is one, or
-// "structural"), and "rest_pose" ("reference", the default: the
+// Sets one option of the sequence passes by name: "fps", "cutoff_hz" (a
+// number below fps/2, or "off"), "up" ("y" or "z": the input world's up
+// axis), "track" ("on" or "off", default on: pass 4, model-based
+// tracking of the frames' voxels), "body_model" (the path of a body
+// model written by `voxkin_sequence_write_model` or `voxkin solve
+// --model-out`, tracked instead of acquiring one; "none" drops it),
+// "names" ("humanoid", the default: humanoid joint names when the tree
+// is one, or "structural"), "rest_pose" ("reference", the default: the
 // reference frame's posture, or "mean": every segment at its mean
-// orientation). The sequence is unchanged when the
-// value is invalid.
+// orientation), and pass 2's "new_track_cost", "min_support",
+// "bandwidth", "min_peak_mass", "min_joint_rotation_deg";
+// `voxkin_options_describe("sequence", ...)` lists them with their
+// values, defaults and help. An unreadable body model is
+// `VOXKIN_STATUS_IO`. The sequence is unchanged when the value is
+// invalid.
 enum voxkin_status voxkin_sequence_set_option(struct voxkin_sequence *seq,
                                               const char *key,
                                               const char *value);
+
+// Reads one option's current value as text, in a form `_set_option`
+// accepts, under the copy-out rule of `voxkin_last_error_message`'s
+// siblings: `*needed` gets the length, a NULL `buf` only asks for it.
+enum voxkin_status voxkin_sequence_get_option(const struct voxkin_sequence *seq,
+                                              const char *key,
+                                              char *buf,
+                                              size_t len,
+                                              size_t *needed);
 
 // Appends a solved frame (copied), or an unsolved one when `frame` is NULL
 // (it will be interpolated and flagged).
@@ -319,12 +352,23 @@ void voxkin_sequence_free(struct voxkin_sequence *seq);
 enum voxkin_status voxkin_solver_new(struct voxkin_solver **out);
 
 // Sets one option by name: "shells", "landmarks" ("auto", "exact" or a
-// count), "min_branch_shells", "min_branch_voxels", "skew_threshold",
-// "bridge_gap_voxels", "limb_bridge_gap_voxels", "neighbours" ("6", "18",
-// "26" or "knn:K"). The solver is unchanged when the value is invalid.
+// count), "neighbours" ("6", "18", "26" or "knn:K"),
+// "min_branch_shells", "min_branch_voxels", "skew_threshold",
+// "bridge_gap_voxels", "limb_bridge_gap_voxels";
+// `voxkin_options_describe("solver", ...)` lists them with their values,
+// defaults and help. The solver is unchanged when the value is invalid.
 enum voxkin_status voxkin_solver_set_option(struct voxkin_solver *solver,
                                             const char *key,
                                             const char *value);
+
+// Reads one option's current value as text, in a form `_set_option`
+// accepts, under the copy-out rule of `voxkin_last_error_message`'s
+// siblings: `*needed` gets the length, a NULL `buf` only asks for it.
+enum voxkin_status voxkin_solver_get_option(const struct voxkin_solver *solver,
+                                            const char *key,
+                                            char *buf,
+                                            size_t len,
+                                            size_t *needed);
 
 // Solves one volume.
 enum voxkin_status voxkin_solver_solve(const struct voxkin_solver *solver,
@@ -348,6 +392,25 @@ enum voxkin_status voxkin_frame_nodes(const struct voxkin_frame *frame,
                                       int64_t *parents,
                                       size_t capacity);
 
+// The frame as JSON text (format "voxkin-frame", version 1): what the
+// sequence passes read of it (voxels, skeleton curve, frame model, counts
+// and timings), numbers exactly, under the copy-out rule of
+// `voxkin_sequence_bvh` (`*needed` gets the length; a NULL `buf` only
+// asks for it). Pass 1 on one process, passes 2-4 on another: a frame
+// read back by `voxkin_frame_deserialize` and pushed gives the same
+// sequence as the frame itself.
+enum voxkin_status voxkin_frame_serialize(const struct voxkin_frame *frame,
+                                          char *buf,
+                                          size_t len,
+                                          size_t *needed);
+
+// A frame from `len` bytes of `voxkin_frame_serialize`'s text (no NUL
+// needed), every index and number checked; a text that is not one is
+// `VOXKIN_STATUS_INVALID_ARGUMENT` with what is wrong.
+enum voxkin_status voxkin_frame_deserialize(const char *text,
+                                            size_t len,
+                                            struct voxkin_frame **out);
+
 // Frees a frame (NULL is a no-op).
 void voxkin_frame_free(struct voxkin_frame *frame);
 
@@ -357,10 +420,20 @@ void voxkin_frame_free(struct voxkin_frame *frame);
 enum voxkin_status voxkin_tracker_new(const char *path, struct voxkin_tracker **out);
 
 // Sets one option by name: "up" ("y" or "z": the input world's up
-// axis). Unchanged when the value is invalid.
+// axis); `voxkin_options_describe("tracker", ...)` lists them.
+// Unchanged when the value is invalid.
 enum voxkin_status voxkin_tracker_set_option(struct voxkin_tracker *tracker,
                                              const char *key,
                                              const char *value);
+
+// Reads one option's current value as text, in a form `_set_option`
+// accepts, under the copy-out rule of `voxkin_last_error_message`'s
+// siblings: `*needed` gets the length, a NULL `buf` only asks for it.
+enum voxkin_status voxkin_tracker_get_option(const struct voxkin_tracker *tracker,
+                                             const char *key,
+                                             char *buf,
+                                             size_t len,
+                                             size_t *needed);
 
 // Tracks the next frame: world joint positions (mm, Y-up; `x y z` per
 // joint) into `xyz` and local rotations (unit quaternions `w x y z`,

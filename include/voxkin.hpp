@@ -70,6 +70,12 @@ template <typename F> std::string text(F f) {
 }
 } // namespace detail
 
+/// The options of one table ("solver", "sequence", "carver" or
+/// "tracker") as JSON: key, accepted values, default and help of each.
+inline std::string describe_options(const std::string &table) {
+  return detail::text([&table](char *b, size_t l, size_t *n) { return voxkin_options_describe(table.c_str(), b, l, n); });
+}
+
 /// One frame's occupied voxels.
 class Volume {
 public:
@@ -109,6 +115,17 @@ public:
   size_t leaf_count() const { return voxkin_frame_leaf_count(p_.get()); }
   size_t node_count() const { return voxkin_frame_node_count(p_.get()); }
   const voxkin_frame *get() const { return p_.get(); }
+  /// The frame as JSON text, to solve pass 1 in one process and push it in another.
+  std::string serialize() const {
+    const voxkin_frame *f = p_.get();
+    return detail::text([f](char *b, size_t l, size_t *n) { return voxkin_frame_serialize(f, b, l, n); });
+  }
+  /// A frame from serialize()'s text (checked).
+  static Frame deserialize(const std::string &text) {
+    voxkin_frame *f = nullptr;
+    check(voxkin_frame_deserialize(text.data(), text.size(), &f));
+    return Frame(f);
+  }
 
 private:
   detail::owner<voxkin_frame, voxkin_frame_free> p_;
@@ -124,6 +141,11 @@ public:
   }
   void set_option(const std::string &key, const std::string &value) {
     check(voxkin_solver_set_option(p_.get(), key.c_str(), value.c_str()));
+  }
+  /// An option's current value, in a form set_option accepts.
+  std::string get_option(const std::string &key) const {
+    const voxkin_solver *h = p_.get();
+    return detail::text([h, &key](char *b, size_t l, size_t *n) { return voxkin_solver_get_option(h, key.c_str(), b, l, n); });
   }
   Frame solve(const Volume &v) const {
     voxkin_frame *f = nullptr;
@@ -182,6 +204,11 @@ public:
   void set_option(const std::string &key, const std::string &value) {
     check(voxkin_carver_set_option(p_.get(), key.c_str(), value.c_str()));
   }
+  /// An option's current value, in a form set_option accepts.
+  std::string get_option(const std::string &key) const {
+    const voxkin_carver *h = p_.get();
+    return detail::text([h, &key](char *b, size_t l, size_t *n) { return voxkin_carver_get_option(h, key.c_str(), b, l, n); });
+  }
   /// One mask per camera, in rig order.
   Volume carve(const std::vector<voxkin_mask> &masks) const {
     voxkin_volume *v = nullptr;
@@ -221,6 +248,11 @@ public:
   }
   void set_option(const std::string &key, const std::string &value) {
     check(voxkin_sequence_set_option(p_.get(), key.c_str(), value.c_str()));
+  }
+  /// An option's current value, in a form set_option accepts.
+  std::string get_option(const std::string &key) const {
+    const voxkin_sequence *h = p_.get();
+    return detail::text([h, &key](char *b, size_t l, size_t *n) { return voxkin_sequence_get_option(h, key.c_str(), b, l, n); });
   }
   void push(const Frame &f) { check(voxkin_sequence_push(p_.get(), f.get())); }
   /// A frame that could not be solved (interpolated and flagged).
@@ -294,6 +326,11 @@ public:
   }
   void set_option(const std::string &key, const std::string &value) {
     check(voxkin_tracker_set_option(p_.get(), key.c_str(), value.c_str()));
+  }
+  /// An option's current value, in a form set_option accepts.
+  std::string get_option(const std::string &key) const {
+    const voxkin_tracker *h = p_.get();
+    return detail::text([h, &key](char *b, size_t l, size_t *n) { return voxkin_tracker_get_option(h, key.c_str(), b, l, n); });
   }
   size_t joint_count() const { return voxkin_tracker_joint_count(p_.get()); }
   std::string joint_name(size_t j) const {

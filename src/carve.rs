@@ -161,6 +161,75 @@ impl Default for CarveParams {
     }
 }
 
+impl crate::options::Options for CarveParams {
+    const TABLE: &'static str = "carver";
+
+    fn table() -> &'static [crate::options::OptionSpec<Self>] {
+        use crate::options::{on_off, switch, whole, OptionSpec};
+        const T: &[OptionSpec<CarveParams>] = &[
+            OptionSpec {
+                key: "threshold",
+                values: "a whole number in 0..=255",
+                help: "a mask pixel is foreground when above this (OpenCV's MOG2 marks shadows 127)",
+                cli: true,
+                get: |p| p.threshold.to_string(),
+                set: |p, v| {
+                    let t = whole(v, 0)?;
+                    p.threshold = u8::try_from(t).map_err(|_| format!("{t} is above 255"))?;
+                    Ok(())
+                },
+            },
+            OptionSpec {
+                key: "min_views",
+                values: "all | a whole number in 1..=cameras",
+                help: "silhouette votes a voxel needs (all: every camera that sees it)",
+                cli: true,
+                get: |p| p.min_views.map_or("all".into(), |k| k.to_string()),
+                set: |p, v| {
+                    // 0 also means all: the C ABI's convention before this table.
+                    p.min_views = match v {
+                        "all" => None,
+                        k => Some(whole(k, 0)?).filter(|&k| k > 0),
+                    };
+                    Ok(())
+                },
+            },
+            OptionSpec {
+                key: "min_seen",
+                values: "a whole number >= 1",
+                help: "a voxel fewer cameras see stays empty (capped at the camera count): one camera cannot locate anything in depth",
+                cli: true,
+                get: |p| p.min_seen.to_string(),
+                set: |p, v| {
+    p.min_seen = whole(v, 1)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "exhaustive",
+                values: "on | off",
+                help: "test every voxel instead of skipping the cells the cameras prove empty (slower, same result)",
+                cli: true,
+                get: |p| on_off(!p.coarse_to_fine),
+                set: |p, v| {
+    p.coarse_to_fine = !switch(v)?;
+    Ok(())
+},
+            },
+        ];
+        T
+    }
+
+    /// The rules that need no rig (`min_views` against the camera count is
+    /// checked by [`Carver::set_params`]).
+    fn check(&self) -> Result<(), String> {
+        if self.min_seen == 0 {
+            return Err("min_seen must be >= 1".into());
+        }
+        Ok(())
+    }
+}
+
 const NOT_SEEN: u32 = u32::MAX;
 
 /// Look-up tables of one grid, camera-major (`lut[c * voxels + v]`): the

@@ -77,6 +77,26 @@ impl Connectivity {
     }
 }
 
+impl std::str::FromStr for Connectivity {
+    type Err = String;
+    /// As [`Connectivity::parse`].
+    fn from_str(s: &str) -> Result<Self, String> {
+        Connectivity::parse(s)
+            .ok_or_else(|| format!("'{}' is not 6, 18, 26 or knn:K (K in 1..=64)", s.trim()))
+    }
+}
+
+impl std::fmt::Display for Connectivity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Connectivity::Six => f.write_str("6"),
+            Connectivity::Eighteen => f.write_str("18"),
+            Connectivity::TwentySix => f.write_str("26"),
+            Connectivity::Nearest(k) => write!(f, "knn:{k}"),
+        }
+    }
+}
+
 /// Lookup from lattice index to voxel number: a dense array over the bounding
 /// box when it is small enough, a hash map otherwise.
 pub(crate) enum VoxelLookup {

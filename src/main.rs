@@ -41,6 +41,10 @@ enum Command {
     View(cli::view::ViewArgs),
     /// Solves every frame's skeleton curve and frame model (NSS) into a JSON file.
     Skeleton(cli::skeleton::SkeletonArgs),
+    /// Lists the options of the solver, sequence, carver and tracker: the
+    /// flags of these commands, the C ABI's `_set_option` keys and the
+    /// Python binding's keyword arguments.
+    Options(cli::options::OptionsArgs),
 }
 
 fn main() -> ExitCode {
@@ -90,6 +94,7 @@ fn main() -> ExitCode {
         Command::View(args) => cli::view::run(args),
         Command::Synth(args) => cli::synth::run(args),
         Command::Skeleton(args) => cli::skeleton::run(args),
+        Command::Options(args) => cli::options::run(args),
         Command::Solve(args) => cli::solve::run(args),
         Command::Calib(cmd) => cli::carve::run_calib(cmd),
         Command::Carve(cmd) => cli::carve::run_carve(cmd),

@@ -918,6 +918,27 @@ pub enum RestPose {
     Mean,
 }
 
+impl std::str::FromStr for RestPose {
+    type Err = String;
+    /// `reference` or `mean`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim() {
+            "reference" => Ok(RestPose::Reference),
+            "mean" => Ok(RestPose::Mean),
+            other => Err(format!("'{other}' is not reference or mean")),
+        }
+    }
+}
+
+impl std::fmt::Display for RestPose {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            RestPose::Reference => "reference",
+            RestPose::Mean => "mean",
+        })
+    }
+}
+
 /// The chordal mean of unit quaternions (sign-aligned to the first).
 fn mean_rotation(qs: impl Iterator<Item = UnitQuaternion<f64>>) -> UnitQuaternion<f64> {
     let mut sum = nalgebra::Vector4::zeros();

@@ -46,6 +46,27 @@ pub enum Naming {
     Structural,
 }
 
+impl std::str::FromStr for Naming {
+    type Err = String;
+    /// `humanoid` or `structural`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim() {
+            "humanoid" => Ok(Naming::Humanoid),
+            "structural" => Ok(Naming::Structural),
+            other => Err(format!("'{other}' is not humanoid or structural")),
+        }
+    }
+}
+
+impl std::fmt::Display for Naming {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Naming::Humanoid => "humanoid",
+            Naming::Structural => "structural",
+        })
+    }
+}
+
 /// What a humanoid limb is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Limb {

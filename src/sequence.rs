@@ -126,6 +126,173 @@ impl SequenceParams {
     }
 }
 
+impl crate::options::Options for SequenceParams {
+    const TABLE: &'static str = "sequence";
+
+    fn table() -> &'static [crate::options::OptionSpec<Self>] {
+        use crate::options::{number, on_off, parsed, show, switch, OptionSpec, SetError};
+        const T: &[OptionSpec<SequenceParams>] = &[
+            OptionSpec {
+                key: "fps",
+                values: "a number in (0, 1e6]",
+                help: "frames per second (the BVH's Frame Time is 1/fps)",
+                cli: false,
+                get: |p| show(p.fps),
+                set: |p, v| {
+    p.fps = number(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "cutoff_hz",
+                values: "a number in (0, fps/2) | off",
+                help: "low-pass cut-off of the joint angles (zero-phase Butterworth, order 4); off writes them unfiltered",
+                cli: true,
+                get: |p| p.cutoff_hz.map_or("off".into(), show),
+                set: |p, v| {
+                    p.cutoff_hz = match v {
+                        "off" => None,
+                        // Range and finiteness are validate()'s (one message).
+                        x => Some(
+                            x.parse::<f64>()
+                                .map_err(|_| format!("'{x}' is not a number or off"))?,
+                        ),
+                    };
+                    Ok(())
+                },
+            },
+            OptionSpec {
+                key: "up",
+                values: "y | z",
+                help: "up axis of the input world (the BVH is always Y-up)",
+                cli: true,
+                get: |p| p.up.to_string(),
+                set: |p, v| {
+    p.up = parsed(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "track",
+                values: "on | off",
+                help: "pass 4, model-based tracking of the frames' voxels; off stops at the paper's pass 3",
+                cli: false,
+                get: |p| on_off(p.track.is_some()),
+                set: |p, v| {
+                    p.track = if switch(v)? {
+                        Some(p.track.unwrap_or_default())
+                    } else {
+                        None
+                    };
+                    Ok(())
+                },
+            },
+            OptionSpec {
+                key: "body_model",
+                values: "a path | none",
+                help: "track this body model (written by --model-out or voxkin_sequence_write_model) instead of acquiring one",
+                cli: false,
+                get: |p| if p.body_model.is_some() { "loaded" } else { "none" }.into(),
+                set: |p, v| {
+                    p.body_model = match v {
+                        "none" | "" => None,
+                        path => {
+                            let text = std::fs::read_to_string(path)
+                                .map_err(|e| SetError::Io(format!("{path}: {e}")))?;
+                            let f = crate::track::ModelFile::parse(&text)
+                                .map_err(|e| SetError::Invalid(format!("{path}: {e}")))?;
+                            Some(f.model)
+                        }
+                    };
+                    Ok(())
+                },
+            },
+            OptionSpec {
+                key: "names",
+                values: "humanoid | structural",
+                help: "joint names: humanoid (Hips, Spine, LeftArm, ...) when the tree is a humanoid's, or structural (root, b<branch>_l<link>)",
+                cli: true,
+                get: |p| p.naming.to_string(),
+                set: |p, v| {
+    p.naming = parsed(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "rest_pose",
+                values: "reference | mean",
+                help: "the posture of zero rotations: the reference frame's, or every segment at its mean orientation",
+                cli: true,
+                get: |p| p.rest_pose.to_string(),
+                set: |p, v| {
+    p.rest_pose = parsed(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "new_track_cost",
+                values: "a number > 0",
+                help: "pass 2: matching cost above which a branch starts a new track",
+                cli: true,
+                get: |p| show(p.normalise.new_track_cost),
+                set: |p, v| {
+    p.normalise.new_track_cost = number(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "min_support",
+                values: "a number in (0, 1]",
+                help: "pass 2: share of frames a branch track must be seen in to enter the model",
+                cli: true,
+                get: |p| show(p.normalise.min_support),
+                set: |p, v| {
+    p.normalise.min_support = number(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "bandwidth",
+                values: "a number > 0",
+                help: "pass 2: kernel bandwidth of the joint density, as a share of the branch length",
+                cli: true,
+                get: |p| show(p.normalise.bandwidth),
+                set: |p, v| {
+    p.normalise.bandwidth = number(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "min_peak_mass",
+                values: "a number in (0, 1]",
+                help: "pass 2: share of frames that must cut near a density peak for it to be a joint",
+                cli: true,
+                get: |p| show(p.normalise.min_peak_mass),
+                set: |p, v| {
+    p.normalise.min_peak_mass = number(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "min_joint_rotation_deg",
+                values: "a number >= 0",
+                help: "pass 2: bend-angle variation (10th to 90th percentile, degrees) a joint needs",
+                cli: true,
+                get: |p| show(p.normalise.min_joint_rotation_deg),
+                set: |p, v| {
+    p.normalise.min_joint_rotation_deg = number(v)?;
+    Ok(())
+},
+            },
+        ];
+        T
+    }
+
+    fn check(&self) -> Result<(), String> {
+        self.validate().map_err(|e| e.to_string())
+    }
+}
+
 /// Wall-clock seconds of each pass.
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
 pub struct PassTimings {

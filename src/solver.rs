@@ -60,6 +60,31 @@ pub enum IsomapMethod {
     Auto,
 }
 
+impl std::str::FromStr for IsomapMethod {
+    type Err = String;
+    /// `auto`, `exact` or a landmark count.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim() {
+            "auto" => Ok(IsomapMethod::Auto),
+            "exact" => Ok(IsomapMethod::Exact),
+            n => n
+                .parse()
+                .map(IsomapMethod::Landmark)
+                .map_err(|_| format!("'{n}' is not auto, exact or a landmark count")),
+        }
+    }
+}
+
+impl std::fmt::Display for IsomapMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            IsomapMethod::Auto => f.write_str("auto"),
+            IsomapMethod::Exact => f.write_str("exact"),
+            IsomapMethod::Landmark(n) => write!(f, "{n}"),
+        }
+    }
+}
+
 /// Volume size (voxels) at which [`IsomapMethod::Auto`] drops to 16 landmarks.
 pub const AUTO_LANDMARK_SWITCH: usize = 4000;
 
@@ -125,6 +150,109 @@ impl Default for NssParams {
             bridge_gap_voxels: 2.83,
             limb_bridge_gap_voxels: 3.87,
         }
+    }
+}
+
+impl crate::options::Options for NssParams {
+    const TABLE: &'static str = "solver";
+
+    fn table() -> &'static [crate::options::OptionSpec<Self>] {
+        use crate::options::{number, parsed, show, whole, OptionSpec};
+        const T: &[OptionSpec<NssParams>] = &[
+            OptionSpec {
+                key: "shells",
+                values: "a whole number in 2..=1000",
+                help: "concentric shells of the intrinsic space (the paper's 25)",
+                cli: true,
+                get: |p| p.shells.to_string(),
+                set: |p, v| {
+    p.shells = whole(v, 1)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "landmarks",
+                values: "auto | exact | a count in 4..=4096",
+                help: "Isomap: landmark (auto: 32 below 4000 voxels, 16 above) or all-pairs (exact, small volumes only)",
+                cli: true,
+                get: |p| p.isomap.to_string(),
+                set: |p, v| {
+    p.isomap = parsed(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "neighbours",
+                values: "6 | 18 | 26 | knn:K",
+                help: "neighbourhood graph: 18 is the paper's sqrt 2 epsilon ball; knn:K the K nearest voxels, symmetrised",
+                cli: true,
+                get: |p| p.connectivity.to_string(),
+                set: |p, v| {
+    p.connectivity = parsed(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "min_branch_shells",
+                values: "a whole number",
+                help: "leaf branches spanning fewer shells are noise",
+                cli: true,
+                get: |p| p.min_branch_shells.to_string(),
+                set: |p, v| {
+    p.min_branch_shells = whole(v, 0)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "min_branch_voxels",
+                values: "a whole number",
+                help: "leaf branches of fewer voxels are noise",
+                cli: true,
+                get: |p| p.min_branch_voxels.to_string(),
+                set: |p, v| {
+    p.min_branch_voxels = whole(v, 0)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "skew_threshold",
+                values: "a number > 0",
+                help: "straightness threshold of the link-cutting (skewness) test",
+                cli: true,
+                get: |p| show(p.skew_threshold),
+                set: |p, v| {
+    p.skew_threshold = number(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "bridge_gap_voxels",
+                values: "a number in [0, 2.83]",
+                help: "pieces this close (voxel sizes) to the body are reattached; 0 disables",
+                cli: true,
+                get: |p| show(p.bridge_gap_voxels),
+                set: |p, v| {
+    p.bridge_gap_voxels = number(v)?;
+    Ok(())
+},
+            },
+            OptionSpec {
+                key: "limb_bridge_gap_voxels",
+                values: "a number in [0, 3.87]",
+                help: "elongated pieces (a limb cut by a hole) reattach across gaps this long, along their axis; 0 disables",
+                cli: true,
+                get: |p| show(p.limb_bridge_gap_voxels),
+                set: |p, v| {
+    p.limb_bridge_gap_voxels = number(v)?;
+    Ok(())
+},
+            },
+        ];
+        T
+    }
+
+    fn check(&self) -> Result<(), String> {
+        self.clone().validate().map(drop).map_err(|e| e.to_string())
     }
 }
 

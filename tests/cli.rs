@@ -561,3 +561,48 @@ fn the_mean_rest_pose_moves_the_same_joints_and_names_are_humanoid() {
         }
     }
 }
+
+#[test]
+fn option_tables_make_the_flags_and_list_themselves() {
+    // Every table-driven key is a flag of the commands that take its table,
+    // with the table's default in the help.
+    let (ok, json, _) = run(&["options", "--json"]);
+    assert!(ok);
+    let tables: serde_json::Value = serde_json::from_str(&json).unwrap();
+    for (cmd, table) in [
+        ("skeleton", "solver"),
+        ("solve", "solver"),
+        ("solve", "sequence"),
+        ("carve", "carver"),
+        ("capture", "carver"),
+        ("capture", "sequence"),
+    ] {
+        let (ok, help, _) = run(&[cmd, "--help"]);
+        assert!(ok);
+        for o in tables[table].as_array().unwrap() {
+            let key = o["key"].as_str().unwrap();
+            if ["fps", "track", "body_model"].contains(&key) {
+                continue; // the commands' own --fps, --no-track and --model
+            }
+            let flag = format!("--{}", key.replace('_', "-"));
+            assert!(help.contains(&flag), "{cmd} --help lacks {flag}");
+        }
+    }
+    let (ok, out, _) = run(&["options", "solver"]);
+    assert!(ok && out.contains("shells") && out.contains("2..=1000"), "{out}");
+    let (ok, _, err) = run(&["options", "camera"]);
+    assert!(!ok && err.contains("tables: solver, sequence, carver, tracker"), "{err}");
+    // A bad value is refused by the table's rule, naming the flag.
+    let d = tempfile::tempdir().unwrap();
+    let seq = d.path().join("seq");
+    synth(&seq, "tripod_tail", "3", &[]);
+    let (ok, _, err) = run(&[
+        "skeleton",
+        seq.to_str().unwrap(),
+        "--out",
+        d.path().join("s.json").to_str().unwrap(),
+        "--neighbours",
+        "12",
+    ]);
+    assert!(!ok && err.contains("--neighbours: '12' is not 6, 18, 26 or knn:K"), "{err}");
+}

@@ -1068,6 +1068,21 @@ fn a_live_tracker_follows_the_take_its_model_came_from_frame_by_frame() {
             voxkin_tracker_set_option(tr, bad_k.as_ptr(), bad_v.as_ptr()),
             voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
         );
+        let tget = |k, b, l, n| voxkin_tracker_get_option(tr, k, b, l, n);
+        assert_eq!(get(tget, "up"), "y", "unchanged when refused");
+        let z = CString::new("z").unwrap();
+        assert_eq!(
+            voxkin_tracker_set_option(tr, bad_k.as_ptr(), z.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(get(tget, "up"), "z");
+        let y = CString::new("y").unwrap();
+        voxkin_tracker_set_option(tr, bad_k.as_ptr(), y.as_ptr());
+        let mut needed = 0;
+        assert_eq!(
+            voxkin_tracker_get_option(null(), bad_k.as_ptr(), null_mut(), 0, &mut needed),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
         // The same take, one volume per call: the poses of the batch track.
         let s = preset("human_waving", 16).unwrap();
         let (mut xyz, mut wxyz) = (vec![0.0; 3 * n], vec![0.0; 4 * n]);
@@ -1136,5 +1151,262 @@ fn a_live_tracker_follows_the_take_its_model_came_from_frame_by_frame() {
         voxkin_tracker_free(tr);
         voxkin_tracker_free(null_mut());
         voxkin_sequence_free(seq);
+    }
+}
+
+/// `_get_option` of one handle, through the copy-out rule.
+unsafe fn get(
+    f: impl Fn(*const std::ffi::c_char, *mut std::ffi::c_char, usize, *mut usize) -> voxkin_status,
+    key: &str,
+) -> String {
+    let k = CString::new(key).unwrap();
+    text(|b, l, n| f(k.as_ptr(), b, l, n))
+}
+
+#[test]
+fn every_option_table_is_described_read_and_set_through_the_abi() {
+    unsafe {
+        // The tables, as the Python binding and help texts read them.
+        for t in ["solver", "sequence", "carver", "tracker"] {
+            let name = CString::new(t).unwrap();
+            let json = text(|b, l, n| voxkin_options_describe(name.as_ptr(), b, l, n));
+            let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+            let rows = v.as_array().unwrap();
+            assert!(!rows.is_empty(), "{t}");
+            for r in rows {
+                for f in ["key", "values", "default", "help"] {
+                    assert!(r[f].is_string(), "{t}: {r}");
+                }
+            }
+        }
+        let shells = serde_json::from_str::<serde_json::Value>(&{
+            let name = CString::new("solver").unwrap();
+            text(|b, l, n| voxkin_options_describe(name.as_ptr(), b, l, n))
+        })
+        .unwrap();
+        assert_eq!(shells[0]["key"], "shells");
+        assert_eq!(shells[0]["default"], "25");
+        let nope = CString::new("camera").unwrap();
+        let mut needed = 0;
+        assert_eq!(
+            voxkin_options_describe(nope.as_ptr(), null_mut(), 0, &mut needed),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("tables: solver"), "{}", last_error());
+        assert_eq!(
+            voxkin_options_describe(null(), null_mut(), 0, &mut needed),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+
+        // Solver: set, read back, refuse, and keep the old value.
+        let mut solver = null_mut();
+        assert_eq!(
+            voxkin_solver_new(&mut solver),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let sget = |k, b, l, n| voxkin_solver_get_option(solver, k, b, l, n);
+        assert_eq!(get(sget, "neighbours"), "18");
+        let (k, v) = (
+            CString::new("neighbours").unwrap(),
+            CString::new("knn:8").unwrap(),
+        );
+        assert_eq!(
+            voxkin_solver_set_option(solver, k.as_ptr(), v.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(get(sget, "neighbours"), "knn:8");
+        let bad = CString::new("knn:99").unwrap();
+        assert_eq!(
+            voxkin_solver_set_option(solver, k.as_ptr(), bad.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert_eq!(get(sget, "neighbours"), "knn:8", "unchanged when refused");
+        let unknown = CString::new("wobble").unwrap();
+        assert_eq!(
+            voxkin_solver_get_option(solver, unknown.as_ptr(), null_mut(), 0, &mut needed),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("unknown option 'wobble'"));
+        assert_eq!(
+            voxkin_solver_get_option(null(), k.as_ptr(), null_mut(), 0, &mut needed),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        assert_eq!(
+            voxkin_solver_get_option(solver, null(), null_mut(), 0, &mut needed),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        assert_eq!(
+            voxkin_solver_get_option(solver, k.as_ptr(), null_mut(), 0, null_mut()),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        voxkin_solver_free(solver);
+
+        // Sequence: the values its constructor took, and an unreadable model.
+        let mut seq = null_mut();
+        assert_eq!(
+            voxkin_sequence_new(60.0, 0.0, &mut seq),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let qget = |k, b, l, n| voxkin_sequence_get_option(seq, k, b, l, n);
+        assert_eq!(get(qget, "fps"), "60");
+        assert_eq!(get(qget, "cutoff_hz"), "off");
+        assert_eq!(get(qget, "body_model"), "none");
+        let (k, v) = (
+            CString::new("cutoff_hz").unwrap(),
+            CString::new("31").unwrap(),
+        );
+        assert_eq!(
+            voxkin_sequence_set_option(seq, k.as_ptr(), v.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT,
+            "above Nyquist at 60 fps"
+        );
+        assert!(last_error().contains("Nyquist"), "{}", last_error());
+        let (k, v) = (
+            CString::new("body_model").unwrap(),
+            CString::new("/nonexistent/actor.json").unwrap(),
+        );
+        assert_eq!(
+            voxkin_sequence_set_option(seq, k.as_ptr(), v.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_IO
+        );
+        assert!(last_error().contains("actor.json"), "{}", last_error());
+        voxkin_sequence_free(seq);
+
+        // Carver: its rig-dependent rule (min_views against the cameras) too.
+        let cams = RingRig {
+            cameras: 3,
+            width: 64,
+            image_height: 48,
+            focal: 70.0,
+            ..RingRig::default()
+        }
+        .build();
+        let names: Vec<CString> = cams
+            .iter()
+            .map(|c| CString::new(c.name.clone()).unwrap())
+            .collect();
+        let descs = camera_descs(&cams, &names, false);
+        let mut rig = null_mut();
+        assert_eq!(
+            voxkin_rig_new(descs.as_ptr(), descs.len(), &mut rig),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let bounds = [-1000.0, 0.0, -800.0, 1000.0, 2000.0, 800.0];
+        let mut carver = null_mut();
+        assert_eq!(
+            voxkin_carver_new(rig, bounds.as_ptr(), 100.0, 0, 127, &mut carver),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let cget = |k, b, l, n| voxkin_carver_get_option(carver, k, b, l, n);
+        assert_eq!(get(cget, "min_views"), "all");
+        assert_eq!(get(cget, "exhaustive"), "off");
+        let (k, v) = (
+            CString::new("min_views").unwrap(),
+            CString::new("2").unwrap(),
+        );
+        assert_eq!(
+            voxkin_carver_set_option(carver, k.as_ptr(), v.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(get(cget, "min_views"), "2");
+        let four = CString::new("4").unwrap();
+        assert_eq!(
+            voxkin_carver_set_option(carver, k.as_ptr(), four.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert_eq!(get(cget, "min_views"), "2");
+        voxkin_carver_free(carver);
+        voxkin_rig_free(rig);
+    }
+}
+
+#[test]
+fn a_frame_shipped_as_text_gives_the_same_sequence_as_the_frame_itself() {
+    unsafe {
+        let s = preset("tripod_tail", 10).unwrap();
+        let mut solver = null_mut();
+        voxkin_solver_new(&mut solver);
+        let (mut direct, mut shipped) = (null_mut(), null_mut());
+        voxkin_sequence_new(30.0, 6.0, &mut direct);
+        voxkin_sequence_new(30.0, 6.0, &mut shipped);
+        for t in 0..10 {
+            let pts: Vec<f64> = s
+                .scan(t, 20.0)
+                .unwrap()
+                .centres()
+                .into_iter()
+                .flatten()
+                .collect();
+            let mut vol = null_mut();
+            voxkin_volume_from_points(pts.as_ptr(), pts.len() / 3, 3, 20.0, &mut vol);
+            let mut frame = null_mut();
+            assert_eq!(
+                voxkin_solver_solve(solver, vol, &mut frame),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            let json = text(|b, l, n| voxkin_frame_serialize(frame, b, l, n));
+            let mut back = null_mut();
+            assert_eq!(
+                voxkin_frame_deserialize(json.as_ptr() as *const _, json.len(), &mut back),
+                voxkin_status::VOXKIN_STATUS_OK,
+                "{}",
+                last_error()
+            );
+            assert_eq!(
+                voxkin_frame_node_count(back),
+                voxkin_frame_node_count(frame)
+            );
+            assert_eq!(
+                voxkin_sequence_push(direct, frame),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            assert_eq!(
+                voxkin_sequence_push(shipped, back),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            voxkin_frame_free(back);
+            voxkin_frame_free(frame);
+            voxkin_volume_free(vol);
+        }
+        for seq in [direct, shipped] {
+            assert_eq!(voxkin_sequence_finish(seq), voxkin_status::VOXKIN_STATUS_OK);
+        }
+        let a = text(|b, l, n| voxkin_sequence_bvh(direct, 1000.0, b, l, n));
+        let b = text(|b, l, n| voxkin_sequence_bvh(shipped, 1000.0, b, l, n));
+        assert!(a.starts_with("HIERARCHY"));
+        assert_eq!(a, b, "the same BVH, byte for byte");
+
+        // Not a frame: named, nothing written.
+        let mut out = null_mut();
+        for (bad, needle) in [
+            ("{", "not a voxkin frame"),
+            ("{\"format\":\"voxkin-frame\",\"version\":2}", "version 2"),
+            ("[1,2,3]", "not a voxkin frame"),
+        ] {
+            assert_eq!(
+                voxkin_frame_deserialize(bad.as_ptr() as *const _, bad.len(), &mut out),
+                voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+            );
+            assert!(last_error().contains(needle), "{}", last_error());
+            assert!(out.is_null());
+        }
+        let bytes = [0xffu8, 0xfe];
+        assert_eq!(
+            voxkin_frame_deserialize(bytes.as_ptr() as *const _, 2, &mut out),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("UTF-8"));
+        assert_eq!(
+            voxkin_frame_deserialize(null(), 0, &mut out),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        let mut needed = 0;
+        assert_eq!(
+            voxkin_frame_serialize(null(), null_mut(), 0, &mut needed),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        voxkin_sequence_free(direct);
+        voxkin_sequence_free(shipped);
+        voxkin_solver_free(solver);
     }
 }

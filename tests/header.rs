@@ -48,3 +48,31 @@ fn committed_header_is_up_to_date() {
         assert!(generated.contains(f), "header lacks {f}");
     }
 }
+
+/// The header's `_set_option` docs name every key of the handle's option
+/// table (the table is what the function parses; the docs must not lag).
+#[test]
+fn set_option_docs_name_every_key_of_their_table() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let header = std::fs::read_to_string(root.join("include/voxkin.h")).unwrap();
+    for (table, function) in [
+        ("solver", "voxkin_solver_set_option("),
+        ("sequence", "voxkin_sequence_set_option("),
+        ("carver", "voxkin_carver_set_option("),
+        ("tracker", "voxkin_tracker_set_option("),
+    ] {
+        let at = header.find(function).unwrap_or_else(|| panic!("{function}"));
+        // The doc comment: the lines before the declaration, up to the
+        // previous blank line.
+        let before = &header[..at];
+        let start = before.trim_end().rfind("\n\n").unwrap_or(0);
+        let doc = &before[start..];
+        for o in voxkin::options::describe_table(table).unwrap() {
+            assert!(
+                doc.contains(&format!("\"{}\"", o.key)),
+                "{function} docs do not name \"{}\":\n{doc}",
+                o.key
+            );
+        }
+    }
+}

@@ -2,6 +2,7 @@
 //! no intermediate directory.
 
 use super::carve::{carve_all, CarveArgs};
+use super::options::OptionFlags;
 use super::CliError;
 use clap::Args;
 use std::path::PathBuf;
@@ -9,7 +10,6 @@ use voxkin::bvh::Bvh;
 use voxkin::model::FrameModel;
 use voxkin::sequence::{frame_data, model_and_motion, to_y_up, SequenceParams};
 use voxkin::solver::{FrameSolution, NssParams, SolveError};
-use voxkin::synth::Up;
 use voxkin::track::fit::FrameData;
 
 #[derive(Args)]
@@ -22,14 +22,6 @@ pub struct CaptureCmd {
     /// Sidecar JSON [default: the BVH path with .json].
     #[arg(long, value_name = "FILE")]
     report: Option<PathBuf>,
-    /// Joint names: humanoid (Hips, Spine, Head, LeftArm, ... when the tree
-    /// is a humanoid's) or structural (root, b<branch>_l<link>).
-    #[arg(long, value_enum, default_value = "humanoid")]
-    names: super::solve::NamesArg,
-    /// Rest pose (all rotations zero): the reference frame's posture, or
-    /// every segment at its mean orientation over the sequence.
-    #[arg(long, value_enum, default_value = "reference")]
-    rest_pose: super::solve::RestPoseArg,
     /// Also write PNG figures of every stage into this folder.
     #[arg(long, value_name = "DIR")]
     figures: Option<PathBuf>,
@@ -39,39 +31,36 @@ pub struct CaptureCmd {
     /// BVH length unit.
     #[arg(long, value_enum, default_value = "m")]
     units: super::solve::Units,
-    /// Up axis of the calibration's world (the BVH is always Y-up).
-    #[arg(long, value_enum, default_value = "y")]
-    up: super::solve::UpArg,
-    /// Low-pass cut-off in Hz (zero-phase Butterworth, order 4).
-    #[arg(long, value_name = "HZ", default_value_t = 6.0)]
-    cutoff: f64,
-    /// Write the motion unfiltered.
+    /// Write the motion unfiltered (as --cutoff-hz off).
     #[arg(long)]
     no_filter: bool,
     /// Stop at the paper's pass 3: no model-based tracking (pass 4).
     #[arg(long)]
     no_track: bool,
+    #[command(flatten)]
+    #[command(next_help_heading = "Sequence options (passes 2-4; up is the calibration world's)")]
+    sequence: OptionFlags<SequenceParams>,
+    #[command(flatten)]
+    #[command(next_help_heading = "Per-frame solver options (pass 1)")]
+    solver: OptionFlags<NssParams>,
 }
 
 pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     let (fps, note) = super::solve::fps_or_assumed(cmd.carve.fps, None, cmd.carve.quiet)?;
-    let up = match cmd.up {
-        super::solve::UpArg::Y => Up::Y,
-        super::solve::UpArg::Z => Up::Z,
-    };
-    let params = SequenceParams {
-        fps,
-        cutoff_hz: (!cmd.no_filter).then_some(cmd.cutoff),
-        track: (!cmd.no_track).then(voxkin::track::TrackParams::default),
-        up,
-        naming: cmd.names.naming(),
-        rest_pose: cmd.rest_pose.rest_pose(),
-        ..SequenceParams::default()
-    };
     // Every parameter and output path is checked before any carving.
+    let mut params = cmd.sequence.apply(SequenceParams {
+        fps,
+        track: (!cmd.no_track).then(voxkin::track::TrackParams::default),
+        ..SequenceParams::default()
+    })?;
+    if cmd.no_filter {
+        params.cutoff_hz = None;
+    }
     params
         .validate()
-        .map_err(|e| format!("--cutoff/--fps: {e}"))?;
+        .map_err(|e| format!("--cutoff-hz/--fps: {e}"))?;
+    let up = params.up;
+    let solver = cmd.solver.apply(NssParams::default())?.validate()?;
     if let Some(n) = note {
         eprintln!("{n}");
     }
@@ -86,7 +75,6 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
         .as_ref()
         .map(|d| voxkin::fsutil::OutputDir::create(d, cmd.force))
         .transpose()?;
-    let solver = NssParams::default().validate()?;
     let t_start = std::time::Instant::now();
     let mut results: Vec<Result<FrameSolution, SolveError>> = Vec::new();
     let n = carve_all(&cmd.carve, |_, vol| {

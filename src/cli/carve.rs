@@ -1,5 +1,6 @@
 //! `voxkin calib show`, `voxkin carve`, `voxkin capture`, `voxkin segment`.
 
+use super::options::OptionFlags;
 use super::{parse_bounds, parse_positive_mm, progress, CliError};
 use clap::{Args, Subcommand};
 use rayon::prelude::*;
@@ -190,19 +191,6 @@ pub struct CarveArgs {
     /// Voxel edge length in mm.
     #[arg(long, value_name = "MM", value_parser = parse_positive_mm)]
     voxel_size: f64,
-    /// Silhouette votes a voxel needs [default: every camera that sees it].
-    #[arg(long, value_name = "K")]
-    min_views: Option<usize>,
-    /// A voxel seen by fewer cameras than this stays empty (capped at the
-    /// rig's camera count); 1 keeps what a single camera sees.
-    #[arg(long, value_name = "N", default_value_t = 2)]
-    min_seen: usize,
-    /// Foreground when the mask value is above this (OpenCV MOG2 marks shadows 127).
-    #[arg(long, default_value_t = 127)]
-    threshold: u8,
-    /// Test every voxel instead of skipping cells the cameras prove empty (slower, same result).
-    #[arg(long)]
-    exhaustive: bool,
     /// Frames per second of the cameras (recorded with the volumes; `solve`
     /// and `capture` assume 30, and say so, when it is not given).
     #[arg(long)]
@@ -213,6 +201,9 @@ pub struct CarveArgs {
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+    #[command(flatten)]
+    #[command(next_help_heading = "Carver options")]
+    options: OptionFlags<CarveParams>,
 }
 
 #[derive(Args)]
@@ -297,13 +288,8 @@ pub fn carve_all(
     let (lo, hi) = args.bounds;
     let grid = VoxelGrid::from_bounds(lo, hi, args.voxel_size)?;
     let frames = mask_frames(&rig, &args.masks)?;
-    let params = CarveParams {
-        min_views: args.min_views,
-        min_seen: args.min_seen,
-        threshold: args.threshold,
-        coarse_to_fine: !args.exhaustive,
-        ..CarveParams::default()
-    };
+    let params = args.options.apply(CarveParams::default())?;
+    let min_seen = params.min_seen;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(voxkin::limits::check_threads(args.threads)?)
         .build()?;
@@ -313,7 +299,7 @@ pub fn carve_all(
         eprintln!(
             "{:.1}% of the bounds is seen by fewer than two cameras{}",
             100.0 * few,
-            if args.min_seen >= 2 {
+            if min_seen >= 2 {
                 " and stays empty"
             } else {
                 ""

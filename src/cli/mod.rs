@@ -3,6 +3,7 @@
 pub mod capture;
 pub mod carve;
 pub mod demo;
+pub mod options;
 pub mod skeleton;
 pub mod solve;
 pub mod synth;

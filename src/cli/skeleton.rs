@@ -1,15 +1,15 @@
 //! `voxkin skeleton`: the per-frame NSS solver over a PLY sequence.
 
+use super::options::OptionFlags;
 use super::{parse_positive_mm, progress, CliError};
 use clap::Args;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::PathBuf;
 use voxkin::frames::list_frames;
-use voxkin::graph::Connectivity;
 use voxkin::model::FrameModel;
 use voxkin::skeleton::SkeletonCurve;
-use voxkin::solver::{IsomapMethod, NssParams, StageTimings};
+use voxkin::solver::{NssParams, StageTimings};
 
 #[derive(Args)]
 #[command(allow_negative_numbers = true)]
@@ -22,23 +22,15 @@ pub struct SkeletonArgs {
     /// Voxel size in mm for files whose header does not state it [default: inferred].
     #[arg(long, value_name = "MM", value_parser = parse_positive_mm)]
     voxel_size: Option<f64>,
-    /// Number of concentric shells.
-    #[arg(long, default_value_t = 25)]
-    shells: usize,
-    /// Isomap landmarks: "auto" (32 below 4000 voxels, 16 above), a count, or "exact"
-    /// (all-pairs Isomap, small volumes only).
-    #[arg(long, default_value = "auto")]
-    landmarks: String,
-    /// Neighbourhood graph: 6, 18 (the paper's sqrt 2 epsilon ball), 26, or
-    /// knn:K (the K nearest voxels, symmetrised).
-    #[arg(long, default_value = "18")]
-    neighbours: String,
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    #[command(next_help_heading = "Solver options")]
+    solver: OptionFlags<NssParams>,
 }
 
 #[derive(Serialize)]
@@ -54,24 +46,7 @@ struct FrameOut {
 }
 
 pub fn run(args: SkeletonArgs) -> Result<(), CliError> {
-    let params =
-        NssParams {
-            shells: args.shells,
-            isomap: match args.landmarks.as_str() {
-                "auto" => IsomapMethod::Auto,
-                "exact" => IsomapMethod::Exact,
-                n => IsomapMethod::Landmark(n.parse().map_err(|_| {
-                    format!("--landmarks must be auto, exact or a count, got '{n}'")
-                })?),
-            },
-            connectivity: Connectivity::parse(&args.neighbours).ok_or_else(|| {
-                format!(
-                    "--neighbours must be 6, 18, 26 or knn:K with K in 1..=64, got '{}'",
-                    args.neighbours
-                )
-            })?,
-            ..NssParams::default()
-        };
+    let params = args.solver.apply(NssParams::default())?;
     let solver = params.validate()?;
     let files = list_frames(&args.voldir)?;
     let pool = rayon::ThreadPoolBuilder::new()

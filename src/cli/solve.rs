@@ -1,5 +1,6 @@
 //! `voxkin solve`: PLY sequence in, BVH motion and sidecar JSON out.
 
+use super::options::OptionFlags;
 use super::{parse_positive_mm, progress, CliError};
 use clap::{Args, ValueEnum};
 use rayon::prelude::*;
@@ -11,7 +12,6 @@ use voxkin::frames::list_frames;
 use voxkin::model::FrameModel;
 use voxkin::sequence::{frame_data, model_and_motion, to_y_up, SequenceParams};
 use voxkin::solver::{FrameSolution, NssParams, SolveError};
-use voxkin::synth::Up;
 use voxkin::track::fit::FrameData;
 use voxkin::track::{ModelFile, TrackParams};
 
@@ -30,42 +30,6 @@ impl Units {
             Units::M => 1000.0,
         }
     }
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum RestPoseArg {
-    Reference,
-    Mean,
-}
-
-impl RestPoseArg {
-    pub fn rest_pose(self) -> voxkin::motion::RestPose {
-        match self {
-            RestPoseArg::Reference => voxkin::motion::RestPose::Reference,
-            RestPoseArg::Mean => voxkin::motion::RestPose::Mean,
-        }
-    }
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum NamesArg {
-    Humanoid,
-    Structural,
-}
-
-impl NamesArg {
-    pub fn naming(self) -> voxkin::naming::Naming {
-        match self {
-            NamesArg::Humanoid => voxkin::naming::Naming::Humanoid,
-            NamesArg::Structural => voxkin::naming::Naming::Structural,
-        }
-    }
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum UpArg {
-    Y,
-    Z,
 }
 
 #[derive(Args)]
@@ -88,27 +52,13 @@ pub struct SolveArgs {
     /// and bvhio's default imports show the subject life-size; cm for MotionBuilder).
     #[arg(long, value_enum, default_value = "m")]
     units: Units,
-    /// Joint names: humanoid (Hips, Spine, Head, LeftArm, ... when the tree
-    /// is a humanoid's) or structural (root, b<branch>_l<link>).
-    #[arg(long, value_enum, default_value = "humanoid")]
-    names: NamesArg,
-    /// Rest pose (all rotations zero): the reference frame's posture, or
-    /// every segment at its mean orientation over the sequence.
-    #[arg(long, value_enum, default_value = "reference")]
-    rest_pose: RestPoseArg,
     /// Also write PNG figures of every stage into this folder.
     #[arg(long, value_name = "DIR")]
     figures: Option<PathBuf>,
     /// Replace the --figures folder when an earlier voxkin run wrote it.
     #[arg(long)]
     force: bool,
-    /// Up axis of the input world (the BVH is always Y-up).
-    #[arg(long, value_enum, default_value = "y")]
-    up: UpArg,
-    /// Low-pass cut-off in Hz (zero-phase Butterworth, order 4).
-    #[arg(long, value_name = "HZ", default_value_t = 6.0)]
-    cutoff: f64,
-    /// Write the motion unfiltered.
+    /// Write the motion unfiltered (as --cutoff-hz off).
     #[arg(long)]
     no_filter: bool,
     /// Also write the unfiltered motion to this BVH.
@@ -133,6 +83,12 @@ pub struct SolveArgs {
     /// No progress bar or summary.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    #[command(next_help_heading = "Sequence options (passes 2-4)")]
+    sequence: OptionFlags<SequenceParams>,
+    #[command(flatten)]
+    #[command(next_help_heading = "Per-frame solver options (pass 1)")]
+    solver: OptionFlags<NssParams>,
 }
 
 /// True when `a` and `b` name the same existing or future file.
@@ -245,26 +201,15 @@ pub fn records(
 pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
     let (fps, note) = fps_or_assumed(args.fps, recorded_fps(&args.voldir), args.quiet)?;
     args.fps = Some(fps);
-    if !(args.cutoff.is_finite() && args.cutoff > 0.0) {
-        return Err(format!(
-            "--cutoff must be finite and > 0 Hz, got {}",
-            voxkin::text::num(args.cutoff)
-        )
-        .into());
-    }
-    let up = match args.up {
-        UpArg::Y => Up::Y,
-        UpArg::Z => Up::Z,
-    };
-    let params = SequenceParams {
+    let mut params = args.sequence.apply(SequenceParams {
         fps,
-        cutoff_hz: (!args.no_filter).then_some(args.cutoff),
-        up,
         track: (!args.no_track).then(TrackParams::default),
-        naming: args.names.naming(),
-        rest_pose: args.rest_pose.rest_pose(),
         ..SequenceParams::default()
-    };
+    })?;
+    if args.no_filter {
+        params.cutoff_hz = None;
+    }
+    let nss = args.solver.apply(NssParams::default())?;
     let report_path = args
         .report
         .clone()
@@ -310,7 +255,8 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
     if let Some(n) = note {
         eprintln!("{n}");
     }
-    let solver = NssParams::default().validate()?;
+    let solver = nss.validate()?;
+    let up = params.up;
     let threads = voxkin::limits::check_threads(args.threads)?;
     // Every output is checked now, written under a temporary name, and
     // renamed only when all of them are written (the BVH last).
@@ -410,7 +356,7 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
             bvh_mm_per_unit: args.units.mm_per_unit(),
             rest_pose: params.rest_pose,
             up,
-            cutoff_hz: (!args.no_filter).then_some(args.cutoff),
+            cutoff_hz: params.cutoff_hz,
             timings: json!({"pass1_per_frame_total": t_pass1, "pass2_normalise": t_norm, "pass3_motion": t_motion, "pass4_track": t_track, "write": t_write0.elapsed().as_secs_f64()}),
         },
     );

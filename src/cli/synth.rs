@@ -1,7 +1,7 @@
 //! `voxkin synth`: synthetic volume sequences with ground truth.
 
 use super::{parse_bounds, parse_positive_mm, progress, CliError};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use rayon::prelude::*;
 use std::path::PathBuf;
 use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
@@ -9,12 +9,6 @@ use voxkin::synth::noise::NoiseSpec;
 use voxkin::synth::presets::{self, PRESET_NAMES};
 use voxkin::synth::{GroundTruth, Subject, TruthFrame, Up};
 use voxkin::volume::PointVolume;
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum UpArg {
-    Y,
-    Z,
-}
 
 #[derive(Args)]
 #[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "bvh"])), allow_negative_numbers = true)]
@@ -45,8 +39,8 @@ pub struct SynthArgs {
     #[arg(long, value_name = "SPEC", default_value = "none", value_parser = NoiseSpec::parse)]
     noise: NoiseSpec,
     /// World up axis of the written volumes.
-    #[arg(long, value_enum, default_value = "y")]
-    up: UpArg,
+    #[arg(long, value_name = "y|z", default_value = "y")]
+    up: Up,
     /// Keep only voxels inside x0,y0,z0,x1,y1,z1 (mm), like a capture volume.
     #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", allow_hyphen_values = true, value_parser = parse_bounds)]
     bounds: Option<([f64; 3], [f64; 3])>,
@@ -85,10 +79,7 @@ pub fn run(args: SynthArgs) -> Result<(), CliError> {
     if args.frames == Some(0) {
         return Err("--frames must be >= 1".into());
     }
-    let up = match args.up {
-        UpArg::Y => Up::Y,
-        UpArg::Z => Up::Z,
-    };
+    let up = args.up;
     let subject: Subject = match (&args.preset, &args.bvh) {
         (Some(name), _) => {
             if !PRESET_NAMES.contains(&name.as_str())

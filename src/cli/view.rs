@@ -20,8 +20,8 @@ pub struct ViewArgs {
     #[arg(long, value_name = "DIR")]
     volumes: Option<PathBuf>,
     /// Up axis of those volumes' world [default: the sidecar's, else y].
-    #[arg(long, value_enum)]
-    up: Option<super::solve::UpArg>,
+    #[arg(long, value_name = "y|z")]
+    up: Option<voxkin::synth::Up>,
     /// Output HTML page [default: the BVH path with .html].
     #[arg(long, value_name = "FILE")]
     out: Option<PathBuf>,
@@ -65,8 +65,8 @@ fn load_voxels(
         .and_then(|p| std::fs::read(p).ok())
         .and_then(|b| serde_json::from_slice(&b).ok());
     let z_up = match args.up {
-        Some(super::solve::UpArg::Z) => true,
-        Some(super::solve::UpArg::Y) => false,
+        Some(voxkin::synth::Up::Z) => true,
+        Some(voxkin::synth::Up::Y) => false,
         None => side.as_ref().is_some_and(|s| s["input_up"] == "z"),
     };
     let mm_per_unit = match side.as_ref().and_then(|s| s["bvh_units"].as_str()) {

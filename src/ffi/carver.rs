@@ -3,6 +3,7 @@
 #![allow(non_camel_case_types)]
 
 use super::*;
+use crate::options::Options;
 
 /// A borrowed 8-bit mask: row `y` starts at `data + y * stride`.
 #[repr(C)]
@@ -115,9 +116,10 @@ pub unsafe extern "C" fn voxkin_carver_carve(
 
 /// Sets one carve-time option by name: "threshold" (0..=255: mask values
 /// above it are foreground), "min_views" (silhouette votes a voxel needs;
-/// 0 = every camera that sees it), "min_seen" (>= 1: a voxel fewer cameras
-/// see stays empty; default 2), "exhaustive" ("on": test every voxel,
-/// "off": skip cells the cameras prove empty; same result). The look-up
+/// "all" or 0 = every camera that sees it), "min_seen" (>= 1: a voxel
+/// fewer cameras see stays empty; default 2), "exhaustive" ("on": test
+/// every voxel, "off": skip cells the cameras prove empty; same result);
+/// `voxkin_options_describe("carver", ...)` lists them. The look-up
 /// tables are kept. Not to be called while another thread carves with the
 /// carver; unchanged when the value is invalid.
 #[no_mangle]
@@ -134,42 +136,34 @@ pub unsafe extern "C" fn voxkin_carver_set_option(
         // API's contract.
         let (k, v) = unsafe { option_args(key, value) }?;
         let mut p = c.inner.params().clone();
-        let whole = |v: &str| -> Result<usize, Failure> {
-            let x = option_number(&k, v)?;
-            if !(x >= 0.0 && x.fract() == 0.0 && x <= u32::MAX as f64) {
-                return Err(invalid(format!(
-                    "option {k}: '{v}' is not a whole number >= 0"
-                )));
-            }
-            Ok(x as usize)
-        };
-        match k.as_str() {
-            "threshold" => {
-                let t = whole(&v)?;
-                if t > 255 {
-                    return Err(invalid(format!("option threshold: {t} is above 255")));
-                }
-                p.threshold = t as u8;
-            }
-            "min_views" => p.min_views = Some(whole(&v)?).filter(|&x| x > 0),
-            "min_seen" => p.min_seen = whole(&v)?,
-            "exhaustive" => {
-                p.coarse_to_fine = match v.trim() {
-                    "on" | "1" | "true" => false,
-                    "off" | "0" | "false" => true,
-                    _ => {
-                        return Err(invalid(format!(
-                            "option exhaustive: '{v}' is not on or off"
-                        )))
-                    }
-                }
-            }
-            _ => return Err(invalid(format!("unknown option '{k}'"))),
-        }
+        p.set_option(&k, &v)?;
         c.inner
             .set_params(p)
             .map_err(|e| invalid(format!("option {k}: {e}")))?;
         Ok(())
+    })
+}
+
+/// Reads one option's current value as text, in a form `_set_option`
+/// accepts, under the copy-out rule of `voxkin_last_error_message`'s
+/// siblings: `*needed` gets the length, a NULL `buf` only asks for it.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_carver_get_option(
+    carver: *const voxkin_carver,
+    key: *const c_char,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        // SAFETY: the pointer is NULL or a live voxkin handle not freed during the call: the C
+        // API's contract.
+        let c = unsafe { carver.as_ref() }.ok_or_else(|| null("carver"))?;
+        // SAFETY: `key` is NULL (checked inside) or NUL-terminated and lives during the call.
+        let k = unsafe { key_arg(key) }?;
+        let v = c.inner.params().get_option(&k)?;
+        // SAFETY: `buf` holds `len` bytes or is NULL, `needed` is NULL (checked) or writable.
+        unsafe { copy_text(&v, buf, len, needed) }
     })
 }
 

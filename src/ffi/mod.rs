@@ -29,11 +29,10 @@
 
 use crate::calibration::{load_rig, Rig};
 use crate::carve::{CarveParams, Carver, MaskView};
-use crate::graph::Connectivity;
 use crate::grid::VoxelGrid;
 use crate::model::FrameModel;
 use crate::sequence::SequenceParams;
-use crate::solver::{FrameSolution, IsomapMethod, NssParams, NssSolver};
+use crate::solver::{FrameSolution, NssParams, NssSolver};
 use crate::track::fit::FrameData;
 use crate::volume::PointVolume;
 use std::cell::RefCell;
@@ -267,11 +266,58 @@ unsafe fn option_args(
     ))
 }
 
-/// An option's value as a number, or an error naming the option.
-fn option_number(key: &str, v: &str) -> Result<f64, Failure> {
-    v.trim()
-        .parse::<f64>()
-        .map_err(|_| invalid(format!("option {key}: '{v}' is not a number")))
+/// An option key as a string.
+unsafe fn key_arg(key: *const c_char) -> Result<String, Failure> {
+    if key.is_null() {
+        return Err(null("key"));
+    }
+    // SAFETY: the string is NULL (checked) or NUL-terminated and lives during the call: the C
+    // API's contract.
+    Ok(unsafe { CStr::from_ptr(key) }
+        .to_string_lossy()
+        .into_owned())
+}
+
+impl From<crate::options::OptionError> for Failure {
+    fn from(e: crate::options::OptionError) -> Self {
+        let status = match &e {
+            crate::options::OptionError::Io { .. } => VOXKIN_STATUS_IO,
+            _ => VOXKIN_STATUS_INVALID_ARGUMENT,
+        };
+        fail(status, e.to_string())
+    }
+}
+
+/// The options of one table ("solver", "sequence", "carver" or
+/// "tracker") as JSON text: an array of `{"key", "values", "default",
+/// "help"}` objects, in the order of the handle's `_set_option` docs,
+/// under the copy-out rule of `voxkin_last_error_message`'s siblings
+/// (`*needed` gets the length, a NULL `buf` only asks for it). What the
+/// command line's flags and the Python binding's keyword arguments are
+/// made from.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_options_describe(
+    table: *const c_char,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        if table.is_null() {
+            return Err(null("table"));
+        }
+        // SAFETY: the string is NULL (checked) or NUL-terminated and lives during the call.
+        let t = unsafe { CStr::from_ptr(table) }.to_string_lossy();
+        let d = crate::options::describe_table(&t).ok_or_else(|| {
+            invalid(format!(
+                "no option table '{t}' (tables: {})",
+                crate::options::TABLES.join(", ")
+            ))
+        })?;
+        let text = serde_json::to_string(&d).map_err(|e| invalid(e.to_string()))?;
+        // SAFETY: `buf` holds `len` bytes or is NULL, `needed` is NULL (checked) or writable.
+        unsafe { copy_text(&text, buf, len, needed) }
+    })
 }
 
 /// Drops a Box-owned handle; NULL is a no-op; a panicking destructor is

@@ -4,6 +4,7 @@
 #![allow(non_camel_case_types)]
 
 use super::*;
+use crate::options::Options;
 
 /// The sequence normaliser and motion (one thread at a time).
 pub struct voxkin_sequence {
@@ -80,19 +81,21 @@ pub unsafe extern "C" fn voxkin_sequence_new(
     })
 }
 
-/// Sets one option of the sequence passes by name: "cutoff_hz" (a number,
-/// or "off"), "up" ("y" or "z": the input world's up axis), and the
-/// normaliser's "new_track_cost", "min_support", "bandwidth",
-/// "min_peak_mass", "min_joint_rotation_deg" (see `NormaliseParams`), and
-/// "track" ("on" or "off", default on: pass 4, model-based tracking of
-/// the frames' voxels), and "body_model" (the path of a body model written
-/// by `voxkin_sequence_write_model` or `voxkin solve --model-out`, tracked
-/// instead of acquiring one; "none" drops it), and "names" ("humanoid",
-/// the default: humanoid joint names when the tree is one, or
-/// "structural"), and "rest_pose" ("reference", the default: the
+/// Sets one option of the sequence passes by name: "fps", "cutoff_hz" (a
+/// number below fps/2, or "off"), "up" ("y" or "z": the input world's up
+/// axis), "track" ("on" or "off", default on: pass 4, model-based
+/// tracking of the frames' voxels), "body_model" (the path of a body
+/// model written by `voxkin_sequence_write_model` or `voxkin solve
+/// --model-out`, tracked instead of acquiring one; "none" drops it),
+/// "names" ("humanoid", the default: humanoid joint names when the tree
+/// is one, or "structural"), "rest_pose" ("reference", the default: the
 /// reference frame's posture, or "mean": every segment at its mean
-/// orientation). The sequence is unchanged when the
-/// value is invalid.
+/// orientation), and pass 2's "new_track_cost", "min_support",
+/// "bandwidth", "min_peak_mass", "min_joint_rotation_deg";
+/// `voxkin_options_describe("sequence", ...)` lists them with their
+/// values, defaults and help. An unreadable body model is
+/// `VOXKIN_STATUS_IO`. The sequence is unchanged when the value is
+/// invalid.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_sequence_set_option(
     seq: *mut voxkin_sequence,
@@ -106,83 +109,32 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
         // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
         // API's contract.
         let (k, v) = unsafe { option_args(key, value) }?;
-        let num = |v: &str| option_number(&k, v);
-        let mut p = s.params.clone();
-        match k.as_str() {
-            "cutoff_hz" => {
-                p.cutoff_hz = match v.trim() {
-                    "off" => None,
-                    x => {
-                        let c = num(x)?;
-                        if !(c.is_finite() && c > 0.0) {
-                            return Err(invalid(format!(
-                                "option cutoff_hz: must be finite and > 0 (or off), got {v}"
-                            )));
-                        }
-                        Some(c)
-                    }
-                }
-            }
-            "up" => {
-                p.up = match v.trim() {
-                    "y" | "Y" => crate::synth::Up::Y,
-                    "z" | "Z" => crate::synth::Up::Z,
-                    _ => return Err(invalid(format!("option up: '{v}' is not y or z"))),
-                }
-            }
-            "new_track_cost" => p.normalise.new_track_cost = num(&v)?,
-            "min_support" => p.normalise.min_support = num(&v)?,
-            "bandwidth" => p.normalise.bandwidth = num(&v)?,
-            "min_peak_mass" => p.normalise.min_peak_mass = num(&v)?,
-            "min_joint_rotation_deg" => p.normalise.min_joint_rotation_deg = num(&v)?,
-            "body_model" => {
-                p.body_model = match v.trim() {
-                    "none" | "" => None,
-                    path => {
-                        let text = std::fs::read_to_string(path).map_err(|e| {
-                            fail(VOXKIN_STATUS_IO, format!("option body_model: {path}: {e}"))
-                        })?;
-                        let f = crate::track::ModelFile::parse(&text)
-                            .map_err(|e| invalid(format!("option body_model: {path}: {e}")))?;
-                        Some(f.model)
-                    }
-                }
-            }
-            "names" => {
-                p.naming = match v.trim() {
-                    "humanoid" => crate::naming::Naming::Humanoid,
-                    "structural" => crate::naming::Naming::Structural,
-                    _ => {
-                        return Err(invalid(format!(
-                            "option names: '{v}' is not humanoid or structural"
-                        )))
-                    }
-                }
-            }
-            "rest_pose" => {
-                p.rest_pose = match v.trim() {
-                    "reference" => crate::motion::RestPose::Reference,
-                    "mean" => crate::motion::RestPose::Mean,
-                    _ => {
-                        return Err(invalid(format!(
-                            "option rest_pose: '{v}' is not reference or mean"
-                        )))
-                    }
-                }
-            }
-            "track" => {
-                p.track = match v.trim() {
-                    "on" | "1" | "true" => Some(p.track.unwrap_or_default()),
-                    "off" | "0" | "false" => None,
-                    _ => return Err(invalid(format!("option track: '{v}' is not on or off"))),
-                }
-            }
-            _ => return Err(invalid(format!("unknown option '{k}'"))),
-        }
-        p.validate().map_err(|e| invalid(e.to_string()))?;
-        s.params = p;
+        s.params.set_option(&k, &v)?;
         s.finished = None;
         Ok(())
+    })
+}
+
+/// Reads one option's current value as text, in a form `_set_option`
+/// accepts, under the copy-out rule of `voxkin_last_error_message`'s
+/// siblings: `*needed` gets the length, a NULL `buf` only asks for it.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_sequence_get_option(
+    seq: *const voxkin_sequence,
+    key: *const c_char,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        // SAFETY: the pointer is NULL or a live voxkin handle not freed during the call: the C
+        // API's contract.
+        let s = unsafe { seq.as_ref() }.ok_or_else(|| null("seq"))?;
+        // SAFETY: `key` is NULL (checked inside) or NUL-terminated and lives during the call.
+        let k = unsafe { key_arg(key) }?;
+        let v = s.params.get_option(&k)?;
+        // SAFETY: `buf` holds `len` bytes or is NULL, `needed` is NULL (checked) or writable.
+        unsafe { copy_text(&v, buf, len, needed) }
     })
 }
 

@@ -3,6 +3,7 @@
 #![allow(non_camel_case_types)]
 
 use super::*;
+use crate::options::Options;
 
 /// The per-frame NSS solver (immutable; shareable across threads).
 pub struct voxkin_solver {
@@ -30,9 +31,11 @@ pub unsafe extern "C" fn voxkin_solver_new(out: *mut *mut voxkin_solver) -> voxk
 }
 
 /// Sets one option by name: "shells", "landmarks" ("auto", "exact" or a
-/// count), "min_branch_shells", "min_branch_voxels", "skew_threshold",
-/// "bridge_gap_voxels", "limb_bridge_gap_voxels", "neighbours" ("6", "18",
-/// "26" or "knn:K"). The solver is unchanged when the value is invalid.
+/// count), "neighbours" ("6", "18", "26" or "knn:K"),
+/// "min_branch_shells", "min_branch_voxels", "skew_threshold",
+/// "bridge_gap_voxels", "limb_bridge_gap_voxels";
+/// `voxkin_options_describe("solver", ...)` lists them with their values,
+/// defaults and help. The solver is unchanged when the value is invalid.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_solver_set_option(
     solver: *mut voxkin_solver,
@@ -47,39 +50,33 @@ pub unsafe extern "C" fn voxkin_solver_set_option(
         // API's contract.
         let (k, v) = unsafe { option_args(key, value) }?;
         let mut p = s.params.clone();
-        let num = |v: &str| option_number(&k, v);
-        let int = |v: &str| {
-            v.trim()
-                .parse::<usize>()
-                .map_err(|_| invalid(format!("option {k}: '{v}' is not a whole number")))
-        };
-        match k.as_str() {
-            "shells" => p.shells = int(&v)?,
-            "landmarks" => {
-                p.isomap = match v.as_str() {
-                    "auto" => IsomapMethod::Auto,
-                    "exact" => IsomapMethod::Exact,
-                    n => IsomapMethod::Landmark(int(n)?),
-                }
-            }
-            "min_branch_shells" => p.min_branch_shells = int(&v)?,
-            "min_branch_voxels" => p.min_branch_voxels = int(&v)?,
-            "skew_threshold" => p.skew_threshold = num(&v)?,
-            "bridge_gap_voxels" => p.bridge_gap_voxels = num(&v)?,
-            "limb_bridge_gap_voxels" => p.limb_bridge_gap_voxels = num(&v)?,
-            "neighbours" => {
-                p.connectivity = Connectivity::parse(&v).ok_or_else(|| {
-                    invalid(format!(
-                        "option neighbours: '{v}' is not 6, 18, 26 or knn:K (K in 1..=64)"
-                    ))
-                })?
-            }
-            _ => return Err(invalid(format!("unknown option '{k}'"))),
-        }
-        let inner = p.clone().validate().map_err(|e| invalid(e.to_string()))?;
+        p.set_option(&k, &v)?;
+        s.inner = p.clone().validate()?;
         s.params = p;
-        s.inner = inner;
         Ok(())
+    })
+}
+
+/// Reads one option's current value as text, in a form `_set_option`
+/// accepts, under the copy-out rule of `voxkin_last_error_message`'s
+/// siblings: `*needed` gets the length, a NULL `buf` only asks for it.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_solver_get_option(
+    solver: *const voxkin_solver,
+    key: *const c_char,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        // SAFETY: the pointer is NULL or a live voxkin handle not freed during the call: the C
+        // API's contract.
+        let s = unsafe { solver.as_ref() }.ok_or_else(|| null("solver"))?;
+        // SAFETY: `key` is NULL (checked inside) or NUL-terminated and lives during the call.
+        let k = unsafe { key_arg(key) }?;
+        let v = s.params.get_option(&k)?;
+        // SAFETY: `buf` holds `len` bytes or is NULL, `needed` is NULL (checked) or writable.
+        unsafe { copy_text(&v, buf, len, needed) }
     })
 }
 
@@ -177,6 +174,59 @@ pub unsafe extern "C" fn voxkin_frame_nodes(
             pos[3 * i..3 * i + 3].copy_from_slice(&n.position);
             par[i] = n.parent.map_or(-1, |p| p as i64);
         }
+        Ok(())
+    })
+}
+
+/// The frame as JSON text (format "voxkin-frame", version 1): what the
+/// sequence passes read of it (voxels, skeleton curve, frame model, counts
+/// and timings), numbers exactly, under the copy-out rule of
+/// `voxkin_sequence_bvh` (`*needed` gets the length; a NULL `buf` only
+/// asks for it). Pass 1 on one process, passes 2-4 on another: a frame
+/// read back by `voxkin_frame_deserialize` and pushed gives the same
+/// sequence as the frame itself.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_frame_serialize(
+    frame: *const voxkin_frame,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        // SAFETY: the pointer is NULL or a live voxkin handle not freed during the call: the C
+        // API's contract.
+        let f = unsafe { frame.as_ref() }.ok_or_else(|| null("frame"))?;
+        let text = crate::frame_codec::encode(&f.inner);
+        // SAFETY: `buf` holds `len` bytes or is NULL, `needed` is NULL (checked) or writable.
+        unsafe { copy_text(&text, buf, len, needed) }
+    })
+}
+
+/// A frame from `len` bytes of `voxkin_frame_serialize`'s text (no NUL
+/// needed), every index and number checked; a text that is not one is
+/// `VOXKIN_STATUS_INVALID_ARGUMENT` with what is wrong.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_frame_deserialize(
+    text: *const c_char,
+    len: usize,
+    out: *mut *mut voxkin_frame,
+) -> voxkin_status {
+    run(|| {
+        if text.is_null() {
+            return Err(null("text"));
+        }
+        if out.is_null() {
+            return Err(null("out"));
+        }
+        check_span("text", len, 1)?;
+        // SAFETY: `text` is non-NULL (checked) and holds `len` readable bytes: the C API's
+        // contract; its span was checked against isize::MAX above.
+        let bytes = unsafe { std::slice::from_raw_parts(text as *const u8, len) };
+        let s = std::str::from_utf8(bytes).map_err(|_| invalid("the frame text is not UTF-8"))?;
+        let inner = crate::frame_codec::decode(s).map_err(|e| invalid(e.to_string()))?;
+        // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
+        // API's contract.
+        unsafe { put(out, voxkin_frame { inner }) };
         Ok(())
     })
 }

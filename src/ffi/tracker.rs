@@ -4,13 +4,14 @@
 #![allow(non_camel_case_types)]
 
 use super::*;
-use crate::synth::Up;
+use crate::options::Options;
+use crate::track::live::LiveOptions;
 use crate::track::live::LiveTracker;
 
 /// A live tracker of one body model (one thread at a time).
 pub struct voxkin_tracker {
     inner: LiveTracker,
-    up: Up,
+    options: LiveOptions,
 }
 
 /// Fit quality of one tracked frame.
@@ -51,13 +52,22 @@ pub unsafe extern "C" fn voxkin_tracker_new(
             .map_err(|e| invalid(format!("{}: {e}", p.display())))?;
         // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
         // API's contract.
-        unsafe { put(out, voxkin_tracker { inner, up: Up::Y }) };
+        unsafe {
+            put(
+                out,
+                voxkin_tracker {
+                    inner,
+                    options: LiveOptions::default(),
+                },
+            )
+        };
         Ok(())
     })
 }
 
 /// Sets one option by name: "up" ("y" or "z": the input world's up
-/// axis). Unchanged when the value is invalid.
+/// axis); `voxkin_options_describe("tracker", ...)` lists them.
+/// Unchanged when the value is invalid.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_tracker_set_option(
     tracker: *mut voxkin_tracker,
@@ -71,17 +81,31 @@ pub unsafe extern "C" fn voxkin_tracker_set_option(
         // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
         // API's contract.
         let (k, v) = unsafe { option_args(key, value) }?;
-        match k.as_str() {
-            "up" => {
-                t.up = match v.trim() {
-                    "y" | "Y" => Up::Y,
-                    "z" | "Z" => Up::Z,
-                    other => return Err(invalid(format!("option up: '{other}' is not y or z"))),
-                }
-            }
-            other => return Err(invalid(format!("unknown option '{other}' (up)"))),
-        }
+        t.options.set_option(&k, &v)?;
         Ok(())
+    })
+}
+
+/// Reads one option's current value as text, in a form `_set_option`
+/// accepts, under the copy-out rule of `voxkin_last_error_message`'s
+/// siblings: `*needed` gets the length, a NULL `buf` only asks for it.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_tracker_get_option(
+    tracker: *const voxkin_tracker,
+    key: *const c_char,
+    buf: *mut c_char,
+    len: usize,
+    needed: *mut usize,
+) -> voxkin_status {
+    run(|| {
+        // SAFETY: the pointer is NULL or a live voxkin handle not freed during the call: the C
+        // API's contract.
+        let t = unsafe { tracker.as_ref() }.ok_or_else(|| null("tracker"))?;
+        // SAFETY: `key` is NULL (checked inside) or NUL-terminated and lives during the call.
+        let k = unsafe { key_arg(key) }?;
+        let v = t.options.get_option(&k)?;
+        // SAFETY: `buf` holds `len` bytes or is NULL, `needed` is NULL (checked) or writable.
+        unsafe { copy_text(&v, buf, len, needed) }
     })
 }
 
@@ -116,7 +140,7 @@ pub unsafe extern "C" fn voxkin_tracker_track(
         }
         check_span("xyz", 3 * n, std::mem::size_of::<f64>())?;
         check_span("wxyz", 4 * n, std::mem::size_of::<f64>())?;
-        let d = crate::sequence::frame_data(&v.inner, t.up);
+        let d = crate::sequence::frame_data(&v.inner, t.options.up);
         let f = t.inner.track(&d);
         if !xyz.is_null() {
             // SAFETY: the caller's buffer holds the documented number of elements; its pointer was

@@ -51,6 +51,27 @@ pub enum Up {
     Z,
 }
 
+impl std::str::FromStr for Up {
+    type Err = String;
+    /// `y` or `z` (either case).
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim() {
+            "y" | "Y" => Ok(Up::Y),
+            "z" | "Z" => Ok(Up::Z),
+            other => Err(format!("'{other}' is not y or z")),
+        }
+    }
+}
+
+impl std::fmt::Display for Up {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Up::Y => "y",
+            Up::Z => "z",
+        })
+    }
+}
+
 impl Up {
     /// Rotation taking Y-up world coordinates to this convention:
     /// identity for Y, `(x, y, z) -> (x, -z, y)` for Z.

@@ -14,6 +14,38 @@ use super::fit::{fit_pose, FrameData};
 use super::{acquire_pose, pose_cost, FrameFit, TrackParams};
 use nalgebra::{UnitQuaternion, Vector3};
 
+/// The options of a live tracker handle (the C ABI's
+/// `voxkin_tracker_set_option`).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LiveOptions {
+    /// Up axis of the volumes passed in; positions come out Y-up.
+    pub up: crate::synth::Up,
+}
+
+impl crate::options::Options for LiveOptions {
+    const TABLE: &'static str = "tracker";
+
+    fn table() -> &'static [crate::options::OptionSpec<Self>] {
+        use crate::options::{parsed, OptionSpec};
+        const T: &[OptionSpec<LiveOptions>] = &[OptionSpec {
+            key: "up",
+            values: "y | z",
+            help: "up axis of the volumes tracked (positions come out Y-up)",
+            cli: true,
+            get: |p| p.up.to_string(),
+            set: |p, v| {
+                p.up = parsed(v)?;
+                Ok(())
+            },
+        }];
+        T
+    }
+
+    fn check(&self) -> Result<(), String> {
+        Ok(())
+    }
+}
+
 /// One tracked frame.
 #[derive(Debug, Clone)]
 pub struct LiveFrame {

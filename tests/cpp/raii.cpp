@@ -25,9 +25,25 @@ int main(int argc, char **argv) {
   try {
     voxkin::Solver solver;
     voxkin::Sequence seq(30.0);
+    // Options by name: set, read back, refused values leave them as they were.
+    solver.set_option("shells", "24");
+    if (solver.get_option("shells") != "24") return fail("get_option");
+    try {
+      solver.set_option("shells", "1");
+      return fail("shells 1 was accepted");
+    } catch (const voxkin::error &e) {
+      if (e.status() != VOXKIN_STATUS_INVALID_ARGUMENT || solver.get_option("shells") != "24")
+        return fail("a refused option changed the solver");
+    }
+    solver.set_option("shells", "25");
+    if (seq.get_option("cutoff_hz") != "6") return fail("sequence get_option");
+    if (voxkin::describe_options("carver").find("\"min_seen\"") == std::string::npos) return fail("describe");
     for (int i = 2; i < argc; ++i) {
       voxkin::Volume v = voxkin::Volume::read_ply(argv[i]);
-      voxkin::Frame f = solver.solve(v);
+      voxkin::Frame solved = solver.solve(v);
+      // Every frame goes through its text form, as between processes.
+      voxkin::Frame f = voxkin::Frame::deserialize(solved.serialize());
+      if (f.node_count() != solved.node_count()) return fail("a frame's text round trip");
       seq.push(f);
     }
     // A callback that cancels at the first tracked frame: finish throws

@@ -254,3 +254,43 @@ def test_a_live_tracker_follows_the_take_of_its_model(tmp_path):
     with pytest.raises(voxkin.VoxkinError) as e:
         voxkin.Tracker(tmp_path / "nothing.json")
     assert e.value.status == voxkin.Status.IO
+
+
+def test_option_tables_list_read_and_set_what_the_library_takes():
+    keys = {o.key for o in voxkin.options("solver")}
+    assert {"shells", "landmarks", "neighbours"} <= keys
+    shells = next(o for o in voxkin.Solver.options() if o.key == "shells")
+    assert shells.default == "25" and "2..=1000" in shells.values
+    assert "min_seen" in voxkin.Carver.__doc__ and "cutoff_hz" in voxkin.Sequence.__doc__
+    s = voxkin.Solver(neighbours="knn:8", shells=30)
+    assert s.get_option("neighbours") == "knn:8" and s.get_option("shells") == "30"
+    with pytest.raises(voxkin.VoxkinError, match="shells"):
+        s.set_option("shells", 1)
+    assert s.get_option("shells") == "30"
+    with pytest.raises(voxkin.VoxkinError, match="unknown option 'wobble'"):
+        s.get_option("wobble")
+    seq = voxkin.Sequence(fps=60, cutoff_hz=None, up="z")
+    assert (seq.get_option("fps"), seq.get_option("cutoff_hz"), seq.get_option("up")) == ("60", "off", "z")
+    with pytest.raises(voxkin.VoxkinError) as e:
+        voxkin.options("camera")
+    assert e.value.status is voxkin.Status.INVALID_ARGUMENT
+
+
+def test_frames_pickle_so_pass_1_can_run_in_other_processes():
+    import pickle
+
+    solver = voxkin.Solver()
+    direct, shipped = voxkin.Sequence(), voxkin.Sequence()
+    for t in range(10):
+        with voxkin.Volume.from_points(star(t), VS) as vol:
+            frame = solver.solve(vol)
+        back = pickle.loads(pickle.dumps(frame))
+        assert back.node_count == frame.node_count
+        assert np.array_equal(back.nodes()[0], frame.nodes()[0])
+        direct.push(frame)
+        shipped.push(back)
+    direct.finish()
+    shipped.finish()
+    assert direct.bvh(1000.0) == shipped.bvh(1000.0)
+    with pytest.raises(voxkin.VoxkinError, match="not a voxkin frame"):
+        voxkin.Frame.from_bytes(b'{"format": "png"}')

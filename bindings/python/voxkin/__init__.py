@@ -54,6 +54,8 @@ __all__ = [
     "Carver",
     "Tracker",
     "TrackQuality",
+    "OptionInfo",
+    "options",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -159,14 +161,18 @@ _SIGNATURES = [
     ("voxkin_volume_free", [_p], None),
     ("voxkin_solver_new", [_pp], _i),
     ("voxkin_solver_set_option", [_p, _c, _c], _i),
+    ("voxkin_solver_get_option", [_p, _c, _c, _sz, _psz], _i),
     ("voxkin_solver_solve", [_p, _p, _pp], _i),
     ("voxkin_solver_free", [_p], None),
     ("voxkin_frame_leaf_count", [_p], _sz),
     ("voxkin_frame_node_count", [_p], _sz),
     ("voxkin_frame_nodes", [_p, _pd, _pi64, _sz], _i),
+    ("voxkin_frame_serialize", [_p, _c, _sz, _psz], _i),
+    ("voxkin_frame_deserialize", [_c, _sz, _pp], _i),
     ("voxkin_frame_free", [_p], None),
     ("voxkin_sequence_new", [_d, _d, _pp], _i),
     ("voxkin_sequence_set_option", [_p, _c, _c], _i),
+    ("voxkin_sequence_get_option", [_p, _c, _c, _sz, _psz], _i),
     ("voxkin_sequence_push", [_p, _p], _i),
     ("voxkin_sequence_frame_count", [_p], _sz),
     ("voxkin_sequence_write_bvh", [_p, _c, _d], _i),
@@ -190,9 +196,12 @@ _SIGNATURES = [
     ("voxkin_carver_new", [_p, _pd, _d, ctypes.c_uint32, ctypes.c_uint8, _pp], _i),
     ("voxkin_carver_carve", [_p, ctypes.POINTER(_Mask), _sz, _pp], _i),
     ("voxkin_carver_set_option", [_p, _c, _c], _i),
+    ("voxkin_carver_get_option", [_p, _c, _c, _sz, _psz], _i),
     ("voxkin_carver_free", [_p], None),
     ("voxkin_tracker_new", [_c, _pp], _i),
     ("voxkin_tracker_set_option", [_p, _c, _c], _i),
+    ("voxkin_tracker_get_option", [_p, _c, _c, _sz, _psz], _i),
+    ("voxkin_options_describe", [_c, _c, _sz, _psz], _i),
     ("voxkin_tracker_track", [_p, _p, _pd, _pd, _sz, ctypes.POINTER(_TrackQuality)], _i),
     ("voxkin_tracker_reset", [_p], _i),
     ("voxkin_tracker_joint_count", [_p], _sz),
@@ -222,6 +231,26 @@ def _copy_out(fn, *args) -> str:
     buf = ctypes.create_string_buffer(needed.value + 1)
     _check(fn(*args, buf, needed.value + 1, ctypes.byref(needed)))
     return buf.value.decode("utf-8")
+
+
+@dataclass(frozen=True)
+class OptionInfo:
+    """One option of a handle's table (``voxkin_options_describe``)."""
+
+    key: str
+    values: str
+    default: str
+    help: str
+
+
+def options(table: str) -> List[OptionInfo]:
+    """The options of one table ("solver", "sequence", "carver" or
+    "tracker"): the keys :meth:`set_option` and the keyword arguments of
+    :class:`Solver`, :class:`Sequence`, :class:`Carver` and
+    :class:`Tracker` take, the same table the C ABI and the command line's
+    flags are made from."""
+    text = _copy_out(_lib.voxkin_options_describe, str(table).encode())
+    return [OptionInfo(**row) for row in json.loads(text)]
 
 
 def _ptr(a: np.ndarray, ctype):
@@ -303,11 +332,22 @@ class _Configurable(_Handle):
     """A handle with a ``voxkin_*_set_option`` function."""
 
     _set = None
+    _get = None
+    _table = ""
 
     def _configure(self, ptr, options) -> None:
         super().__init__(ptr)
         for k, v in options.items():
             self.set_option(k, v)
+
+    def get_option(self, key: str) -> str:
+        """An option's current value, as text :meth:`set_option` accepts."""
+        return _copy_out(type(self)._get, self._live(), str(key).encode())
+
+    @classmethod
+    def options(cls) -> List[OptionInfo]:
+        """This handle's option table (keys, values, defaults, help)."""
+        return options(cls._table)
 
     def set_option(self, key: str, value) -> None:
         """Sets one option by name (see the ``_set_option`` function in
@@ -356,9 +396,28 @@ class Volume(_Handle):
 
 
 class Frame(_Handle):
-    """One solved frame: skeleton curve and frame model."""
+    """One solved frame: skeleton curve and frame model. Picklable (through
+    :meth:`to_bytes`), so pass 1 can run in worker processes or on other
+    machines and the frames be pushed into one :class:`Sequence`."""
 
     _free = _lib.voxkin_frame_free
+
+    def to_bytes(self) -> bytes:
+        """The frame as JSON text ("voxkin-frame" version 1): everything
+        the sequence passes read of it, numbers exactly."""
+        return _copy_out(_lib.voxkin_frame_serialize, self._live()).encode()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "Frame":
+        """A frame from :meth:`to_bytes` (checked; a text that is not one
+        raises :class:`VoxkinError` saying what is wrong)."""
+        data = bytes(data)
+        out = _p()
+        _check(_lib.voxkin_frame_deserialize(data, len(data), ctypes.byref(out)))
+        return cls(out)
+
+    def __reduce__(self):
+        return (Frame.from_bytes, (self.to_bytes(),))
 
     @property
     def leaf_count(self) -> int:
@@ -384,6 +443,8 @@ class Solver(_Configurable):
 
     _free = _lib.voxkin_solver_free
     _set = _lib.voxkin_solver_set_option
+    _get = _lib.voxkin_solver_get_option
+    _table = "solver"
 
     def __init__(self, **options):
         out = _p()
@@ -404,6 +465,8 @@ class Sequence(_Configurable):
 
     _free = _lib.voxkin_sequence_free
     _set = _lib.voxkin_sequence_set_option
+    _get = _lib.voxkin_sequence_get_option
+    _table = "sequence"
     _progress = None  # the ctypes callback, kept alive while registered
     _progress_error = None
 
@@ -616,6 +679,8 @@ class Carver(_Configurable):
 
     _free = _lib.voxkin_carver_free
     _set = _lib.voxkin_carver_set_option
+    _get = _lib.voxkin_carver_get_option
+    _table = "carver"
 
     def __init__(
         self,
@@ -668,6 +733,8 @@ class Tracker(_Configurable):
 
     _free = _lib.voxkin_tracker_free
     _set = _lib.voxkin_tracker_set_option
+    _get = _lib.voxkin_tracker_get_option
+    _table = "tracker"
 
     def __init__(self, model_path: PathLike, **options):
         out = _p()
@@ -708,3 +775,16 @@ class Tracker(_Configurable):
     def reset(self) -> None:
         """Forgets the previous frames: the next is acquired afresh."""
         _check(_lib.voxkin_tracker_reset(self._live()))
+
+
+def _document_options() -> None:
+    """Appends each handle's option table to its docstring (what
+    ``help(voxkin.Solver)`` shows), from the library itself."""
+    for cls in (Solver, Sequence, Carver, Tracker):
+        rows = "\n".join(
+            f"    {o.key} = {o.default} ({o.values}): {o.help}" for o in options(cls._table)
+        )
+        cls.__doc__ = f"{cls.__doc__}\n\nOptions:\n{rows}\n"
+
+
+_document_options()

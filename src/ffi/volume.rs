@@ -58,7 +58,10 @@ pub unsafe extern "C" fn voxkin_volume_from_points(
 }
 
 /// Reads a PLY volume; `voxel_size` <= 0 takes it from the header or the
-/// point spacing.
+/// point spacing. A file with no points (a frame the subject left) is an
+/// empty volume, as `voxkin solve` reads it (its voxel size must then be
+/// in the header or given); solving it fails with `VOXKIN_STATUS_SOLVE`,
+/// and such a frame is pushed as NULL.
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_volume_read_ply(
     path: *const c_char,
@@ -72,7 +75,7 @@ pub unsafe extern "C" fn voxkin_volume_read_ply(
         // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
         // API's contract.
         let p = unsafe { path_arg(path, "path") }?;
-        let v = crate::ply::read_volume(&p, (voxel_size > 0.0).then_some(voxel_size))?;
+        let v = crate::ply::read_volume_allow_empty(&p, (voxel_size > 0.0).then_some(voxel_size))?;
         // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
         // API's contract.
         unsafe { put(out, voxkin_volume { inner: v }) };

@@ -460,7 +460,7 @@ class Solver(_Configurable):
 class Sequence(_Configurable):
     """The sequence normaliser, motion and tracking (one thread at a time).
     Options as ``voxkin_sequence_set_option``: ``Sequence(fps=60, up="z",
-    track=True, names="humanoid")``; ``cutoff_hz=None`` turns the low-pass
+    track=True, names="humanoid")``; ``cutoff_hz=None`` (or "off", or <= 0) turns the low-pass
     filter off."""
 
     _free = _lib.voxkin_sequence_free
@@ -470,10 +470,12 @@ class Sequence(_Configurable):
     _progress = None  # the ctypes callback, kept alive while registered
     _progress_error = None
 
-    def __init__(self, fps: float = 30.0, cutoff_hz: Optional[float] = 6.0, **options):
+    def __init__(self, fps: float = 30.0, cutoff_hz: Union[float, str, None] = 6.0, **options):
         out = _p()
-        _check(_lib.voxkin_sequence_new(float(fps), float(cutoff_hz or 0.0), ctypes.byref(out)))
-        self._configure(out, options)
+        _check(_lib.voxkin_sequence_new(float(fps), 0.0, ctypes.byref(out)))
+        # The cut-off through the option table, so "off" and None both work.
+        off = cutoff_hz is None or (not isinstance(cutoff_hz, str) and float(cutoff_hz) <= 0.0)
+        self._configure(out, {"cutoff_hz": "off" if off else cutoff_hz, **options})
 
     def push(self, frame: Optional[Frame]) -> None:
         """Appends a solved frame (copied), or ``None`` for an unsolved one."""

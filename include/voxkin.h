@@ -481,7 +481,10 @@ enum voxkin_status voxkin_volume_from_points(const double *xyz,
                                              struct voxkin_volume **out);
 
 // Reads a PLY volume; `voxel_size` <= 0 takes it from the header or the
-// point spacing.
+// point spacing. A file with no points (a frame the subject left) is an
+// empty volume, as `voxkin solve` reads it (its voxel size must then be
+// in the header or given); solving it fails with `VOXKIN_STATUS_SOLVE`,
+// and such a frame is pushed as NULL.
 enum voxkin_status voxkin_volume_read_ply(const char *path,
                                           double voxel_size,
                                           struct voxkin_volume **out);

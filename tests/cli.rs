@@ -589,9 +589,15 @@ fn option_tables_make_the_flags_and_list_themselves() {
         }
     }
     let (ok, out, _) = run(&["options", "solver"]);
-    assert!(ok && out.contains("shells") && out.contains("2..=1000"), "{out}");
+    assert!(
+        ok && out.contains("shells") && out.contains("2..=1000"),
+        "{out}"
+    );
     let (ok, _, err) = run(&["options", "camera"]);
-    assert!(!ok && err.contains("tables: solver, sequence, carver, tracker"), "{err}");
+    assert!(
+        !ok && err.contains("tables: solver, sequence, carver, tracker"),
+        "{err}"
+    );
     // A bad value is refused by the table's rule, naming the flag.
     let d = tempfile::tempdir().unwrap();
     let seq = d.path().join("seq");
@@ -604,5 +610,8 @@ fn option_tables_make_the_flags_and_list_themselves() {
         "--neighbours",
         "12",
     ]);
-    assert!(!ok && err.contains("--neighbours: '12' is not 6, 18, 26 or knn:K"), "{err}");
+    assert!(
+        !ok && err.contains("--neighbours: '12' is not 6, 18, 26 or knn:K"),
+        "{err}"
+    );
 }

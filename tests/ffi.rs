@@ -1410,3 +1410,111 @@ fn a_frame_shipped_as_text_gives_the_same_sequence_as_the_frame_itself() {
         voxkin_solver_free(solver);
     }
 }
+
+/// A handle address that may cross threads (the C ABI's rule: `const`
+/// handles are shared).
+struct Shared<T>(*const T);
+impl<T> Clone for Shared<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for Shared<T> {}
+// SAFETY: the ABI documents carvers and solvers as shareable through const
+// pointers; this test is what checks it.
+unsafe impl<T> Send for Shared<T> {}
+// SAFETY: as above.
+unsafe impl<T> Sync for Shared<T> {}
+
+#[test]
+fn two_threads_sharing_a_carver_and_a_solver_get_the_serial_results() {
+    let s = preset("human_waving", 8).unwrap();
+    let cams = RingRig {
+        cameras: 4,
+        width: 240,
+        image_height: 180,
+        focal: 260.0,
+        ..RingRig::default()
+    }
+    .build();
+    let names: Vec<CString> = cams
+        .iter()
+        .map(|c| CString::new(c.name.clone()).unwrap())
+        .collect();
+    let masks: Vec<Vec<Vec<u8>>> = (0..8)
+        .map(|t| cams.iter().map(|c| s.silhouette(t, c)).collect())
+        .collect();
+    unsafe {
+        let descs = camera_descs(&cams, &names, false);
+        let mut rig = null_mut();
+        assert_eq!(
+            voxkin_rig_new(descs.as_ptr(), descs.len(), &mut rig),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        let bounds = [-1000.0, 0.0, -800.0, 1000.0, 2000.0, 800.0];
+        let (mut carver, mut solver) = (null_mut(), null_mut());
+        voxkin_carver_new(rig, bounds.as_ptr(), 25.0, 0, 127, &mut carver);
+        voxkin_solver_new(&mut solver);
+        let (c, v) = (
+            Shared(carver as *const voxkin_carver),
+            Shared(solver as *const voxkin_solver),
+        );
+        // One frame: its voxel centres and skeleton-curve nodes.
+        let one = move |frame: &[Vec<u8>]| -> (Vec<f64>, Vec<f64>) {
+            let (c, v) = (c, v); // the Shared wrappers, not their raw fields
+            let views: Vec<voxkin_mask> = frame
+                .iter()
+                .map(|m| voxkin_mask {
+                    data: m.as_ptr(),
+                    width: 240,
+                    height: 180,
+                    stride: 240,
+                })
+                .collect();
+            let mut vol = null_mut();
+            assert_eq!(
+                voxkin_carver_carve(c.0, views.as_ptr(), views.len(), &mut vol),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            let n = voxkin_volume_len(vol);
+            let mut xyz = vec![0.0; 3 * n];
+            let mut written = 0;
+            voxkin_volume_centres(vol, xyz.as_mut_ptr(), n, &mut written);
+            let mut f = null_mut();
+            assert_eq!(
+                voxkin_solver_solve(v.0, vol, &mut f),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            let k = voxkin_frame_node_count(f);
+            let (mut nodes, mut parents) = (vec![0.0; 3 * k], vec![0i64; k]);
+            voxkin_frame_nodes(f, nodes.as_mut_ptr(), parents.as_mut_ptr(), k);
+            voxkin_frame_free(f);
+            voxkin_volume_free(vol);
+            (xyz, nodes)
+        };
+        let serial: Vec<_> = masks.iter().map(|m| one(m)).collect();
+        let (even, odd): (Vec<usize>, Vec<usize>) = (0..8).partition(|t| t % 2 == 0);
+        let parallel: Vec<_> = std::thread::scope(|sc| {
+            let a = sc.spawn(|| {
+                even.iter()
+                    .map(|&t| (t, one(&masks[t])))
+                    .collect::<Vec<_>>()
+            });
+            let b = sc.spawn(|| odd.iter().map(|&t| (t, one(&masks[t]))).collect::<Vec<_>>());
+            let mut all = a.join().unwrap();
+            all.extend(b.join().unwrap());
+            all.sort_by_key(|x| x.0);
+            all.into_iter().map(|x| x.1).collect()
+        });
+        assert!(serial
+            .iter()
+            .all(|(xyz, nodes)| xyz.len() > 300 && nodes.len() > 6));
+        assert_eq!(
+            parallel, serial,
+            "two threads, one carver and one solver: the serial results"
+        );
+        voxkin_solver_free(solver);
+        voxkin_carver_free(carver);
+        voxkin_rig_free(rig);
+    }
+}

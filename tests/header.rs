@@ -61,7 +61,9 @@ fn set_option_docs_name_every_key_of_their_table() {
         ("carver", "voxkin_carver_set_option("),
         ("tracker", "voxkin_tracker_set_option("),
     ] {
-        let at = header.find(function).unwrap_or_else(|| panic!("{function}"));
+        let at = header
+            .find(function)
+            .unwrap_or_else(|| panic!("{function}"));
         // The doc comment: the lines before the declaration, up to the
         // previous blank line.
         let before = &header[..at];

@@ -63,7 +63,7 @@ int main(int argc, char **argv) {
     }
     seq.set_progress(nullptr, nullptr);
     seq.finish();
-    std::string bvh = seq.bvh(1000.0);
+    std::string bvh = seq.bvh(1.0);  // mm, as the C example: CI compares the two
     std::string side = seq.sidecar(1000.0);
     if (side.find("\"joint_positions_mm\"") == std::string::npos) return fail("sidecar");
     if (bvh.compare(0, 9, "HIERARCHY") != 0) return fail("the BVH does not start with HIERARCHY");

@@ -2,9 +2,11 @@
 
 usage: check_binding.py OUT.bvh FRAME.ply...
 
-Solves the frames through the binding, writes the BVH, reads it back and
-checks the frame count and the error paths (a missing file, a bad option
-value, an unknown option name, a closed handle).
+Solves the frames through the binding and writes the BVH in mm (CI
+compares it byte for byte with the C, C++ and Rust CLI runs on the same
+frames), checks that an unsolved frame is interpolated, and the error
+paths (a missing file, a bad option value, an unknown option name, a
+closed handle).
 """
 import sys
 from pathlib import Path
@@ -17,6 +19,7 @@ def main():
     assert voxkin.version().count(".") == 2, voxkin.version()
     solver = voxkin.Solver(landmarks="auto")
     seq = voxkin.Sequence(fps=30.0, cutoff_hz=6.0, min_support=0.3)
+    gap = voxkin.Sequence(fps=30.0)
     leaves = []
     for path in plys:
         with voxkin.Volume.read_ply(path) as vol:
@@ -27,13 +30,15 @@ def main():
             assert xyz.shape == (len(parents), 3)
             assert parents[0] == -1 and all(0 <= p < len(parents) for p in parents[1:])
             seq.push(frame)
+            gap.push(frame)
             frame.close()
-    seq.push(None)  # an unsolved frame: interpolated
-    assert len(seq) == len(plys) + 1
-    seq.write_bvh(out, mm_per_unit=10.0)
+    seq.write_bvh(out, mm_per_unit=1.0)
     text = Path(out).read_text()
-    frames = int(text.split("Frames:")[1].split()[0])
-    assert frames == len(plys) + 1, frames
+    assert int(text.split("Frames:")[1].split()[0]) == len(plys)
+    gap.push(None)  # an unsolved frame: interpolated
+    gap.finish()
+    assert len(gap) == len(plys) + 1
+    assert int(gap.bvh(10.0).split("Frames:")[1].split()[0]) == len(plys) + 1
 
     # Error paths: each raises VoxkinError with the library's message.
     for call, status, words in [
@@ -61,7 +66,7 @@ def main():
         pass
     else:
         raise AssertionError("a closed solver must raise ValueError")
-    print(f"python binding: {len(plys)} frames, leaves {leaves}, BVH with {frames} frames: ok")
+    print(f"python binding: {len(plys)} frames, leaves {leaves}, BVH with {len(plys)} frames: ok")
 
 
 if __name__ == "__main__":

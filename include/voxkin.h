@@ -448,6 +448,19 @@ enum voxkin_status voxkin_tracker_track(struct voxkin_tracker *tracker,
                                         size_t capacity,
                                         struct voxkin_track_quality *quality);
 
+// Carves one frame's masks with `carver` (one per camera, rig order, as
+// `voxkin_carver_carve`) and tracks the volume, as
+// `voxkin_tracker_track`: masks in, the pose out, in one call. The
+// carver's world is the tracker's input world (its "up" option).
+enum voxkin_status voxkin_tracker_track_masks(struct voxkin_tracker *tracker,
+                                              const struct voxkin_carver *carver,
+                                              const struct voxkin_mask *masks,
+                                              size_t count,
+                                              double *xyz,
+                                              double *wxyz,
+                                              size_t capacity,
+                                              struct voxkin_track_quality *quality);
+
 // Forgets the previous frames: the next one is acquired afresh (a new
 // take, or after the subject left the volume).
 enum voxkin_status voxkin_tracker_reset(struct voxkin_tracker *tracker);

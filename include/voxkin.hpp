@@ -233,6 +233,8 @@ public:
   }
 #endif
 
+  const voxkin_carver *get() const { return p_.get(); }
+
 private:
   detail::owner<voxkin_carver, voxkin_carver_free> p_;
 };
@@ -345,6 +347,17 @@ public:
     wxyz.resize(4 * n);
     voxkin_track_quality q;
     check(voxkin_tracker_track(p_.get(), v.get(), xyz.data(), wxyz.data(), n, &q));
+    return q;
+  }
+  /// Carves one mask per camera (rig order) with `carver` and tracks the volume.
+  voxkin_track_quality track(const Carver &carver, const std::vector<voxkin_mask> &masks, std::vector<double> &xyz,
+                             std::vector<double> &wxyz) {
+    const size_t n = joint_count();
+    xyz.resize(3 * n);
+    wxyz.resize(4 * n);
+    voxkin_track_quality q;
+    check(voxkin_tracker_track_masks(p_.get(), carver.get(), masks.data(), masks.size(), xyz.data(), wxyz.data(), n,
+                                     &q));
     return q;
   }
   void reset() { check(voxkin_tracker_reset(p_.get())); }

@@ -1518,3 +1518,152 @@ fn two_threads_sharing_a_carver_and_a_solver_get_the_serial_results() {
         voxkin_rig_free(rig);
     }
 }
+
+#[test]
+fn a_tracker_takes_masks_as_carving_then_tracking_does() {
+    let s = preset("human_waving", 12).unwrap();
+    let cams = RingRig {
+        cameras: 4,
+        width: 240,
+        image_height: 180,
+        focal: 260.0,
+        ..RingRig::default()
+    }
+    .build();
+    let names: Vec<CString> = cams
+        .iter()
+        .map(|c| CString::new(c.name.clone()).unwrap())
+        .collect();
+    let masks: Vec<Vec<Vec<u8>>> = (0..12)
+        .map(|t| cams.iter().map(|c| s.silhouette(t, c)).collect())
+        .collect();
+    let views = |t: usize| -> Vec<voxkin_mask> {
+        masks[t]
+            .iter()
+            .map(|m| voxkin_mask {
+                data: m.as_ptr(),
+                width: 240,
+                height: 180,
+                stride: 240,
+            })
+            .collect()
+    };
+    unsafe {
+        let descs = camera_descs(&cams, &names, false);
+        let mut rig = null_mut();
+        voxkin_rig_new(descs.as_ptr(), descs.len(), &mut rig);
+        let bounds = [-1000.0, 0.0, -800.0, 1000.0, 2000.0, 800.0];
+        let (mut carver, mut solver, mut seq) = (null_mut(), null_mut(), null_mut());
+        voxkin_carver_new(rig, bounds.as_ptr(), 25.0, 0, 127, &mut carver);
+        voxkin_solver_new(&mut solver);
+        voxkin_sequence_new(30.0, 6.0, &mut seq);
+        for t in 0..12 {
+            let v = views(t);
+            let mut vol = null_mut();
+            voxkin_carver_carve(carver, v.as_ptr(), v.len(), &mut vol);
+            let mut f = null_mut();
+            assert_eq!(
+                voxkin_solver_solve(solver, vol, &mut f),
+                voxkin_status::VOXKIN_STATUS_OK
+            );
+            voxkin_sequence_push(seq, f);
+            voxkin_frame_free(f);
+            voxkin_volume_free(vol);
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let model = CString::new(dir.path().join("actor.json").to_str().unwrap()).unwrap();
+        assert_eq!(
+            voxkin_sequence_write_model(seq, model.as_ptr()),
+            voxkin_status::VOXKIN_STATUS_OK,
+            "{}",
+            last_error()
+        );
+        let (mut by_masks, mut by_volume) = (null_mut(), null_mut());
+        voxkin_tracker_new(model.as_ptr(), &mut by_masks);
+        voxkin_tracker_new(model.as_ptr(), &mut by_volume);
+        let n = voxkin_tracker_joint_count(by_masks);
+        for t in 0..12 {
+            let v = views(t);
+            let (mut a, mut b) = (vec![0.0; 3 * n], vec![0.0; 3 * n]);
+            let (mut qa, mut qb) = (
+                std::mem::zeroed::<voxkin_track_quality>(),
+                std::mem::zeroed::<voxkin_track_quality>(),
+            );
+            assert_eq!(
+                voxkin_tracker_track_masks(
+                    by_masks,
+                    carver,
+                    v.as_ptr(),
+                    v.len(),
+                    a.as_mut_ptr(),
+                    null_mut(),
+                    n,
+                    &mut qa
+                ),
+                voxkin_status::VOXKIN_STATUS_OK,
+                "{}",
+                last_error()
+            );
+            let mut vol = null_mut();
+            voxkin_carver_carve(carver, v.as_ptr(), v.len(), &mut vol);
+            voxkin_tracker_track(by_volume, vol, b.as_mut_ptr(), null_mut(), n, &mut qb);
+            voxkin_volume_free(vol);
+            assert_eq!(a, b, "frame {t}: the same pose");
+            assert_eq!(qa.cost, qb.cost);
+            assert!(qa.coverage > 0.5, "frame {t}: coverage {}", qa.coverage);
+        }
+        let v = views(0);
+        let mut xyz = vec![0.0; 3 * n];
+        assert_eq!(
+            voxkin_tracker_track_masks(
+                by_masks,
+                carver,
+                v.as_ptr(),
+                3,
+                xyz.as_mut_ptr(),
+                null_mut(),
+                n,
+                null_mut()
+            ),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(
+            last_error().contains("3 masks for 4 cameras"),
+            "{}",
+            last_error()
+        );
+        assert_eq!(
+            voxkin_tracker_track_masks(
+                by_masks,
+                null(),
+                v.as_ptr(),
+                4,
+                xyz.as_mut_ptr(),
+                null_mut(),
+                n,
+                null_mut()
+            ),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        assert_eq!(
+            voxkin_tracker_track_masks(
+                by_masks,
+                carver,
+                v.as_ptr(),
+                4,
+                xyz.as_mut_ptr(),
+                null_mut(),
+                n - 1,
+                null_mut()
+            ),
+            voxkin_status::VOXKIN_STATUS_BUFFER_TOO_SMALL
+        );
+        for tr in [by_masks, by_volume] {
+            voxkin_tracker_free(tr);
+        }
+        voxkin_sequence_free(seq);
+        voxkin_solver_free(solver);
+        voxkin_carver_free(carver);
+        voxkin_rig_free(rig);
+    }
+}

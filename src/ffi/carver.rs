@@ -72,46 +72,65 @@ pub unsafe extern "C" fn voxkin_carver_carve(
         // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
         // the call: the C API's contract.
         let c = unsafe { carver.as_ref() }.ok_or_else(|| null("carver"))?;
-        if masks.is_null() || out.is_null() {
-            return Err(null("masks or out"));
+        if out.is_null() {
+            return Err(null("out"));
         }
-        let cameras = c.inner.cameras().len();
-        if count != cameras {
-            return Err(invalid(format!("got {count} masks for {cameras} cameras")));
-        }
-        // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
-        // checked non-NULL and its span against isize::MAX above.
-        let ms = unsafe { std::slice::from_raw_parts(masks, count) };
-        let mut views = Vec::with_capacity(count);
-        for (i, m) in ms.iter().enumerate() {
-            if m.data.is_null() {
-                return Err(null(&format!("masks[{i}].data")));
-            }
-            if m.height == 0 || m.stride < m.width {
-                return Err(invalid(format!(
-                    "masks[{i}]: height must be > 0 and stride >= width"
-                )));
-            }
-            let len = (m.height - 1)
-                .checked_mul(m.stride)
-                .and_then(|v| v.checked_add(m.width))
-                .ok_or_else(|| invalid(format!("masks[{i}]: size overflows")))?;
-            check_span(&format!("masks[{i}]"), len, 1)?;
-            views.push(MaskView {
-                // SAFETY: the caller's buffer holds the documented number of elements; its pointer
-                // was checked non-NULL and its span against isize::MAX above.
-                data: unsafe { std::slice::from_raw_parts(m.data, len) },
-                width: m.width,
-                height: m.height,
-                stride: m.stride,
-            });
-        }
+        // SAFETY: the masks' pointers and sizes are the caller's contract, checked inside.
+        let views = unsafe { mask_views(c, masks, count) }?;
         let v = c.inner.carve(&views)?;
         // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
         // API's contract.
         unsafe { put(out, voxkin_volume { inner: v }) };
         Ok(())
     })
+}
+
+/// The caller's `count` masks as views, checked against the carver's
+/// camera count and each mask's size.
+///
+/// # Safety
+/// `masks` is NULL or holds `count` masks whose buffers live while the
+/// views are used (for the call that made them).
+pub(super) unsafe fn mask_views<'a>(
+    c: &voxkin_carver,
+    masks: *const voxkin_mask,
+    count: usize,
+) -> Result<Vec<MaskView<'a>>, Failure> {
+    if masks.is_null() {
+        return Err(null("masks"));
+    }
+    let cameras = c.inner.cameras().len();
+    if count != cameras {
+        return Err(invalid(format!("got {count} masks for {cameras} cameras")));
+    }
+    // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+    // checked non-NULL and its span against isize::MAX above.
+    let ms = unsafe { std::slice::from_raw_parts(masks, count) };
+    let mut views = Vec::with_capacity(count);
+    for (i, m) in ms.iter().enumerate() {
+        if m.data.is_null() {
+            return Err(null(&format!("masks[{i}].data")));
+        }
+        if m.height == 0 || m.stride < m.width {
+            return Err(invalid(format!(
+                "masks[{i}]: height must be > 0 and stride >= width"
+            )));
+        }
+        let len = (m.height - 1)
+            .checked_mul(m.stride)
+            .and_then(|v| v.checked_add(m.width))
+            .ok_or_else(|| invalid(format!("masks[{i}]: size overflows")))?;
+        check_span(&format!("masks[{i}]"), len, 1)?;
+        views.push(MaskView {
+            // SAFETY: the caller's buffer holds the documented number of elements; its pointer
+            // was checked non-NULL and its span against isize::MAX above.
+            data: unsafe { std::slice::from_raw_parts(m.data, len) },
+            width: m.width,
+            height: m.height,
+            stride: m.stride,
+        });
+    }
+    Ok(views)
 }
 
 /// Sets one carve-time option by name: "threshold" (0..=255: mask values

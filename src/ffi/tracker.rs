@@ -109,6 +109,61 @@ pub unsafe extern "C" fn voxkin_tracker_get_option(
     })
 }
 
+/// Tracks one volume and writes the pose into the caller's buffers (NULL
+/// ones skipped), checked first against the model's joint count.
+///
+/// # Safety
+/// `xyz`, `wxyz` and `quality` are NULL or hold what `voxkin_tracker_track`
+/// documents.
+unsafe fn track_into(
+    t: &mut voxkin_tracker,
+    volume: &crate::volume::PointVolume,
+    xyz: *mut f64,
+    wxyz: *mut f64,
+    capacity: usize,
+    quality: *mut voxkin_track_quality,
+) -> Result<(), Failure> {
+    let n = t.inner.model().joint_count();
+    if capacity < n && !(xyz.is_null() && wxyz.is_null()) {
+        return Err(fail(
+            VOXKIN_STATUS_BUFFER_TOO_SMALL,
+            format!("buffers hold {capacity} joints, the model has {n}"),
+        ));
+    }
+    check_span("xyz", 3 * n, std::mem::size_of::<f64>())?;
+    check_span("wxyz", 4 * n, std::mem::size_of::<f64>())?;
+    let d = crate::sequence::frame_data(volume, t.options.up);
+    let f = t.inner.track(&d);
+    if !xyz.is_null() {
+        // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+        // checked non-NULL and its span against isize::MAX above.
+        let out = unsafe { std::slice::from_raw_parts_mut(xyz, 3 * n) };
+        for (o, p) in out.chunks_exact_mut(3).zip(&f.positions) {
+            o.copy_from_slice(p.as_slice());
+        }
+    }
+    if !wxyz.is_null() {
+        // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
+        // checked non-NULL and its span against isize::MAX above.
+        let out = unsafe { std::slice::from_raw_parts_mut(wxyz, 4 * n) };
+        for (o, q) in out.chunks_exact_mut(4).zip(&f.pose.local) {
+            o.copy_from_slice(&[q.w, q.i, q.j, q.k]);
+        }
+    }
+    if !quality.is_null() {
+        let q = voxkin_track_quality {
+            cost: f.fit.cost,
+            coverage: f.fit.coverage,
+            restarted: i32::from(f.fit.restarted),
+            predicted: i32::from(f.fit.no_data),
+        };
+        // SAFETY: the out-pointer was checked non-NULL above and points to writable storage:
+        // the C API's contract.
+        unsafe { *quality = q };
+    }
+    Ok(())
+}
+
 /// Tracks the next frame: world joint positions (mm, Y-up; `x y z` per
 /// joint) into `xyz` and local rotations (unit quaternions `w x y z`,
 /// relative to the parent's frame; the root's is its world rotation) into
@@ -131,45 +186,37 @@ pub unsafe extern "C" fn voxkin_tracker_track(
         // SAFETY: the pointer is NULL or a live voxkin handle not freed during the call: the C
         // API's contract.
         let v = unsafe { volume.as_ref() }.ok_or_else(|| null("volume"))?;
-        let n = t.inner.model().joint_count();
-        if capacity < n && !(xyz.is_null() && wxyz.is_null()) {
-            return Err(fail(
-                VOXKIN_STATUS_BUFFER_TOO_SMALL,
-                format!("buffers hold {capacity} joints, the model has {n}"),
-            ));
-        }
-        check_span("xyz", 3 * n, std::mem::size_of::<f64>())?;
-        check_span("wxyz", 4 * n, std::mem::size_of::<f64>())?;
-        let d = crate::sequence::frame_data(&v.inner, t.options.up);
-        let f = t.inner.track(&d);
-        if !xyz.is_null() {
-            // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
-            // checked non-NULL and its span against isize::MAX above.
-            let out = unsafe { std::slice::from_raw_parts_mut(xyz, 3 * n) };
-            for (o, p) in out.chunks_exact_mut(3).zip(&f.positions) {
-                o.copy_from_slice(p.as_slice());
-            }
-        }
-        if !wxyz.is_null() {
-            // SAFETY: the caller's buffer holds the documented number of elements; its pointer was
-            // checked non-NULL and its span against isize::MAX above.
-            let out = unsafe { std::slice::from_raw_parts_mut(wxyz, 4 * n) };
-            for (o, q) in out.chunks_exact_mut(4).zip(&f.pose.local) {
-                o.copy_from_slice(&[q.w, q.i, q.j, q.k]);
-            }
-        }
-        if !quality.is_null() {
-            let q = voxkin_track_quality {
-                cost: f.fit.cost,
-                coverage: f.fit.coverage,
-                restarted: i32::from(f.fit.restarted),
-                predicted: i32::from(f.fit.no_data),
-            };
-            // SAFETY: the out-pointer was checked non-NULL above and points to writable storage:
-            // the C API's contract.
-            unsafe { *quality = q };
-        }
-        Ok(())
+        // SAFETY: the buffers are NULL or as documented: the C API's contract.
+        unsafe { track_into(t, &v.inner, xyz, wxyz, capacity, quality) }
+    })
+}
+
+/// Carves one frame's masks with `carver` (one per camera, rig order, as
+/// `voxkin_carver_carve`) and tracks the volume, as
+/// `voxkin_tracker_track`: masks in, the pose out, in one call. The
+/// carver's world is the tracker's input world (its "up" option).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_tracker_track_masks(
+    tracker: *mut voxkin_tracker,
+    carver: *const super::voxkin_carver,
+    masks: *const voxkin_mask,
+    count: usize,
+    xyz: *mut f64,
+    wxyz: *mut f64,
+    capacity: usize,
+    quality: *mut voxkin_track_quality,
+) -> voxkin_status {
+    run(|| {
+        // SAFETY: the pointer is NULL or a live voxkin handle not freed during the call: the C
+        // API's contract.
+        let t = unsafe { tracker.as_mut() }.ok_or_else(|| null("tracker"))?;
+        // SAFETY: as above.
+        let c = unsafe { carver.as_ref() }.ok_or_else(|| null("carver"))?;
+        // SAFETY: the masks are NULL or `count` live masks: the C API's contract.
+        let views = unsafe { super::carver::mask_views(c, masks, count) }?;
+        let v = c.inner.carve(&views)?;
+        // SAFETY: the buffers are NULL or as documented: the C API's contract.
+        unsafe { track_into(t, &v, xyz, wxyz, capacity, quality) }
     })
 }
 

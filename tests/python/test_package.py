@@ -248,6 +248,14 @@ def test_a_live_tracker_follows_the_take_of_its_model(tmp_path):
             batch, _ = seq.pose(t)
             assert np.mean(np.linalg.norm(xyz - batch, axis=1)) < 10.0, t
             assert np.allclose(np.linalg.norm(wxyz, axis=1), 1.0)
+        # Masks in, carved by a carver in the same call: an empty view gives
+        # the prediction; a wrong mask count is refused.
+        carver = voxkin.Carver(ring_rig(), (-500, -500, -200, 500, 500, 200), VS)
+        empty = [np.zeros((480, 640), np.uint8) for _ in range(4)]
+        xyz, _, q = tr.track_masks(carver, empty)
+        assert q.predicted and xyz.shape == (tr.joint_count, 3)
+        with pytest.raises(voxkin.VoxkinError, match="2 masks for 4 cameras"):
+            tr.track_masks(carver, empty[:2])
         tr.reset()
         with pytest.raises(voxkin.VoxkinError, match="up"):
             tr.set_option("up", "x")

@@ -203,6 +203,7 @@ _SIGNATURES = [
     ("voxkin_tracker_get_option", [_p, _c, _c, _sz, _psz], _i),
     ("voxkin_options_describe", [_c, _c, _sz, _psz], _i),
     ("voxkin_tracker_track", [_p, _p, _pd, _pd, _sz, ctypes.POINTER(_TrackQuality)], _i),
+    ("voxkin_tracker_track_masks", [_p, _p, ctypes.POINTER(_Mask), _sz, _pd, _pd, _sz, ctypes.POINTER(_TrackQuality)], _i),
     ("voxkin_tracker_reset", [_p], _i),
     ("voxkin_tracker_joint_count", [_p], _sz),
     ("voxkin_tracker_joint_name", [_p, _sz, _c, _sz, _psz], _i),
@@ -770,6 +771,22 @@ class Tracker(_Configurable):
         _check(
             _lib.voxkin_tracker_track(
                 self._live(), volume._live(), _ptr(xyz, _d), _ptr(wxyz, _d), n, ctypes.byref(q)
+            )
+        )
+        return xyz, wxyz, TrackQuality(q.cost, q.coverage, bool(q.restarted), bool(q.predicted))
+
+    def track_masks(self, carver: "Carver", masks: _Seq) -> Tuple[np.ndarray, np.ndarray, TrackQuality]:
+        """As :meth:`track`, from one 2-D uint8 mask per camera (rig order)
+        carved by ``carver`` in the same call."""
+        structs = [_mask(m, i) for i, m in enumerate(masks)]
+        arr = (_Mask * len(structs))(*structs)
+        n = self.joint_count
+        xyz = np.empty((n, 3), dtype=np.float64)
+        wxyz = np.empty((n, 4), dtype=np.float64)
+        q = _TrackQuality()
+        _check(
+            _lib.voxkin_tracker_track_masks(
+                self._live(), carver._live(), arr, len(structs), _ptr(xyz, _d), _ptr(wxyz, _d), n, ctypes.byref(q)
             )
         )
         return xyz, wxyz, TrackQuality(q.cost, q.coverage, bool(q.restarted), bool(q.predicted))

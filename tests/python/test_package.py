@@ -302,3 +302,13 @@ def test_frames_pickle_so_pass_1_can_run_in_other_processes():
     assert direct.bvh(1000.0) == shipped.bvh(1000.0)
     with pytest.raises(voxkin.VoxkinError, match="not a voxkin frame"):
         voxkin.Frame.from_bytes(b'{"format": "png"}')
+
+
+def test_every_function_of_the_header_is_bound():
+    import re
+
+    header = (REPO / "include" / "voxkin.h").read_text()
+    declared = set(re.findall(r"\b(voxkin_[a-z0-9_]+)\(", header))
+    bound = {name for name, _, _ in voxkin._SIGNATURES}
+    assert declared - bound == set(), "unbound entry points"
+    assert len(declared) >= 58

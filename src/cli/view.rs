@@ -69,12 +69,7 @@ fn load_voxels(
         Some(voxkin::synth::Up::Y) => false,
         None => side.as_ref().is_some_and(|s| s["input_up"] == "z"),
     };
-    let mm_per_unit = match side.as_ref().and_then(|s| s["bvh_units"].as_str()) {
-        Some("mm") => 1.0,
-        Some("cm") => 10.0,
-        Some("m") | None => 1000.0,
-        Some(u) => return Err(format!("unknown bvh_units '{u}' in the sidecar").into()),
-    };
+    let mm_per_unit = mm_per_unit(side.as_ref().and_then(|s| s["bvh_units"].as_str()))?;
     let files = voxkin::frames::list_frames(dir)?;
     if files.len() != frames {
         return Err(format!(
@@ -180,4 +175,37 @@ pub fn run(args: ViewArgs) -> Result<(), CliError> {
         );
     }
     Ok(())
+}
+
+/// Millimetres per BVH unit from the sidecar's `bvh_units`: "mm", "cm",
+/// "m" (also when absent), or "<number> mm" (what a sidecar written
+/// through the C ABI with another unit says, e.g. "25.4 mm" for inches).
+fn mm_per_unit(units: Option<&str>) -> Result<f64, String> {
+    match units {
+        Some("mm") => Ok(1.0),
+        Some("cm") => Ok(10.0),
+        Some("m") | None => Ok(1000.0),
+        Some(u) => u
+            .strip_suffix(" mm")
+            .and_then(|x| x.trim().parse::<f64>().ok())
+            .filter(|x| x.is_finite() && *x > 0.0)
+            .ok_or_else(|| {
+                format!("unknown bvh_units '{u}' in the sidecar (mm, cm, m or '<number> mm')")
+            }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn sidecar_units_by_name_or_as_millimetres() {
+        use super::mm_per_unit;
+        assert_eq!(mm_per_unit(Some("cm")), Ok(10.0));
+        assert_eq!(mm_per_unit(None), Ok(1000.0));
+        assert_eq!(mm_per_unit(Some("25.4 mm")), Ok(25.4));
+        assert!(mm_per_unit(Some("-1 mm")).is_err());
+        assert!(mm_per_unit(Some("furlong"))
+            .unwrap_err()
+            .contains("furlong"));
+    }
 }

@@ -746,6 +746,174 @@ pub fn split_bent_links(
     splits.len()
 }
 
+/// Inserts a joint before joint `c` (between it and its parent), at
+/// `offset` in the parent's rest axes: `c` and the capsules of the
+/// parent's link to `c` (`link_capsules`) move to the new joint's frame.
+/// Joints keep parents before children (the new joint takes index `c`);
+/// poses and seeds get no rotation there. Returns the new joint's index.
+fn insert_joint_before(
+    model: &mut BodyModel,
+    poses: &mut [Pose],
+    seeds: &mut [Option<Pose>],
+    c: usize,
+    offset: Vector3<f64>,
+    link_capsules: &[usize],
+) -> usize {
+    let p = model.joints[c].parent.expect("a joint with a parent");
+    let name = format!("{}_0", model.joints[c].name);
+    for (i, cap) in model.capsules.iter_mut().enumerate() {
+        if link_capsules.contains(&i) {
+            cap.joint = c;
+            cap.a = (Vector3::from(cap.a) - offset).into();
+            cap.b = (Vector3::from(cap.b) - offset).into();
+        } else if cap.joint >= c {
+            cap.joint += 1;
+        }
+    }
+    for j in model.joints.iter_mut() {
+        if let Some(q) = j.parent.as_mut() {
+            if *q >= c {
+                *q += 1;
+            }
+        }
+    }
+    let old = &mut model.joints[c];
+    old.offset = (Vector3::from(old.offset) - offset).into();
+    old.parent = Some(c);
+    model.joints.insert(
+        c,
+        crate::motion::MotionJoint {
+            name,
+            parent: Some(p),
+            offset: offset.into(),
+            end_site: None,
+            track_link: None,
+        },
+    );
+    for pose in poses.iter_mut().chain(seeds.iter_mut().flatten()) {
+        pose.local.insert(c, nalgebra::UnitQuaternion::identity());
+    }
+    c
+}
+
+/// Gives every limb segment that the model carries rigidly on a trunk its
+/// own joint: a link from the root, or from a joint with several links,
+/// that is long for its thickness (`min_elongation` times its capsules'
+/// mean diameter) is a thigh or an upper arm whose hip or shoulder pass 2
+/// missed, so the segment cannot swing against the trunk. The new joint
+/// goes where the segment's own voxels begin along its axis (their 5th
+/// percentile, in the sampled frames of the tracked `poses`): where the
+/// limb leaves the trunk; the functional-centre step then moves it to where
+/// the segment turns. Returns the joints inserted.
+pub fn split_trunk_links(
+    model: &mut BodyModel,
+    poses: &mut [Pose],
+    seeds: &mut [Option<Pose>],
+    data: &[Option<&FrameData>],
+    frames: &[usize],
+    min_elongation: f64,
+) -> usize {
+    let Some(voxel) = frames.iter().find_map(|&t| data[t].map(|d| d.voxel_size)) else {
+        return 0;
+    };
+    let children = model.children();
+    let link: Vec<Option<usize>> = (0..model.capsules.len())
+        .map(|i| capsule_link(model, &children, i))
+        .collect();
+    // Candidate links: (child joint, its capsules on the parent).
+    let mut candidates: Vec<(usize, Vec<usize>)> = Vec::new();
+    for c in 0..model.joint_count() {
+        let Some(p) = model.joints[c].parent else {
+            continue;
+        };
+        if model.joints[p].parent.is_some() && children[p].len() < 2 {
+            continue;
+        }
+        let caps: Vec<usize> = (0..model.capsules.len())
+            .filter(|&i| model.capsules[i].joint == p && link[i] == Some(c))
+            .collect();
+        if caps.is_empty() {
+            continue;
+        }
+        let len = Vector3::from(model.joints[c].offset).norm();
+        let r = caps
+            .iter()
+            .map(|&i| 0.5 * (model.capsules[i].ra + model.capsules[i].rb))
+            .sum::<f64>()
+            / caps.len() as f64;
+        if len < min_elongation * 2.0 * r.max(0.5 * voxel) {
+            continue;
+        }
+        // A limb segment is drawn along its link: capsules that run
+        // across it cover a trunk (a spine drawn from the pelvis to each
+        // shoulder, its capsules fitted to the chest around it).
+        let off = Vector3::from(model.joints[c].offset);
+        let u = off / len;
+        let along_link = caps.iter().all(|&i| {
+            let cap = &model.capsules[i];
+            let d = Vector3::from(cap.b) - Vector3::from(cap.a);
+            d.norm() > 1e-9 && d.normalize().dot(&u).abs() >= 30f64.to_radians().cos()
+        });
+        let covered: f64 = caps.iter().map(|&i| model.capsules[i].length()).sum();
+        if along_link && covered >= 0.4 * len {
+            candidates.push((c, caps));
+        }
+    }
+    if candidates.is_empty() {
+        return 0;
+    }
+    // Per candidate, the positions along its axis of the voxels nearest
+    // its capsules, in the parent's frame.
+    let mut along: Vec<Vec<f64>> = vec![Vec::new(); candidates.len()];
+    for &t in frames {
+        let Some(d) = data[t] else { continue };
+        let world = model.world(&poses[t]);
+        let axes = model.capsule_axes(&world);
+        for x in &d.points {
+            let mut best = (f64::INFINITY, usize::MAX);
+            for (i, ((a, b), cap)) in axes.iter().zip(&model.capsules).enumerate() {
+                let ab = b - a;
+                let s = segment_parameter(x, a, &ab, ab.norm_squared());
+                let sd = (x - (a + ab * s)).norm() - (cap.ra + (cap.rb - cap.ra) * s);
+                if sd < best.0 {
+                    best = (sd, i);
+                }
+            }
+            if best.0 > 1.5 * voxel {
+                continue;
+            }
+            if let Some(k) = candidates
+                .iter()
+                .position(|(_, caps)| caps.contains(&best.1))
+            {
+                let c = candidates[k].0;
+                let p = model.joints[c].parent.expect("candidates have parents");
+                let y = world.rotations[p].inverse() * (x - world.positions[p]);
+                let u = Vector3::from(model.joints[c].offset).normalize();
+                along[k].push(y.dot(&u));
+            }
+        }
+    }
+    // Insert from the highest index down so earlier indices stay valid.
+    let mut order: Vec<usize> = (0..candidates.len()).collect();
+    order.sort_by_key(|&k| std::cmp::Reverse(candidates[k].0));
+    let mut inserted = 0;
+    for k in order {
+        let (c, caps) = &candidates[k];
+        let s = &mut along[k];
+        if s.len() < 20 {
+            continue;
+        }
+        s.sort_by(|a, b| a.total_cmp(b));
+        let off = Vector3::from(model.joints[*c].offset);
+        let len = off.norm();
+        let start = s[s.len() / 20].clamp(0.0, 0.5 * len);
+        insert_joint_before(model, poses, seeds, *c, off * (start / len), caps);
+        inserted += 1;
+    }
+    inserted
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1084,5 +1252,87 @@ mod tests {
             0
         );
         assert_eq!(m2, straight);
+    }
+
+    /// A thigh that pass 2 drew from the pelvis to the knee, carried on the
+    /// trunk: it gets its own joint where its voxels leave the trunk, the
+    /// knee and every capsule keep their rest places, and the trunk's own
+    /// short link to an arm is left alone.
+    #[test]
+    fn a_limb_segment_carried_on_the_trunk_gets_its_own_joint() {
+        let root = MotionJoint {
+            name: "root".into(),
+            parent: None,
+            offset: [0.0; 3],
+            end_site: None,
+            track_link: None,
+        };
+        let thigh = [60.0, -300.0, 0.0];
+        let mut m = BodyModel {
+            joints: vec![
+                root.clone(),
+                joint("knee", thigh, [0.0, -180.0, 0.0]),
+                joint("arm", [120.0, 150.0, 0.0], [250.0, 0.0, 0.0]),
+            ],
+            capsules: vec![
+                cap(0, [0.0, -60.0, 0.0], [0.0, 200.0, 0.0], 60.0),
+                cap(0, [0.0; 3], [30.0, -150.0, 0.0], 35.0),
+                cap(0, [30.0, -150.0, 0.0], thigh, 35.0),
+                cap(1, [0.0; 3], [0.0, -180.0, 0.0], 30.0),
+                cap(2, [0.0; 3], [250.0, 0.0, 0.0], 30.0),
+            ],
+        };
+        // The body itself: the trunk, a thigh from the hip below it, the
+        // shank and the arm.
+        let truth = BodyModel {
+            joints: m.joints.clone(),
+            capsules: vec![
+                m.capsules[0],
+                cap(0, [55.0, -110.0, 0.0], thigh, 35.0),
+                m.capsules[3],
+                m.capsules[4],
+            ],
+        };
+        let mut poses: Vec<Pose> = (0..3).map(|_| Pose::rest(3, Vector3::zeros())).collect();
+        let vols: Vec<PointVolume> = poses
+            .iter()
+            .map(|p| voxelise(&truth, p, &[0, 1, 2, 3]))
+            .collect();
+        let data: Vec<_> = vols.iter().map(|v| surface_data(v, |x| x)).collect();
+        let data: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        let rest_caps = m.capsule_axes(&m.world(&poses[0]));
+        let mut seeds: Vec<Option<Pose>> = vec![Some(poses[0].clone()), None, None];
+        let split = split_trunk_links(&mut m, &mut poses, &mut seeds, &data, &[0, 1, 2], 2.5);
+        assert_eq!(split, 1);
+        m.validate().unwrap();
+        let names: Vec<&str> = m.joints.iter().map(|j| j.name.as_str()).collect();
+        assert_eq!(names, ["root", "knee_0", "knee", "arm"]);
+        assert_eq!(m.joints[1].parent, Some(0));
+        assert_eq!(m.joints[2].parent, Some(1));
+        assert_eq!(m.joints[3].parent, Some(0), "the arm stays on the trunk");
+        // Where the thigh's voxels begin below the trunk: about 110-150 mm
+        // along the link.
+        let hip = Vector3::from(m.joints[1].offset);
+        assert!((80.0..=200.0).contains(&hip.norm()), "new joint at {hip:?}");
+        assert!(hip.normalize().dot(&Vector3::from(thigh).normalize()) > 0.999);
+        // Nothing moved in the rest pose: the knee, the thigh's capsules.
+        for p in poses.iter().chain(seeds.iter().flatten()) {
+            assert_eq!(p.local.len(), 4);
+        }
+        let world = m.world(&poses[0]);
+        assert!((world.positions[2] - Vector3::from(thigh)).norm() < 1e-9);
+        let axes = m.capsule_axes(&world);
+        for (a, b) in axes.iter().zip(&rest_caps) {
+            assert!((a.0 - b.0).norm() < 1e-9 && (a.1 - b.1).norm() < 1e-9);
+        }
+        assert_eq!(m.capsules[1].joint, 1);
+        assert_eq!(m.capsules[2].joint, 1);
+        assert_eq!(m.capsules[3].joint, 2);
+        assert_eq!(m.capsules[4].joint, 3);
+        // A second call finds nothing more to split.
+        assert_eq!(
+            split_trunk_links(&mut m, &mut poses, &mut seeds, &data, &[0, 1, 2], 2.5),
+            0
+        );
     }
 }

@@ -21,7 +21,11 @@
 //!    the model with its capsules held on their bones
 //!    ([`measure_bone_shapes`]) leaves unexplained, at one place of one
 //!    joint in most frames, grow a new limb (an arm that pass 2 saw apart
-//!    too rarely, a held object).
+//!    too rarely, a held object). A limb segment that pass 2 drew as a
+//!    link of the trunk (a thigh from the pelvis to the knee, its hip
+//!    missed) gets its own joint where its voxels leave the trunk
+//!    ([`limbs::split_trunk_links`]), and the sequence is re-tracked so
+//!    that it swings.
 //! 4. **Joints where the body bends** ([`merge_still_joints`]): a joint
 //!    whose links never swing against its parent by more than a threshold
 //!    over the tracked sequence is merged into the parent (off by default);
@@ -813,6 +817,25 @@ pub fn acquire_and_track_observed(
                 &sample,
                 &limbs::GrowParams::default(),
             );
+        }
+        // Limb segments carried rigidly on a trunk get their own joint,
+        // and the sequence is re-tracked so that they swing.
+        {
+            let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
+            let sample = spaced(&all, params.shape_frames);
+            let split = limbs::split_trunk_links(
+                &mut model,
+                &mut poses,
+                &mut seeds,
+                data,
+                &sample,
+                centres::CentreParams::default().min_elongation,
+            );
+            if split > 0 {
+                measure_shapes(&mut model, data, &poses, &sample);
+                (poses, _) =
+                    track_poses_observed(&model, data, &seeds, anchor, &params.fit, progress);
+            }
         }
         // Joints the body never bends at go; shapes are re-measured on the
         // tracked frames and the sequence re-tracked.

@@ -1,0 +1,143 @@
+//! Accuracy on the synthetic presets, clean and noisy: the acceptance
+//! figures of issue 10's "presets" item.
+//!
+//! For every preset (the standard ones and the contact ones), 60 frames at
+//! 20 mm (or the first argument), clean and with `--noise default` seeds
+//! 1–3, the full sequence pipeline (tracking on). Per run it prints the
+//! model's joint count against the truth's (joints with children, the root
+//! included), the worst end effector's mean error (the mean over frames of
+//! the distance from the true leaf to the nearest End Site) and the worst
+//! moving joint's (true joints whose local rotation varies by more than 20
+//! degrees, to the nearest BVH joint), in voxels. The goals are an exact
+//! count, leaves within 1 voxel and moving joints within 1.5.
+//!
+//! `cargo run --release --example preset_report [VOXEL_MM] [FRAMES]`
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use voxkin::motion::Motion;
+use voxkin::sequence::{solve_sequence, SequenceParams};
+use voxkin::solver::NssParams;
+use voxkin::synth::noise::NoiseSpec;
+use voxkin::synth::presets::{preset, CONTACT_PRESET_NAMES, PRESET_NAMES};
+use voxkin::synth::Subject;
+
+/// Mean over frames of the distance from each true leaf to the nearest End
+/// Site, worst leaf (mm).
+fn worst_leaf(s: &Subject, m: &Motion) -> (String, f64) {
+    let n = s.frame_count();
+    s.leaves()
+        .into_iter()
+        .map(|l| {
+            let e = (0..n)
+                .map(|t| {
+                    let truth = Vector3::from(s.joint_positions(t)[l]);
+                    let (_, ends) = m.world_positions(t);
+                    ends.iter()
+                        .flatten()
+                        .map(|p| (Vector3::from(*p) - truth).norm())
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .sum::<f64>()
+                / n as f64;
+            (s.joints[l].name.clone(), e)
+        })
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or_default()
+}
+
+/// The same for true joints whose local rotation varies by more than 20
+/// degrees, to the nearest model joint (mm), worst joint.
+fn worst_moving(s: &Subject, m: &Motion) -> (String, f64) {
+    let n = s.frame_count();
+    let children = s.children();
+    let mut worst = (String::from("-"), 0.0);
+    for (j, tj) in s.joints.iter().enumerate() {
+        let Some(p) = tj.parent else { continue };
+        if children[j].is_empty() {
+            continue;
+        }
+        let rel = |t: usize| s.poses[t][p].rotation.inverse() * s.poses[t][j].rotation;
+        let swing = (0..n)
+            .map(|t| rel(t).angle_to(&rel(0)).to_degrees())
+            .fold(0.0, f64::max);
+        if swing <= 20.0 {
+            continue;
+        }
+        let d = (0..n)
+            .map(|t| {
+                let truth = Vector3::from(s.joint_positions(t)[j]);
+                let (pos, _) = m.world_positions(t);
+                pos.iter()
+                    .map(|p| (Vector3::from(*p) - truth).norm())
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .sum::<f64>()
+            / n as f64;
+        if d > worst.1 {
+            worst = (tj.name.clone(), d);
+        }
+    }
+    worst
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let vs: f64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(20.0);
+    let frames: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(60);
+    let names: Vec<&str> = PRESET_NAMES
+        .iter()
+        .chain(CONTACT_PRESET_NAMES)
+        .copied()
+        .collect();
+    let noises: Vec<(String, NoiseSpec)> =
+        std::iter::once(("clean".to_string(), NoiseSpec::none()))
+            .chain((1..=3).map(|seed| {
+                (
+                    format!("noisy seed {seed}"),
+                    NoiseSpec {
+                        seed,
+                        ..NoiseSpec::default()
+                    },
+                )
+            }))
+            .collect();
+    let jobs: Vec<(usize, usize)> = (0..names.len())
+        .flat_map(|p| (0..noises.len()).map(move |k| (p, k)))
+        .collect();
+    let solver = NssParams::default().validate().unwrap();
+    let rows: Vec<String> = jobs
+        .par_iter()
+        .map(|&(p, k)| {
+            let s = preset(names[p], frames).unwrap();
+            let noise = &noises[k].1;
+            let vols: Vec<_> = (0..s.frame_count())
+                .map(|t| noise.apply(&s.scan(t, vs).unwrap(), t as u64))
+                .collect();
+            let params = SequenceParams {
+                fps: s.fps,
+                ..SequenceParams::default()
+            };
+            let sol = solve_sequence(&vols, &solver, &params).unwrap();
+            let truth = s.children().iter().filter(|c| !c.is_empty()).count();
+            let (leaf, le) = worst_leaf(&s, &sol.motion);
+            let (joint, je) = worst_moving(&s, &sol.motion);
+            let ok = sol.motion.joints.len() == truth && le <= vs && je <= 1.5 * vs;
+            format!(
+                "{:<22} {:<13} joints {:>2} ({:>2})  worst leaf {:>5.2} ({leaf})  worst moving joint {:>5.2} ({joint}){}",
+                names[p],
+                noises[k].0,
+                sol.motion.joints.len(),
+                truth,
+                le / vs,
+                je / vs,
+                if ok { "" } else { "  MISSES" }
+            )
+        })
+        .collect();
+    println!("{frames} frames at {vs} mm; errors in voxels; goals: exact joints, leaves <= 1, moving joints <= 1.5");
+    for r in &rows {
+        println!("{r}");
+    }
+    let met = rows.iter().filter(|r| !r.ends_with("MISSES")).count();
+    println!("goals met in {met} of {} runs", rows.len());
+}

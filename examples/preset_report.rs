@@ -25,6 +25,10 @@ use voxkin::synth::Subject;
 /// Site, worst leaf (mm).
 fn worst_leaf(s: &Subject, m: &Motion) -> (String, f64) {
     let n = s.frame_count();
+    // The End Sites a BVH holds: those of joints without children.
+    let childless: Vec<bool> = (0..m.joints.len())
+        .map(|j| !m.joints.iter().any(|k| k.parent == Some(j)))
+        .collect();
     s.leaves()
         .into_iter()
         .map(|l| {
@@ -33,8 +37,9 @@ fn worst_leaf(s: &Subject, m: &Motion) -> (String, f64) {
                     let truth = Vector3::from(s.joint_positions(t)[l]);
                     let (_, ends) = m.world_positions(t);
                     ends.iter()
-                        .flatten()
-                        .map(|p| (Vector3::from(*p) - truth).norm())
+                        .zip(&childless)
+                        .filter_map(|(e, &c)| e.filter(|_| c))
+                        .map(|p| (Vector3::from(p) - truth).norm())
                         .fold(f64::INFINITY, f64::min)
                 })
                 .sum::<f64>()

@@ -4,7 +4,8 @@
 //! pipeline (pass 4, tracking, on; and off for comparison).
 //!
 //! Per clip it prints the mean distance (voxels) from each true end
-//! effector to the nearest End Site of the BVH's forward kinematics; the
+//! effector to the nearest End Site of the BVH's forward kinematics (the
+//! End Sites a BVH file holds: of joints without children); the
 //! same for the key joints (elbows and shoulders, counted up each arm from
 //! its end; knees and hips, up each leg: ankle, knee, hip) to the nearest
 //! BVH joint; and the model's joint count against the truth's (joints
@@ -96,6 +97,9 @@ fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
     let leaves = s.leaves();
     let keys = key_joints(s);
     let n = m.frame_count();
+    let childless: Vec<bool> = (0..m.joints.len())
+        .map(|j| !m.joints.iter().any(|k| k.parent == Some(j)))
+        .collect();
     let nearest = |ps: &mut dyn Iterator<Item = [f64; 3]>, x: [f64; 3]| {
         ps.map(|e| (Vector3::from(e) - Vector3::from(x)).norm())
             .fold(f64::INFINITY, f64::min)
@@ -105,8 +109,14 @@ fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
     for t in 0..n {
         let truth = s.joint_positions(t);
         let (pos, ends) = m.world_positions(t);
+        // The End Sites a BVH holds: those of joints without children.
+        let ends: Vec<[f64; 3]> = ends
+            .iter()
+            .zip(&childless)
+            .filter_map(|(e, &c)| e.filter(|_| c))
+            .collect();
         for &l in &leaves {
-            leaf += nearest(&mut ends.iter().flatten().copied(), truth[l]);
+            leaf += nearest(&mut ends.iter().copied(), truth[l]);
         }
         for (i, &k) in keys.iter().enumerate() {
             let d = nearest(&mut pos.iter().copied(), truth[k]);

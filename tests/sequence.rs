@@ -34,9 +34,14 @@ fn run(name: &str, frames: usize) -> (Subject, SequenceSolution) {
 }
 
 /// Mean over frames of the distance from each true terminal to the nearest
-/// End Site of the BVH's forward kinematics (mm).
+/// End Site of the BVH's forward kinematics (mm): the End Sites a BVH file
+/// holds, those of joints without children.
 fn leaf_errors(s: &Subject, sol: &SequenceSolution) -> Vec<(String, f64)> {
     let n = s.frame_count();
+    let m = &sol.motion;
+    let childless: Vec<bool> = (0..m.joints.len())
+        .map(|j| !m.joints.iter().any(|k| k.parent == Some(j)))
+        .collect();
     s.leaves()
         .into_iter()
         .map(|l| {
@@ -46,8 +51,9 @@ fn leaf_errors(s: &Subject, sol: &SequenceSolution) -> Vec<(String, f64)> {
                 let (_, ends) = sol.motion.world_positions(t);
                 e += ends
                     .iter()
-                    .flatten()
-                    .map(|p| (Vector3::from(*p) - truth).norm())
+                    .zip(&childless)
+                    .filter_map(|(e, &c)| e.filter(|_| c))
+                    .map(|p| (Vector3::from(p) - truth).norm())
                     .fold(f64::INFINITY, f64::min)
                     / n as f64;
             }

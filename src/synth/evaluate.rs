@@ -3,7 +3,7 @@
 //! The measures are the ones the tests and `voxkin demo` report:
 //! - **end effectors**: for every true terminal joint, the mean over frames
 //!   of the distance to the nearest End Site of the motion's own forward
-//!   kinematics;
+//!   kinematics (the End Sites its BVH holds: of joints without children);
 //! - **moving joints**: for every true inner joint whose local rotation
 //!   varies by more than [`MOVING_DEGREES`] over the sequence, the mean
 //!   distance to the nearest joint of the motion;
@@ -43,7 +43,7 @@ pub struct Evaluation {
     pub truth_terminals: usize,
     /// Joints of the motion (the root included).
     pub found_joints: usize,
-    /// End Sites of the motion.
+    /// End Sites of the motion's BVH (of joints without children).
     pub found_terminals: usize,
 }
 
@@ -90,6 +90,10 @@ pub fn evaluate(subject: &Subject, motion: &Motion) -> Evaluation {
         })
         .collect();
     let leaves = subject.leaves();
+    // The End Sites a BVH file holds: those of joints without children.
+    let childless: Vec<bool> = (0..motion.joints.len())
+        .map(|j| !motion.joints.iter().any(|k| k.parent == Some(j)))
+        .collect();
     let mut ee = vec![(0.0, 0.0f64); leaves.len()];
     let mut mj = vec![(0.0, 0.0f64); moving.len()];
     for t in 0..n {
@@ -100,7 +104,13 @@ pub fn evaluate(subject: &Subject, motion: &Motion) -> Evaluation {
                 .fold(f64::INFINITY, f64::min)
         };
         for (k, &l) in leaves.iter().enumerate() {
-            let d = nearest(&mut ends.iter().flatten().copied(), truth[l]);
+            let d = nearest(
+                &mut ends
+                    .iter()
+                    .zip(&childless)
+                    .filter_map(|(e, &c)| e.filter(|_| c)),
+                truth[l],
+            );
             ee[k].0 += d / n as f64;
             ee[k].1 = ee[k].1.max(d);
         }
@@ -129,7 +139,8 @@ pub fn evaluate(subject: &Subject, motion: &Motion) -> Evaluation {
         found_terminals: motion
             .joints
             .iter()
-            .filter(|j| j.end_site.is_some())
+            .zip(&childless)
+            .filter(|(j, &c)| c && j.end_site.is_some())
             .count(),
     }
 }

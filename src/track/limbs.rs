@@ -413,8 +413,12 @@ fn unexplained_pieces(
 /// the median direction and the 90th-percentile length (a limb is seen
 /// shortened where it touches the body), two capsules along it, and no
 /// rotation (its direction in the rest pose) in every pose and seed; the
-/// caller measures its shape and tracks it. Returns the number of limbs
-/// added; their joints are named `g{k}_l0`.
+/// caller measures its shape and tracks it. A parent that had an End Site
+/// keeps it on a joint of its own (`{parent}_end`, where the new limbs'
+/// bases end along the End Site's axis, with the capsules beyond), since a
+/// BVH joint with children has no End Site; a limb that starts at the End
+/// Site replaces it instead. Returns the number of limbs added; their
+/// joints are named `g{k}_l0`.
 pub fn grow_missing_limbs(
     probe: &BodyModel,
     model: &mut BodyModel,
@@ -468,6 +472,60 @@ pub fn grow_missing_limbs(
         }
         for p in poses.iter_mut().chain(seeds.iter_mut().flatten()) {
             p.local.push(nalgebra::UnitQuaternion::identity());
+        }
+    }
+    // A joint that gained a limb and had an End Site (a chest whose link
+    // ran on to the head) keeps that end as a segment of its own: a joint
+    // where the new limbs' bases end along the End Site's axis, which
+    // takes the End Site and the capsules beyond it (a BVH joint with
+    // children has no End Site), unless a new limb starts at the End Site.
+    let mut parents: Vec<usize> = new_limbs.iter().map(|l| l.0).collect();
+    parents.sort_unstable();
+    parents.dedup();
+    for p in parents {
+        let Some(end) = model.joints[p].end_site.map(Vector3::from) else {
+            continue;
+        };
+        let len = end.norm();
+        if len < 1e-9 {
+            continue;
+        }
+        // A limb grown at the End Site continues the chain (a forearm on
+        // an upper arm): it replaces the End Site.
+        if new_limbs
+            .iter()
+            .any(|l| l.0 == p && (l.1 - end).norm() <= 3.0 * voxel)
+        {
+            model.joints[p].end_site = None;
+            continue;
+        }
+        let unit = end / len;
+        let reach = new_limbs
+            .iter()
+            .filter(|l| l.0 == p)
+            .map(|l| l.1.dot(&unit))
+            .fold(0.0, f64::max);
+        let cut = unit * reach.clamp(0.0, 0.8 * len);
+        let k = model.joints.len();
+        let track_link = model.joints[p].track_link.map(|(t, i)| (t, i + 1));
+        model.joints[p].end_site = None;
+        model.joints.push(crate::motion::MotionJoint {
+            name: format!("{}_end", model.joints[p].name),
+            parent: Some(p),
+            offset: cut.into(),
+            end_site: Some((end - cut).into()),
+            track_link,
+        });
+        for c in model.capsules.iter_mut().filter(|c| c.joint == p) {
+            let mid = 0.5 * (Vector3::from(c.a) + Vector3::from(c.b));
+            if mid.dot(&unit) > cut.norm() {
+                c.joint = k;
+                c.a = (Vector3::from(c.a) - cut).into();
+                c.b = (Vector3::from(c.b) - cut).into();
+            }
+        }
+        for pose in poses.iter_mut().chain(seeds.iter_mut().flatten()) {
+            pose.local.push(nalgebra::UnitQuaternion::identity());
         }
     }
     new_limbs.len()
@@ -1334,5 +1392,89 @@ mod tests {
             split_trunk_links(&mut m, &mut poses, &mut seeds, &data, &[0, 1, 2], 2.5),
             0
         );
+    }
+
+    /// A limb grown on a joint whose link ran on to an End Site (an arm on
+    /// a chest that carried the head): the head becomes a joint of its own
+    /// above the arm's base, with the End Site and the head's capsule, so
+    /// that a BVH, whose joints with children have no End Site, keeps it.
+    #[test]
+    fn a_limb_grown_on_a_leaf_keeps_the_leaf_end_as_a_segment() {
+        let root = MotionJoint {
+            name: "root".into(),
+            parent: None,
+            offset: [0.0; 3],
+            end_site: None,
+            track_link: None,
+        };
+        let mut chest = joint("chest", [0.0; 3], [0.0, 250.0, 0.0]);
+        chest.parent = Some(0);
+        let mut arm = joint("arm", [-110.0, 130.0, 0.0], [-250.0, 0.0, 0.0]);
+        arm.parent = Some(1);
+        let truth = BodyModel {
+            joints: vec![root.clone(), chest.clone(), arm],
+            capsules: vec![
+                cap(1, [0.0, -150.0, 0.0], [0.0, 150.0, 0.0], 65.0),
+                cap(1, [0.0, 150.0, 0.0], [0.0, 250.0, 0.0], 45.0),
+                cap(2, [0.0; 3], [-250.0, 0.0, 0.0], 30.0),
+            ],
+        };
+        let mut m = BodyModel {
+            joints: vec![root, chest],
+            capsules: truth.capsules[..2].to_vec(),
+        };
+        let frames: Vec<usize> = (0..4).collect();
+        let vols: Vec<PointVolume> = frames
+            .iter()
+            .map(|_| voxelise(&truth, &Pose::rest(3, Vector3::zeros()), &[0, 1, 2]))
+            .collect();
+        let data: Vec<_> = vols.iter().map(|v| surface_data(v, |x| x)).collect();
+        let data: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        let mut poses: Vec<Pose> = frames
+            .iter()
+            .map(|_| Pose::rest(2, Vector3::zeros()))
+            .collect();
+        let mut seeds: Vec<Option<Pose>> = vec![Some(poses[0].clone()), None, None, None];
+        let probe = m.clone();
+        let grown = grow_missing_limbs(
+            &probe,
+            &mut m,
+            &mut poses,
+            &mut seeds,
+            &data,
+            &frames,
+            &GrowParams::default(),
+        );
+        assert_eq!(grown, 1);
+        m.validate().unwrap();
+        let names: Vec<&str> = m.joints.iter().map(|j| j.name.as_str()).collect();
+        assert_eq!(names, ["root", "chest", "g0_l0", "chest_end"]);
+        assert_eq!(m.joints[2].parent, Some(1), "the arm grows on the chest");
+        assert_eq!(m.joints[3].parent, Some(1));
+        let children = m.children();
+        for (j, mj) in m.joints.iter().enumerate() {
+            assert!(
+                children[j].is_empty() || mj.end_site.is_none(),
+                "{} has both children and an End Site",
+                mj.name
+            );
+        }
+        // The head's joint sits between the arm's base and the head, and
+        // the head end and capsules keep their rest places.
+        let cut = Vector3::from(m.joints[3].offset);
+        assert!(
+            (80.0..=200.0).contains(&cut.y) && cut.x.abs() < 1e-9,
+            "{cut:?}"
+        );
+        let end = cut + Vector3::from(m.joints[3].end_site.unwrap());
+        assert!((end - Vector3::new(0.0, 250.0, 0.0)).norm() < 1e-9);
+        assert_eq!(m.capsules[0].joint, 1, "the torso stays on the chest");
+        assert_eq!(m.capsules[1].joint, 3, "the head moves to its joint");
+        let w = m.world(&poses[0]);
+        let (a, b) = m.capsule_axes(&w)[1];
+        assert!((a - Vector3::new(0.0, 150.0, 0.0)).norm() < 1e-9);
+        assert!((b - Vector3::new(0.0, 250.0, 0.0)).norm() < 1e-9);
+        assert!(poses.iter().all(|p| p.local.len() == 4));
+        assert_eq!(seeds[0].as_ref().unwrap().local.len(), 4);
     }
 }

@@ -252,6 +252,13 @@ pub struct GrowParams {
     /// at 0.3; an arm hanging against the body is apart from the torso's
     /// bone-held capsule in most frames.)
     pub min_support: f64,
+    /// Share of a candidate's pieces that must bend (an arm with its
+    /// forearm folded, seen whole) for it to grow as two links, upper arm
+    /// and forearm; default 1/3. The forearm of a folded arm often lies
+    /// against the body, where the torso explains it and the piece is the
+    /// upper arm alone, so a third of the frames is enough evidence of a
+    /// bend; a straight limb's pieces never bend by the measure's margin.
+    pub min_bend_share: f64,
 }
 
 impl Default for GrowParams {
@@ -260,6 +267,7 @@ impl Default for GrowParams {
             outside_voxels: 2.0,
             min_points: 30,
             min_support: 0.5,
+            min_bend_share: 1.0 / 3.0,
         }
     }
 }
@@ -273,15 +281,24 @@ struct Piece {
     base: Vector3<f64>,
     /// The piece's point farthest from `base`, in the parent's frame.
     tip: Vector3<f64>,
+    /// A piece that bends (an arm whose forearm lies folded back): its
+    /// point farthest from `base` (the elbow) and the point farthest from
+    /// the line between them (the hand), in the parent's frame.
+    bend: Option<(Vector3<f64>, Vector3<f64>)>,
 }
 
 /// Connected pieces (26-neighbours on the voxel lattice) of `points`.
 fn connected_pieces(points: &[Vector3<f64>], voxel: f64) -> Vec<Vec<usize>> {
+    // Lattice cells counted from the first point: voxel centres sit at
+    // half-integer multiples of the voxel size when the grid's origin is a
+    // multiple of it, where rounding each coordinate on its own would
+    // leave a gap of two cells across every coordinate plane.
+    let o = points.first().copied().unwrap_or_else(Vector3::zeros);
     let key = |x: &Vector3<f64>| {
         [
-            (x.x / voxel).round() as i64,
-            (x.y / voxel).round() as i64,
-            (x.z / voxel).round() as i64,
+            ((x.x - o.x) / voxel).round() as i64,
+            ((x.y - o.y) / voxel).round() as i64,
+            ((x.z - o.z) / voxel).round() as i64,
         ]
     };
     let cells: std::collections::HashMap<[i64; 3], usize> = points
@@ -318,6 +335,44 @@ fn connected_pieces(points: &[Vector3<f64>], voxel: f64) -> Vec<Vec<usize>> {
         out.push(members);
     }
     out
+}
+
+/// Steps (26-neighbour moves through `points`, a piece of lattice points)
+/// from `points[from]` to every point; `usize::MAX` for points it does not
+/// reach.
+fn steps_within(points: &[Vector3<f64>], from: usize, voxel: f64) -> Vec<usize> {
+    let o = points[from];
+    let key = |x: &Vector3<f64>| {
+        [
+            ((x.x - o.x) / voxel).round() as i64,
+            ((x.y - o.y) / voxel).round() as i64,
+            ((x.z - o.z) / voxel).round() as i64,
+        ]
+    };
+    let cells: std::collections::HashMap<[i64; 3], usize> = points
+        .iter()
+        .enumerate()
+        .map(|(i, x)| (key(x), i))
+        .collect();
+    let mut steps = vec![usize::MAX; points.len()];
+    steps[from] = 0;
+    let mut queue = std::collections::VecDeque::from([from]);
+    while let Some(i) = queue.pop_front() {
+        let k = key(&points[i]);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(&n) = cells.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                        if steps[n] == usize::MAX {
+                            steps[n] = steps[i] + 1;
+                            queue.push_back(n);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    steps
 }
 
 /// The pieces of unexplained surface voxels in one frame (module docs of
@@ -383,10 +438,45 @@ fn unexplained_pieces(
             let parent = model.capsules[far[b].2].joint;
             let to_rest =
                 |x: Vector3<f64>| world.rotations[parent].inverse() * (x - world.positions[parent]);
+            // A bend: the point farthest from the base, and the point
+            // farthest from the segment between them, well off it.
+            // A bend: the point farthest from the base (`a`) and the
+            // point farthest from the segment between them (`c`), well off
+            // it. Of the two, the one farther from the base in steps
+            // through the piece is the hand: `a` for an arm bent at a right
+            // angle, `c` for one folded back.
+            let member_points: Vec<Vector3<f64>> = m.iter().map(|&i| far[i].0).collect();
+            let from = m.iter().position(|&i| i == b).unwrap_or(0);
+            let farthest = |x: &Vector3<f64>| (x - base).norm();
+            let ia = (0..m.len())
+                .max_by(|&i, &k| {
+                    farthest(&member_points[i]).total_cmp(&farthest(&member_points[k]))
+                })
+                .expect("points");
+            let seg = member_points[ia] - base;
+            let off = |x: &Vector3<f64>| {
+                let s = segment_parameter(x, &base, &seg, seg.norm_squared());
+                (x - (base + seg * s)).norm()
+            };
+            let ic = (0..m.len())
+                .max_by(|&i, &k| off(&member_points[i]).total_cmp(&off(&member_points[k])))
+                .expect("points");
+            let bend = (seg.norm() >= 4.0 * v
+                && off(&member_points[ic]) >= (5.0 * v).max(0.3 * seg.norm()))
+            .then(|| {
+                let steps = steps_within(&member_points, from, v);
+                let (elbow, hand) = if steps[ic] > steps[ia] {
+                    (ia, ic)
+                } else {
+                    (ic, ia)
+                };
+                (to_rest(member_points[elbow]), to_rest(member_points[hand]))
+            });
             Piece {
                 parent,
                 base: to_rest(base),
                 tip: to_rest(far[t].0),
+                bend,
             }
         })
         .collect()
@@ -413,7 +503,12 @@ fn unexplained_pieces(
 /// the median direction and the 90th-percentile length (a limb is seen
 /// shortened where it touches the body), two capsules along it, and no
 /// rotation (its direction in the rest pose) in every pose and seed; the
-/// caller measures its shape and tracks it. A parent that had an End Site
+/// caller measures its shape and tracks it. A candidate whose pieces bend
+/// in at least `min_bend_share` of them (a piece's point farthest from its
+/// base and the point farthest from that segment, 5 voxels and 30 % of its
+/// length off it: elbow and hand, ordered by steps through the piece)
+/// grows as two links instead, `g{k}_l0` to the median elbow and `g{k}_l1`
+/// on to the hand (90th-percentile length). A parent that had an End Site
 /// keeps it on a joint of its own (`{parent}_end`, where the new limbs'
 /// bases end along the End Site's axis, with the capsules beyond), since a
 /// BVH joint with children has no End Site; a limb that starts at the End
@@ -445,33 +540,39 @@ pub fn grow_missing_limbs(
         return 0;
     }
     let need = ((params.min_support * seen_frames as f64).ceil() as usize).max(2);
-    let new_limbs = attachments(&pieces, need, voxel);
+    let new_limbs = attachments(&pieces, need, voxel, params.min_bend_share);
     let first_track = model
         .joints
         .iter()
         .filter_map(|j| j.track_link.map(|(k, _)| k + 1))
         .max()
         .unwrap_or(0);
-    for (k, (parent, base, end)) in new_limbs.iter().enumerate() {
-        let j = model.joints.len();
-        model.joints.push(crate::motion::MotionJoint {
-            name: format!("g{k}_l0"),
-            parent: Some(*parent),
-            offset: (*base).into(),
-            end_site: Some((*end).into()),
-            track_link: Some((first_track + k, 0)),
-        });
-        for piece in 0..2 {
-            model.capsules.push(super::body::Capsule {
-                joint: j,
-                a: (end * (piece as f64 / 2.0)).into(),
-                b: (end * ((piece + 1) as f64 / 2.0)).into(),
-                ra: 1.5 * voxel,
-                rb: 1.5 * voxel,
+    for (k, limb) in new_limbs.iter().enumerate() {
+        let links: Vec<(Vector3<f64>, Vector3<f64>)> = std::iter::once((limb.base, limb.end))
+            .chain(limb.second.map(|s| (limb.end, s)))
+            .collect();
+        for (i, &(offset, end)) in links.iter().enumerate() {
+            let j = model.joints.len();
+            let last = i + 1 == links.len();
+            model.joints.push(crate::motion::MotionJoint {
+                name: format!("g{k}_l{i}"),
+                parent: Some(if i == 0 { limb.parent } else { j - 1 }),
+                offset: offset.into(),
+                end_site: last.then(|| end.into()),
+                track_link: Some((first_track + k, i)),
             });
-        }
-        for p in poses.iter_mut().chain(seeds.iter_mut().flatten()) {
-            p.local.push(nalgebra::UnitQuaternion::identity());
+            for piece in 0..2 {
+                model.capsules.push(super::body::Capsule {
+                    joint: j,
+                    a: (end * (piece as f64 / 2.0)).into(),
+                    b: (end * ((piece + 1) as f64 / 2.0)).into(),
+                    ra: 1.5 * voxel,
+                    rb: 1.5 * voxel,
+                });
+            }
+            for p in poses.iter_mut().chain(seeds.iter_mut().flatten()) {
+                p.local.push(nalgebra::UnitQuaternion::identity());
+            }
         }
     }
     // A joint that gained a limb and had an End Site (a chest whose link
@@ -479,7 +580,7 @@ pub fn grow_missing_limbs(
     // where the new limbs' bases end along the End Site's axis, which
     // takes the End Site and the capsules beyond it (a BVH joint with
     // children has no End Site), unless a new limb starts at the End Site.
-    let mut parents: Vec<usize> = new_limbs.iter().map(|l| l.0).collect();
+    let mut parents: Vec<usize> = new_limbs.iter().map(|l| l.parent).collect();
     parents.sort_unstable();
     parents.dedup();
     for p in parents {
@@ -494,7 +595,7 @@ pub fn grow_missing_limbs(
         // an upper arm): it replaces the End Site.
         if new_limbs
             .iter()
-            .any(|l| l.0 == p && (l.1 - end).norm() <= 3.0 * voxel)
+            .any(|l| l.parent == p && (l.base - end).norm() <= 3.0 * voxel)
         {
             model.joints[p].end_site = None;
             continue;
@@ -502,8 +603,8 @@ pub fn grow_missing_limbs(
         let unit = end / len;
         let reach = new_limbs
             .iter()
-            .filter(|l| l.0 == p)
-            .map(|l| l.1.dot(&unit))
+            .filter(|l| l.parent == p)
+            .map(|l| l.base.dot(&unit))
             .fold(0.0, f64::max);
         let cut = unit * reach.clamp(0.0, 0.8 * len);
         let k = model.joints.len();
@@ -538,7 +639,8 @@ fn attachments(
     pieces: &[(usize, Piece)],
     need: usize,
     voxel: f64,
-) -> Vec<(usize, Vector3<f64>, Vector3<f64>)> {
+    min_bend_share: f64,
+) -> Vec<Attachment> {
     let radius = 4.0 * voxel;
     // Either end of a piece may be where the limb joins the body: the end
     // nearer the model usually is, but a hand held against the chest makes
@@ -547,7 +649,7 @@ fn attachments(
     // `radius` of it; that end is its base for this limb.
     let ends = |p: &Piece| [(p.base, p.tip), (p.tip, p.base)];
     let mut used = vec![false; pieces.len()];
-    let mut new_limbs: Vec<(usize, Vector3<f64>, Vector3<f64>)> = Vec::new();
+    let mut new_limbs: Vec<Attachment> = Vec::new();
     // Seeds in order of how many frames they gather: the densest first.
     loop {
         // (frames, members as (piece, its base, its tip)).
@@ -603,9 +705,60 @@ fn attachments(
         if dir.norm() < 1e-9 || length < 2.0 * voxel {
             continue;
         }
-        new_limbs.push((parent, base, dir.normalize() * length));
+        // Most members bend (seen from their own base): an upper arm to
+        // the elbow and a forearm from there, each at its median direction,
+        // the upper arm at its median length, the forearm at its 90th
+        // percentile (it is seen shortened where it touches the body).
+        let bends: Vec<(Vector3<f64>, Vector3<f64>)> = members
+            .iter()
+            .filter_map(|&(j, b, _)| {
+                let p = &pieces[j].1;
+                p.bend
+                    .filter(|_| (b - p.base).norm() < 1e-9)
+                    .map(|(e, h)| (e - b, h - e))
+            })
+            .collect();
+        let median_vector = |v: &[Vector3<f64>], q: f64| {
+            let dir: Vector3<f64> = v.iter().map(|x| x.normalize()).sum();
+            let mut len: Vec<f64> = v.iter().map(|x| x.norm()).collect();
+            len.sort_by(|a, b| a.total_cmp(b));
+            (dir.norm() > 1e-9)
+                .then(|| dir.normalize() * len[((len.len() - 1) as f64 * q).round() as usize])
+        };
+        if bends.len() as f64 >= min_bend_share * members.len() as f64 {
+            let upper: Vec<Vector3<f64>> = bends.iter().map(|b| b.0).collect();
+            let fore: Vec<Vector3<f64>> = bends.iter().map(|b| b.1).collect();
+            if let (Some(end), Some(fore)) = (median_vector(&upper, 0.5), median_vector(&fore, 0.9))
+            {
+                new_limbs.push(Attachment {
+                    parent,
+                    base,
+                    end,
+                    second: Some(fore),
+                });
+                continue;
+            }
+        }
+        new_limbs.push(Attachment {
+            parent,
+            base,
+            end: dir.normalize() * length,
+            second: None,
+        });
     }
     new_limbs
+}
+
+/// A limb to grow ([`attachments`]), in its parent's rest frame.
+#[derive(Debug, Clone, Copy)]
+struct Attachment {
+    parent: usize,
+    /// Where it joins the parent.
+    base: Vector3<f64>,
+    /// Base to the end of its first link.
+    end: Vector3<f64>,
+    /// Its second link (a bent arm's forearm), from `end`.
+    second: Option<Vector3<f64>>,
 }
 
 /// Variance of the distances of `pts` from the line through `origin` along
@@ -1177,6 +1330,93 @@ mod tests {
     }
 
     #[test]
+    fn a_bent_arm_the_model_lacks_grows_as_upper_arm_and_forearm() {
+        // The truth: torso, left arm, and a right arm folded at the elbow
+        // (upper arm 250 mm outwards, forearm 200 mm forwards and up, 110°
+        // of flexion); the model: torso and left arm.
+        let mut truth = model();
+        truth.joints.truncate(3);
+        truth.capsules.truncate(3);
+        truth.joints[2].end_site = None;
+        let fore = Vector3::new(
+            0.0,
+            200.0 * 20f64.to_radians().sin(),
+            200.0 * 20f64.to_radians().cos(),
+        );
+        truth.joints.push(MotionJoint {
+            name: "right_fore".into(),
+            parent: Some(2),
+            offset: [-250.0, 0.0, 0.0],
+            end_site: Some(fore.into()),
+            track_link: None,
+        });
+        truth.capsules.push(cap(3, [0.0; 3], fore.into(), 28.0));
+        let mut m = model();
+        for j in [4, 3, 2] {
+            let l = limbs(&m).into_iter().find(|l| l.joints == vec![j]).unwrap();
+            remove_limb(&mut m, &mut [], &l);
+        }
+        let frames: Vec<usize> = (0..6).collect();
+        let true_poses: Vec<Pose> = frames
+            .iter()
+            .map(|&t| {
+                let mut p = pose(6.0 * t as f64);
+                p.local.truncate(4);
+                p.local[3] = UnitQuaternion::identity();
+                p
+            })
+            .collect();
+        let vols: Vec<PointVolume> = true_poses
+            .iter()
+            .map(|p| voxelise(&truth, p, &[0, 1, 2, 3]))
+            .collect();
+        let data: Vec<_> = vols.iter().map(|v| surface_data(v, |x| x)).collect();
+        let data: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        let mut poses: Vec<Pose> = true_poses
+            .iter()
+            .map(|p| Pose {
+                root: p.root,
+                local: p.local[..2].to_vec(),
+            })
+            .collect();
+        let mut seeds: Vec<Option<Pose>> = vec![Some(poses[0].clone()), None];
+        let probe = m.clone();
+        let grown = grow_missing_limbs(
+            &probe,
+            &mut m,
+            &mut poses,
+            &mut seeds,
+            &data,
+            &frames,
+            &GrowParams::default(),
+        );
+        assert_eq!(grown, 1);
+        m.validate().unwrap();
+        let names: Vec<&str> = m.joints.iter().map(|j| j.name.as_str()).collect();
+        assert_eq!(names, ["root", "left", "g0_l0", "g0_l1"]);
+        assert_eq!(m.joints[3].parent, Some(2));
+        assert!(m.joints[2].end_site.is_none());
+        assert!(poses.iter().all(|p| p.local.len() == 4));
+        // Unrotated, the grown chain lies along the arm's median posture:
+        // its elbow and hand near the truth's.
+        let (tw, w) = (truth.world(&true_poses[3]), m.world(&poses[3]));
+        let hand = tw.positions[3] + tw.rotations[3] * fore;
+        let end = w.positions[3] + w.rotations[3] * Vector3::from(m.joints[3].end_site.unwrap());
+        assert!(
+            (w.positions[3] - tw.positions[3]).norm() < 4.0 * VS,
+            "elbow {:?} against {:?}",
+            w.positions[3],
+            tw.positions[3]
+        );
+        assert!(
+            (end - hand).norm() < 4.0 * VS,
+            "hand {end:?} against {hand:?}"
+        );
+        // A straight arm grows as one link (the test above): a bend is
+        // needed for the second.
+    }
+
+    #[test]
     fn a_limb_whose_hand_touches_the_body_attaches_at_its_free_end() {
         // An arm of 300 mm from a shoulder at S, seen in 7 frames: in 3 the
         // hand is free (the shoulder end is nearer the body); in 4 the hand
@@ -1201,14 +1441,17 @@ mod tests {
                         parent: 0,
                         base,
                         tip,
+                        bend: None,
                     },
                 )
             })
             .collect();
         // Most frames (4 of 7) are needed: the shoulder gathers all 7.
-        let limbs = attachments(&pieces, 4, VS * 2.0);
+        let limbs = attachments(&pieces, 4, VS * 2.0, 1.0 / 3.0);
         assert_eq!(limbs.len(), 1, "{limbs:?}");
-        let (parent, base, end) = limbs[0];
+        let Attachment {
+            parent, base, end, ..
+        } = limbs[0];
         assert_eq!(parent, 0);
         assert!(
             (base - s).norm() < 20.0,
@@ -1221,9 +1464,9 @@ mod tests {
         );
         // The hands' places alone (each seen once) make no limb.
         let hands: Vec<(usize, Piece)> = pieces[3..].to_vec();
-        assert!(attachments(&hands, 2, VS * 2.0)
+        assert!(attachments(&hands, 2, VS * 2.0, 1.0 / 3.0)
             .iter()
-            .all(|(_, b, _)| (b - s).norm() < 20.0));
+            .all(|l| (l.base - s).norm() < 20.0));
     }
 
     #[test]

@@ -20,7 +20,7 @@
 //! biomechanics (Ehrig et al. 2006) with the segment's own voxels standing
 //! in for markers.
 
-use super::body::{segment_parameter, BodyModel, Pose};
+use super::body::{BodyModel, Pose};
 use super::fit::FrameData;
 use nalgebra::{Matrix3, Vector3};
 
@@ -198,20 +198,12 @@ fn centre_round(
         for m in members.iter_mut() {
             m.clear();
         }
-        for x in &d.points {
-            let mut best = (f64::INFINITY, usize::MAX);
-            for (i, ((a, b), c)) in axes.iter().zip(&model.capsules).enumerate() {
-                let ab = b - a;
-                let s = segment_parameter(x, a, &ab, ab.norm_squared());
-                let sd = (x - (a + ab * s)).norm() - (c.ra + (c.rb - c.ra) * s);
-                if sd < best.0 {
-                    best = (sd, i);
-                }
-            }
-            if best.1 == usize::MAX || best.0 > 2.0 * voxel {
+        let near = super::fit::nearest_capsules(model, &world, &d.points);
+        for (x, &(sd, c)) in d.points.iter().zip(&near) {
+            if sd > 2.0 * voxel {
                 continue;
             }
-            let j = model.capsules[best.1].joint;
+            let j = model.capsules[c].joint;
             if movable[j] {
                 members[j].push(*x);
             }

@@ -17,10 +17,27 @@
 //! world-frame rotation vector `delta_j` per joint, applied to that joint's
 //! local rotation (`L_j <- exp(W_p^T delta_j) L_j`), which turns the whole
 //! subtree about the joint's centre `c_j`. A point `p` carried by joint `k`
-//! then moves by `tau + sum_{j in chain(k)} delta_j x (p - c_j)`, so the
-//! residual's Jacobian blocks are `-n / s` for `tau` and
-//! `(n x (q - c_j)) / s` for `delta_j` (`n` the unit normal from the axis
-//! to the voxel, `s` the voxel size).
+//! then moves by `tau + sum_{j in chain(k)} delta_j x (p - c_j)`; moving
+//! the capsule so is moving the voxel by the opposite, so the residual's
+//! Jacobian blocks are `-g / s` for `tau` and `(g x (x - c_j)) / s` for
+//! `delta_j`, `s` the voxel size and `g` the unit normal `n` from the axis
+//! to the voxel.
+//!
+//! On a tapered capsule the exact gradient of the signed distance is
+//! `n - R' ab / |ab|^2` (`R'` the taper `R_b - R_a`) where the closest axis
+//! point is inside the segment. The fit deliberately uses `n` alone: the
+//! exact term lets the fit slide a capsule along its own axis to match
+//! its measured taper, which tells nothing about the pose. Measured: with
+//! the exact term the real-motion report's mean leaf error rose from 2.36
+//! to 2.54 voxels and the presets met their goals in 5 runs of 28 instead
+//! of 7. Steps are still accepted only when the true robust cost falls.
+//!
+//! **Cost per linearisation.** Every block is linear in the 6-vector
+//! `phi = (g, g x x) / s`, so points are summed per carrying joint into
+//! `sum w phi phi^T` and the normal equations assembled per joint; and
+//! each point searches only the capsules listed for it as possibly nearest
+//! (`Candidates`), relisted when the model has moved too far for the
+//! lists to stay exact.
 //!
 //! (Graduated non-convexity, widening sigma at the start, was tried and
 //! dropped: at 4 sigma a ghost blob beside a hand is an inlier and drags
@@ -31,7 +48,7 @@
 //! kept only when the robust cost falls (LM damping otherwise grows).
 
 use super::body::{segment_parameter, BodyModel, Pose, WorldPose};
-use nalgebra::{DMatrix, DVector, UnitQuaternion, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3x6, Matrix6, UnitQuaternion, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the per-frame fit.
@@ -146,14 +163,10 @@ fn axes(model: &BodyModel, world: &WorldPose) -> Vec<Axis> {
 
 /// Signed distance (mm) of `x` to the union of capsules: (distance,
 /// capsule, closest axis point). `hint` is tried first and prunes the rest
-/// by their bounding spheres.
+/// by their bounding spheres; ties go to the lower index.
 #[inline]
 fn nearest(x: &Vector3<f64>, axes: &[Axis], hint: usize) -> (f64, usize, Vector3<f64>) {
-    let eval = |c: &Axis| {
-        let s = segment_parameter(x, &c.a, &c.ab, c.ab2);
-        let q = c.a + c.ab * s;
-        ((x - q).norm() - (c.ra + c.dr * s), q)
-    };
+    let eval = |c: &Axis| signed_distance(x, c);
     let h = hint.min(axes.len() - 1);
     let (mut best, mut q_best) = eval(&axes[h]);
     let mut best_c = h;
@@ -168,7 +181,8 @@ fn nearest(x: &Vector3<f64>, axes: &[Axis], hint: usize) -> (f64, usize, Vector3
             continue;
         }
         let (d, q) = eval(c);
-        if d < best {
+        // Ties go to the lower index, as in a plain scan over the capsules.
+        if d < best || (d == best && i < best_c) {
             best = d;
             best_c = i;
             q_best = q;
@@ -177,22 +191,149 @@ fn nearest(x: &Vector3<f64>, axes: &[Axis], hint: usize) -> (f64, usize, Vector3
     (best, best_c, q_best)
 }
 
-/// Robust data cost per point at `world` (and the nearest capsule of every
-/// point in `hints`).
+/// The capsules that can be nearest to each point while the model stays
+/// near the pose they were listed at.
+///
+/// A capsule's signed distance at `x` lies between `e - r_max` and
+/// `e - r_min`, `e` the distance from `x` to its axis segment. At listing,
+/// with `h` the nearest capsule, point `x` keeps every capsule `c` with
+/// `e_c - r_max,c <= e_h - r_min,h + margin`. If no axis end has moved by
+/// more than `delta` since (so no segment point has, and every `e` has
+/// changed by at most `delta`), a capsule left out is still farther than
+/// the nearest while `2 delta < margin`: the search over the short list is
+/// exact, and the lists are rebuilt when a step moves the model farther.
+struct Candidates {
+    /// Capsule axis ends at listing.
+    ends: Vec<(Vector3<f64>, Vector3<f64>)>,
+    /// `list[start[i]..start[i + 1]]`: point `i`'s capsules, nearest first.
+    start: Vec<u32>,
+    list: Vec<u16>,
+    margin: f64,
+}
+
+impl Candidates {
+    fn new(margin: f64) -> Candidates {
+        Candidates {
+            ends: Vec::new(),
+            start: Vec::new(),
+            list: Vec::new(),
+            margin,
+        }
+    }
+
+    /// Lists again unless every capsule of `ax` is within `margin / 2` of
+    /// where it was listed.
+    fn refresh(&mut self, ax: &[Axis], points: &[Vector3<f64>]) {
+        let valid = self.ends.len() == ax.len()
+            && self.start.len() == points.len() + 1
+            && ax.iter().zip(&self.ends).all(|(c, (a0, b0))| {
+                let m = (c.a - a0).norm().max((c.a + c.ab - b0).norm());
+                2.0 * m < self.margin
+            });
+        if valid {
+            return;
+        }
+        debug_assert!(ax.len() <= usize::from(u16::MAX));
+        self.ends = ax.iter().map(|c| (c.a, c.a + c.ab)).collect();
+        self.start.clear();
+        self.list.clear();
+        self.start.push(0);
+        let axis_distance = |x: &Vector3<f64>, c: &Axis| {
+            let s = segment_parameter(x, &c.a, &c.ab, c.ab2);
+            (x - (c.a + c.ab * s)).norm()
+        };
+        let mut hint = 0;
+        for x in points {
+            let (_, h, _) = nearest(x, ax, hint);
+            hint = h;
+            self.list.push(h as u16);
+            let c = &ax[h];
+            let reach = axis_distance(x, c) - c.ra.min(c.ra + c.dr) + self.margin;
+            for (i, a) in ax.iter().enumerate() {
+                if i == h {
+                    continue;
+                }
+                // `|x - centre| - slack` is a lower bound of `e - r_max`.
+                let t = reach + a.slack;
+                if t <= 0.0 || (x - a.centre).norm_squared() >= t * t {
+                    continue;
+                }
+                if axis_distance(x, a) - a.ra.max(a.ra + a.dr) <= reach {
+                    self.list.push(i as u16);
+                }
+            }
+            self.start.push(self.list.len() as u32);
+        }
+    }
+
+    /// The nearest capsule to point `i` (`x`): as [`nearest`].
+    #[inline]
+    fn nearest(&self, i: usize, x: &Vector3<f64>, ax: &[Axis]) -> (f64, usize, Vector3<f64>) {
+        let list = &self.list[self.start[i] as usize..self.start[i + 1] as usize];
+        let mut best_c = list[0] as usize;
+        let (mut best, mut q_best) = signed_distance(x, &ax[best_c]);
+        for &c in &list[1..] {
+            let (d, q) = signed_distance(x, &ax[c as usize]);
+            if d < best || (d == best && (c as usize) < best_c) {
+                (best, best_c, q_best) = (d, c as usize, q);
+            }
+        }
+        (best, best_c, q_best)
+    }
+}
+
+/// Signed distance (mm) of `x` to one capsule, and the closest axis point.
+#[inline]
+fn signed_distance(x: &Vector3<f64>, c: &Axis) -> (f64, Vector3<f64>) {
+    let s = segment_parameter(x, &c.a, &c.ab, c.ab2);
+    let q = c.a + c.ab * s;
+    ((x - q).norm() - (c.ra + c.dr * s), q)
+}
+
+/// The nearest capsule (index into `model.capsules`) and the signed
+/// distance (mm) to it of every point at `world`: the exact minimum over
+/// the capsules, pruned by their bounding spheres (points in scan order
+/// start from the previous point's nearest). Empty if the model has no
+/// capsules.
+pub fn nearest_capsules(
+    model: &BodyModel,
+    world: &WorldPose,
+    points: &[Vector3<f64>],
+) -> Vec<(f64, usize)> {
+    let ax = axes(model, world);
+    if ax.is_empty() {
+        return Vec::new();
+    }
+    let mut hint = 0;
+    points
+        .iter()
+        .map(|x| {
+            let (d, c, _) = nearest(x, &ax, hint);
+            hint = c;
+            (d, c)
+        })
+        .collect()
+}
+
+/// Robust data cost per point at `world`, and the share of points within
+/// one voxel of the model's surface. Points come in scan order, so each
+/// point's search starts from the previous point's nearest capsule.
 pub fn data_cost(
     model: &BodyModel,
     world: &WorldPose,
     data: &FrameData,
     sigma_voxels: f64,
-    hints: &mut [usize],
 ) -> (f64, f64) {
     let ax = axes(model, world);
+    if ax.is_empty() {
+        return (0.0, 0.0);
+    }
     let inv = 1.0 / data.voxel_size;
     let s2 = sigma_voxels * sigma_voxels;
-    let (mut cost, mut covered) = (0.0, 0usize);
-    for (x, h) in data.points.iter().zip(hints.iter_mut()) {
-        let (d, c, _) = nearest(x, &ax, *h);
-        *h = c;
+    let (mut cost, mut covered, mut hint) = (0.0, 0usize, 0);
+    for x in &data.points {
+        let (d, c, _) = nearest(x, &ax, hint);
+        hint = c;
         let r = d * inv;
         cost += r * r / (1.0 + r * r / s2);
         covered += usize::from(r.abs() <= 1.0);
@@ -230,7 +371,7 @@ fn linearise(
     data: &FrameData,
     prior: Option<&Pose>,
     params: &FitParams,
-    hints: &mut [usize],
+    cands: &mut Candidates,
 ) -> (DMatrix<f64>, DVector<f64>, f64) {
     let nj = model.joints.len();
     let np = 3 + 3 * nj;
@@ -238,13 +379,20 @@ fn linearise(
     let ax = axes(model, &world);
     let inv = 1.0 / data.voxel_size;
     let s2 = params.sigma_voxels * params.sigma_voxels;
-    let mut h = DMatrix::<f64>::zeros(np, np);
-    let mut b = DVector::<f64>::zeros(np);
+    // Every Jacobian block of a point is linear in one 6-vector
+    // `phi = (g, g x x) / s` (`g` the unit normal): the
+    // root's is `-g / s` and joint `j`'s is
+    // `(g x (x - c_j)) / s = [c_j]x g / s + (g x x) / s`. So the points
+    // are summed per carrying joint into `M = sum w phi phi^T` and
+    // `g = sum w r phi` (6x6 and 6), and the blocks of `J^T W J` are
+    // assembled once per joint at the end: O(36) per point instead of
+    // O(chain^2).
+    let mut moments = vec![Matrix6::<f64>::zeros(); nj];
+    let mut forces = vec![Vector6::<f64>::zeros(); nj];
     let mut cost = 0.0;
-    let mut blocks: Vec<(usize, Vector3<f64>)> = Vec::with_capacity(16);
-    for (x, hint) in data.points.iter().zip(hints.iter_mut()) {
-        let (d, c, q) = nearest(x, &ax, *hint);
-        *hint = c;
+    cands.refresh(&ax, &data.points);
+    for (i, x) in data.points.iter().enumerate() {
+        let (d, c, q) = cands.nearest(i, x, &ax);
         let diff = x - q;
         let dist = diff.norm();
         let r = d * inv;
@@ -254,32 +402,59 @@ fn linearise(
             continue;
         }
         let w = 1.0 / ((1.0 + rr / s2) * (1.0 + rr / s2));
-        let n = diff / dist;
-        blocks.clear();
-        blocks.push((0, -n * inv));
-        for &j in &chains[ax[c].joint] {
-            blocks.push((3 + 3 * j, n.cross(&(q - world.positions[j])) * inv));
+        // The unit normal stands for the signed distance's gradient: the
+        // taper's slope along the axis is left out (see the module doc).
+        let g = diff * (inv / dist);
+        let m = g.cross(x);
+        let phi = Vector6::new(g.x, g.y, g.z, m.x, m.y, m.z);
+        let k = ax[c].joint;
+        moments[k].ger(w, &phi, &phi, 1.0);
+        forces[k].axpy(w * r, &phi, 1.0);
+    }
+    let mut h = DMatrix::<f64>::zeros(np, np);
+    let mut b = DVector::<f64>::zeros(np);
+    // Block maps `A` with `J_block = A phi`: `[-I 0]` for the root
+    // translation, `[[c_j]x I]` for joint `j`.
+    let map = |j: Option<usize>| -> Matrix3x6<f64> {
+        let mut a = Matrix3x6::<f64>::zeros();
+        match j {
+            None => a.fixed_view_mut::<3, 3>(0, 0).fill_with_identity(),
+            Some(j) => {
+                a.fixed_view_mut::<3, 3>(0, 0)
+                    .copy_from(&world.positions[j].cross_matrix());
+                a.fixed_view_mut::<3, 3>(0, 3).fill_with_identity();
+            }
         }
-        // Upper block triangle of w J^T J, straight into the column-major
-        // storage (blocks come in increasing parameter order).
-        let hs = h.as_mut_slice();
-        for (bi, &(i0, ji)) in blocks.iter().enumerate() {
-            let wj = ji * w;
-            b[i0] -= wj.x * r;
-            b[i0 + 1] -= wj.y * r;
-            b[i0 + 2] -= wj.z * r;
-            for &(k0, jk) in &blocks[bi..] {
-                for v in 0..3 {
-                    let col = (k0 + v) * np + i0;
-                    let c = jk[v];
-                    hs[col] += wj.x * c;
-                    hs[col + 1] += wj.y * c;
-                    hs[col + 2] += wj.z * c;
-                }
+        if j.is_none() {
+            a.neg_mut();
+        }
+        a
+    };
+    let mut blocks: Vec<(usize, Matrix3x6<f64>)> = Vec::with_capacity(16);
+    for k in 0..nj {
+        if forces[k] == Vector6::zeros() && moments[k] == Matrix6::zeros() {
+            continue;
+        }
+        blocks.clear();
+        blocks.push((0, map(None)));
+        for &j in &chains[k] {
+            blocks.push((3 + 3 * j, map(Some(j))));
+        }
+        for (bi, (i0, ai)) in blocks.iter().enumerate() {
+            let am = ai * moments[k];
+            let gi = ai * forces[k];
+            for v in 0..3 {
+                b[i0 + v] -= gi[v];
+            }
+            for (k0, ak) in &blocks[bi..] {
+                let blk = am * ak.transpose();
+                let mut view = h.fixed_view_mut::<3, 3>(*i0, *k0);
+                view += blk;
             }
         }
     }
-    // Mirror the upper block triangle.
+    // Mirror the upper block triangle (blocks come in increasing
+    // parameter order along a chain).
     for i in 0..np {
         for k in 0..i {
             h[(i, k)] = h[(k, i)];
@@ -309,32 +484,6 @@ fn linearise(
     (h, b, cost)
 }
 
-/// Total cost (data + prior) at `pose`.
-#[allow(dead_code)]
-fn total_cost(
-    model: &BodyModel,
-    pose: &Pose,
-    data: &FrameData,
-    prior: Option<&Pose>,
-    params: &FitParams,
-    hints: &mut [usize],
-) -> f64 {
-    let world = model.world(pose);
-    let (mut cost, _) = data_cost(model, &world, data, params.sigma_voxels, hints);
-    if let Some(prior) = prior {
-        let inv = 1.0 / data.voxel_size;
-        for (blk, gv) in prior_targets(pose, &world, prior, model).iter().enumerate() {
-            let lam = if blk == 0 {
-                params.translation_prior * inv * inv
-            } else {
-                params.rotation_prior
-            };
-            cost += lam * gv.norm_squared();
-        }
-    }
-    cost
-}
-
 /// Applies a step to `pose`.
 fn apply(model: &BodyModel, pose: &Pose, step: &DVector<f64>) -> Pose {
     let world = model.world(pose);
@@ -351,6 +500,10 @@ fn apply(model: &BodyModel, pose: &Pose, step: &DVector<f64>) -> Pose {
     out
 }
 
+/// Capsules are listed as candidates per point within this many voxels of
+/// the nearest (so the list stays exact until a capsule moves by half).
+const CANDIDATE_MARGIN_VOXELS: f64 = 2.0;
+
 /// Fits `model` to `data` from `start`, with an optional temporal prior.
 pub fn fit_pose(
     model: &BodyModel,
@@ -360,64 +513,185 @@ pub fn fit_pose(
     prior: Option<&Pose>,
     params: &FitParams,
 ) -> FitResult {
-    let mut hints = vec![0usize; data.points.len()];
     let mut pose = start.clone();
     let mut iterations = 0;
-    if !data.points.is_empty() && !model.capsules.is_empty() {
-        {
-            let stage_params = *params;
-            let budget = params.max_iterations;
-            let (mut h, mut b, mut cost) =
-                linearise(model, chains, &pose, data, prior, &stage_params, &mut hints);
-            let mut mu = 1e-4;
-            while iterations < budget.min(params.max_iterations) {
-                iterations += 1;
-                let mut damped = h.clone();
-                for i in 0..damped.nrows() {
-                    damped[(i, i)] += mu * (h[(i, i)] + 1e-6);
-                }
-                let Some(chol) = damped.cholesky() else {
-                    mu *= 10.0;
-                    continue;
-                };
-                let step = chol.solve(&b);
-                let trial = apply(model, &pose, &step);
-                // The trial's linearisation carries its cost: one pass over
-                // the voxels per iteration.
-                let mut trial_hints = hints.clone();
-                let (th, tb, trial_cost) = linearise(
-                    model,
-                    chains,
-                    &trial,
-                    data,
-                    prior,
-                    &stage_params,
-                    &mut trial_hints,
-                );
-                if trial_cost < cost {
-                    let gain = cost - trial_cost;
-                    pose = trial;
-                    hints = trial_hints;
-                    (h, b, cost) = (th, tb, trial_cost);
-                    mu = (mu / 3.0).max(1e-7);
-                    if gain < 1e-4 * cost.max(1e-9) || step.norm() < 1e-6 {
-                        break;
-                    }
-                } else {
-                    mu *= 4.0;
-                    if mu > 1e4 {
-                        break;
-                    }
-                }
+    if data.points.is_empty() || model.capsules.is_empty() {
+        let world = model.world(&pose);
+        let (cost, coverage) = data_cost(model, &world, data, params.sigma_voxels);
+        return FitResult {
+            pose,
+            cost,
+            coverage,
+            iterations,
+        };
+    }
+    let mut cands = Candidates::new(CANDIDATE_MARGIN_VOXELS * data.voxel_size);
+    let (mut h, mut b, mut cost) = linearise(model, chains, &pose, data, prior, params, &mut cands);
+    let mut mu = 1e-4;
+    while iterations < params.max_iterations {
+        iterations += 1;
+        let mut damped = h.clone();
+        for i in 0..damped.nrows() {
+            damped[(i, i)] += mu * (h[(i, i)] + 1e-6);
+        }
+        let Some(chol) = damped.cholesky() else {
+            mu *= 10.0;
+            continue;
+        };
+        let step = chol.solve(&b);
+        let trial = apply(model, &pose, &step);
+        // The trial's linearisation carries its cost: one pass over the
+        // voxels per iteration.
+        let (th, tb, trial_cost) =
+            linearise(model, chains, &trial, data, prior, params, &mut cands);
+        if trial_cost < cost {
+            let gain = cost - trial_cost;
+            pose = trial;
+            (h, b, cost) = (th, tb, trial_cost);
+            mu = (mu / 3.0).max(1e-7);
+            if gain < 1e-4 * cost.max(1e-9) || step.norm() < 1e-6 {
+                break;
+            }
+        } else {
+            mu *= 4.0;
+            if mu > 1e4 {
+                break;
             }
         }
     }
-    let world = model.world(&pose);
-    let (cost, coverage) = data_cost(model, &world, data, params.sigma_voxels, &mut hints);
+    // The data term alone at the fitted pose, and its coverage.
+    let ax = axes(model, &model.world(&pose));
+    cands.refresh(&ax, &data.points);
+    let inv = 1.0 / data.voxel_size;
+    let s2 = params.sigma_voxels * params.sigma_voxels;
+    let (mut cost, mut covered) = (0.0, 0usize);
+    for (i, x) in data.points.iter().enumerate() {
+        let r = cands.nearest(i, x, &ax).0 * inv;
+        cost += r * r / (1.0 + r * r / s2);
+        covered += usize::from(r.abs() <= 1.0);
+    }
+    let n = data.points.len() as f64;
     FitResult {
         pose,
-        cost,
-        coverage,
+        cost: cost / n,
+        coverage: covered as f64 / n,
         iterations,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::MotionJoint;
+
+    /// A bent three-link chain with a capsule per link (optionally
+    /// tapered), and points on a grid around it (every 7 mm in a box that holds the chain).
+    fn chain(tapered: bool) -> (BodyModel, Vec<Vec<usize>>, FrameData, Pose) {
+        let j = |name: &str, parent, offset, end| MotionJoint {
+            name: String::from(name),
+            parent,
+            offset,
+            end_site: end,
+            track_link: None,
+        };
+        let joints = vec![
+            j("root", None, [0.0; 3], None),
+            j("a", Some(0), [100.0, 0.0, 0.0], None),
+            j("b", Some(1), [80.0, 30.0, 0.0], Some([60.0, -20.0, 10.0])),
+        ];
+        let mut model = BodyModel::with_link_capsules(joints, 18.0);
+        // Tapered, some wider at the far end and some at the near end.
+        for (i, c) in model.capsules.iter_mut().enumerate().filter(|_| tapered) {
+            c.ra = 10.0 + 9.0 * i as f64;
+            c.rb = 30.0 - 8.0 * i as f64;
+        }
+        let chains = model.chains();
+        let mut points = Vec::new();
+        for x in -40..=40 {
+            for y in -10..=10 {
+                for z in -6..=6 {
+                    points.push(Vector3::new(x as f64, y as f64, z as f64) * 7.0);
+                }
+            }
+        }
+        let pose = Pose {
+            root: Vector3::new(5.0, -3.0, 2.0),
+            local: vec![
+                UnitQuaternion::from_scaled_axis(Vector3::new(0.1, 0.2, -0.1)),
+                UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.5)),
+                UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -0.2, 0.0)),
+            ],
+        };
+        let data = FrameData {
+            points,
+            voxel_size: 10.0,
+        };
+        (model, chains, data, pose)
+    }
+
+    #[test]
+    fn the_candidate_lists_give_the_exact_nearest_capsule() {
+        let (model, _, data, pose) = chain(true);
+        let mut cands = Candidates::new(CANDIDATE_MARGIN_VOXELS * data.voxel_size);
+        let ax0 = axes(&model, &model.world(&pose));
+        cands.refresh(&ax0, &data.points);
+        let listed = cands.list.len();
+        // Small steps keep the lists; a large one rebuilds them. Either
+        // way every point's nearest capsule and distance are exact.
+        for (k, scale) in [0.02, 0.05, 0.08, 0.5, 0.01].into_iter().enumerate() {
+            let step = DVector::from_fn(12, |i, _| {
+                let v = ((i * 7 + k * 3) % 5) as f64 - 2.0;
+                if i < 3 {
+                    v * scale * 10.0
+                } else {
+                    v * scale
+                }
+            });
+            let moved = apply(&model, &pose, &step);
+            let ax = axes(&model, &model.world(&moved));
+            cands.refresh(&ax, &data.points);
+            for (i, x) in data.points.iter().enumerate() {
+                let (d, c, _) = cands.nearest(i, x, &ax);
+                let (d0, c0, _) = nearest(x, &ax, 0);
+                assert!((d - d0).abs() < 1e-9, "point {i} step {k}: {d} vs {d0}");
+                assert!(c == c0 || (d - d0).abs() < 1e-12);
+            }
+        }
+        // The lists are short: most points have one candidate.
+        assert!(listed < 2 * data.points.len(), "{listed} candidates");
+    }
+
+    #[test]
+    fn the_gauss_newton_gradient_is_the_robust_cost_gradient() {
+        // b = -sum w J r / n and d/dp sum rho(r) / n = 2 sum w r J / n for
+        // the Geman-McClure loss, so b = -grad / 2 (no prior). Exact on
+        // untapered capsules (on tapered ones the Jacobian leaves the
+        // taper's slope out on purpose).
+        let (model, chains, data, pose) = chain(false);
+        let params = FitParams::default();
+        let mut cands = Candidates::new(CANDIDATE_MARGIN_VOXELS * data.voxel_size);
+        let (h, b, cost) = linearise(&model, &chains, &pose, &data, None, &params, &mut cands);
+        let cost_at = |step: &DVector<f64>| {
+            let p = apply(&model, &pose, step);
+            data_cost(&model, &model.world(&p), &data, params.sigma_voxels).0
+        };
+        assert!((cost - cost_at(&DVector::zeros(12))).abs() < 1e-12);
+        for k in 0..12 {
+            let eps = if k < 3 { 1e-4 } else { 1e-6 };
+            let mut e = DVector::zeros(12);
+            e[k] = eps;
+            let plus = cost_at(&e);
+            e[k] = -eps;
+            let minus = cost_at(&e);
+            let numeric = (plus - minus) / (2.0 * eps);
+            assert!(
+                (numeric + 2.0 * b[k]).abs() < 1e-4 * (1.0 + numeric.abs()),
+                "parameter {k}: numeric {numeric}, analytic {}",
+                -2.0 * b[k]
+            );
+        }
+        // H is symmetric positive semi-definite.
+        assert!((&h - h.transpose()).abs().max() < 1e-9);
+        assert!(h.symmetric_eigenvalues().min() > -1e-9);
     }
 }

@@ -385,22 +385,9 @@ fn unexplained_pieces(
 ) -> Vec<Piece> {
     let v = data.voxel_size;
     let world = model.world(pose);
-    let axes = model.capsule_axes(&world);
-    let nearest = |x: &Vector3<f64>| -> (f64, usize) {
-        let mut best = (f64::INFINITY, 0usize);
-        for (i, ((a, b), c)) in axes.iter().zip(&model.capsules).enumerate() {
-            let ab = b - a;
-            let s = segment_parameter(x, a, &ab, ab.norm_squared());
-            let sd = (x - (a + ab * s)).norm() - (c.ra + (c.rb - c.ra) * s);
-            if sd < best.0 {
-                best = (sd, i);
-            }
-        }
-        best
-    };
+    let near = super::fit::nearest_capsules(model, &world, &data.points);
     let mut far: Vec<(Vector3<f64>, f64, usize)> = Vec::new();
-    for x in &data.points {
-        let (d, i) = nearest(x);
+    for (x, &(d, i)) in data.points.iter().zip(&near) {
         if d > params.outside_voxels * v {
             far.push((*x, d, i));
         }
@@ -849,22 +836,13 @@ pub fn split_bent_links(
         let Some(d) = data[t] else { continue };
         let v = d.voxel_size;
         let world = model.world(&poses[t]);
-        let axes = model.capsule_axes(&world);
         let mut mine: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); leaves.len()];
-        for x in &d.points {
-            let mut best = (f64::INFINITY, 0usize);
-            for (i, ((a, b), c)) in axes.iter().zip(&model.capsules).enumerate() {
-                let ab = b - a;
-                let s = segment_parameter(x, a, &ab, ab.norm_squared());
-                let sd = (x - (a + ab * s)).norm() - (c.ra + (c.rb - c.ra) * s);
-                if sd < best.0 {
-                    best = (sd, i);
-                }
-            }
-            if best.0 > 1.5 * v {
+        let near = super::fit::nearest_capsules(model, &world, &d.points);
+        for (x, &(sd, c)) in d.points.iter().zip(&near) {
+            if sd > 1.5 * v {
                 continue;
             }
-            let j = model.capsules[best.1].joint;
+            let j = model.capsules[c].joint;
             if let Some(l) = leaves.iter().position(|&x| x == j) {
                 mine[l].push(world.rotations[j].inverse() * (x - world.positions[j]));
             }
@@ -1079,24 +1057,12 @@ pub fn split_trunk_links(
     for &t in frames {
         let Some(d) = data[t] else { continue };
         let world = model.world(&poses[t]);
-        let axes = model.capsule_axes(&world);
-        for x in &d.points {
-            let mut best = (f64::INFINITY, usize::MAX);
-            for (i, ((a, b), cap)) in axes.iter().zip(&model.capsules).enumerate() {
-                let ab = b - a;
-                let s = segment_parameter(x, a, &ab, ab.norm_squared());
-                let sd = (x - (a + ab * s)).norm() - (cap.ra + (cap.rb - cap.ra) * s);
-                if sd < best.0 {
-                    best = (sd, i);
-                }
-            }
-            if best.0 > 1.5 * voxel {
+        let near = super::fit::nearest_capsules(model, &world, &d.points);
+        for (x, &(sd, nc)) in d.points.iter().zip(&near) {
+            if sd > 1.5 * voxel {
                 continue;
             }
-            if let Some(k) = candidates
-                .iter()
-                .position(|(_, caps)| caps.contains(&best.1))
-            {
+            if let Some(k) = candidates.iter().position(|(_, caps)| caps.contains(&nc)) {
                 let c = candidates[k].0;
                 let p = model.joints[c].parent.expect("candidates have parents");
                 let y = world.rotations[p].inverse() * (x - world.positions[p]);

@@ -319,22 +319,13 @@ fn measure_shapes_with(
         for &t in frames {
             let Some(d) = data[t] else { continue };
             let world = model.world(&poses[t]);
-            let ax = model.capsule_axes(&world);
-            for x in &d.points {
+            let near = fit::nearest_capsules(model, &world, &d.points);
+            for (x, &(sd, c)) in d.points.iter().zip(&near) {
                 // Carried by the joint of the nearest capsule surface.
-                let mut best = (f64::INFINITY, 0usize);
-                for ((a, b), c) in ax.iter().zip(&model.capsules) {
-                    let ab = b - a;
-                    let s = segment_parameter(x, a, &ab, ab.norm_squared());
-                    let sd = (x - (a + ab * s)).norm() - (c.ra + (c.rb - c.ra) * s);
-                    if sd < best.0 {
-                        best = (sd, c.joint);
-                    }
-                }
-                if best.0 > gate {
+                if sd > gate {
                     continue;
                 }
-                let j = best.1;
+                let j = model.capsules[c].joint;
                 if carriers[j] {
                     local[j].push(world.rotations[j].inverse() * (x - world.positions[j]));
                 }
@@ -1173,15 +1164,7 @@ fn merge_like(from: &[MotionJoint], to: &BodyModel, poses: &mut [Pose]) {
 
 /// Mean data cost of `model` posed by `pose` on `data`.
 pub fn pose_cost(model: &BodyModel, pose: &Pose, data: &FrameData, params: &FitParams) -> f64 {
-    let mut hints = vec![0; data.points.len()];
-    data_cost(
-        model,
-        &model.world(pose),
-        data,
-        params.sigma_voxels,
-        &mut hints,
-    )
-    .0
+    data_cost(model, &model.world(pose), data, params.sigma_voxels).0
 }
 
 /// Rotation angle (degrees) of a unit quaternion.

@@ -2,7 +2,8 @@
 //! the previous frame's pose, at 20 mm (about 7.5k voxels) and 10 mm,
 //! against pass 1 (the NSS solver) on the same frame in the same run; the
 //! live tracker's call per frame; and
-//! the whole tracking pass (shapes, two tracks) over 60 frames at 20 mm.
+//! the whole tracking pass (shapes, two tracks) over 60 frames at 20 mm;
+//! and a whole solve (passes 1 to 4) of 300 frames at 20 mm on two threads.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
@@ -85,6 +86,23 @@ fn bench(c: &mut Criterion) {
             });
         }
     }
+    // The whole of `voxkin solve` but the file I/O: 300 frames at 20 mm,
+    // passes 1 to 4, on two threads (the budget is 2 s wall on two
+    // cores).
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let n = 300;
+    let s = preset("human_jumping_jacks", n).unwrap();
+    let vols: Vec<_> = (0..n).map(|t| s.scan(t, 20.0).unwrap()).collect();
+    g.bench_function("solve_300_frames_20mm_2threads", |b| {
+        b.iter(|| {
+            two.install(|| {
+                solve_sequence(black_box(&vols), &solver, &SequenceParams::default()).unwrap()
+            })
+        })
+    });
     g.finish();
 }
 

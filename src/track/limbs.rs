@@ -985,6 +985,99 @@ fn insert_joint_before(
     c
 }
 
+/// Gives a shared branching point its own joint: when several links of
+/// joint `p` end at one place (their joints within `radius_voxels` of
+/// their mean, which lies at least `min_link_voxels` from `p`), as pass 2
+/// draws a trunk from the pelvis to each shoulder and to the neck, the
+/// branching point becomes one joint (a chest) carrying those links, so
+/// the trunk can bend there. The capsules of `p` along those links past
+/// half-way move with it. Returns the joints inserted.
+pub fn join_shared_branch_points(
+    model: &mut BodyModel,
+    poses: &mut [Pose],
+    seeds: &mut [Option<Pose>],
+    voxel: f64,
+    radius_voxels: f64,
+    min_link_voxels: f64,
+) -> usize {
+    let mut inserted = 0;
+    // One branching point at a time: indices shift with every insertion.
+    'again: loop {
+        let children = model.children();
+        for p in 0..model.joint_count() {
+            let kids = &children[p];
+            if kids.len() < 2 {
+                continue;
+            }
+            let off = |k: usize| Vector3::from(model.joints[k].offset);
+            // The largest group of children within the radius of its mean
+            // (grown from each child's nearest neighbours).
+            let mut best: Vec<usize> = Vec::new();
+            for &k in kids {
+                let mut group: Vec<usize> = kids
+                    .iter()
+                    .copied()
+                    .filter(|&i| (off(i) - off(k)).norm() <= 2.0 * radius_voxels * voxel)
+                    .collect();
+                loop {
+                    let mean =
+                        group.iter().map(|&i| off(i)).sum::<Vector3<f64>>() / group.len() as f64;
+                    let Some((worst, d)) = group
+                        .iter()
+                        .map(|&i| (i, (off(i) - mean).norm()))
+                        .max_by(|a, b| a.1.total_cmp(&b.1))
+                    else {
+                        break;
+                    };
+                    if d <= radius_voxels * voxel {
+                        break;
+                    }
+                    group.retain(|&i| i != worst);
+                }
+                if group.len() > best.len() {
+                    best = group;
+                }
+            }
+            if best.len() < 2 {
+                continue;
+            }
+            let mean = best.iter().map(|&i| off(i)).sum::<Vector3<f64>>() / best.len() as f64;
+            if mean.norm() < min_link_voxels * voxel {
+                continue;
+            }
+            let link: Vec<Option<usize>> = (0..model.capsules.len())
+                .map(|i| capsule_link(model, &children, i))
+                .collect();
+            let unit = mean.normalize();
+            let caps: Vec<usize> = (0..model.capsules.len())
+                .filter(|&i| {
+                    let c = &model.capsules[i];
+                    let mid = 0.5 * (Vector3::from(c.a) + Vector3::from(c.b));
+                    c.joint == p
+                        && link[i].is_some_and(|k| best.contains(&k))
+                        && mid.dot(&unit) > 0.5 * mean.norm()
+                })
+                .collect();
+            let first = *best.iter().min().expect("two children");
+            let k = insert_joint_before(model, poses, seeds, first, mean, &caps);
+            for &c in &best {
+                // Indices at or past the insertion moved up by one.
+                let c = if c >= first { c + 1 } else { c };
+                if c == k + 1 && model.joints[c].parent == Some(k) {
+                    continue;
+                }
+                let j = &mut model.joints[c];
+                j.offset = (Vector3::from(j.offset) - mean).into();
+                j.parent = Some(k);
+            }
+            inserted += 1;
+            continue 'again;
+        }
+        break;
+    }
+    inserted
+}
+
 /// Gives every limb segment that the model carries rigidly on a trunk its
 /// own joint: a link from the root, or from a joint with several links,
 /// that is long for its thickness (`min_elongation` times its capsules'
@@ -1599,6 +1692,82 @@ mod tests {
         // A second call finds nothing more to split.
         assert_eq!(
             split_trunk_links(&mut m, &mut poses, &mut seeds, &data, &[0, 1, 2], 2.5),
+            0
+        );
+    }
+
+    /// A trunk drawn from the pelvis to each shoulder and to the neck (three
+    /// links ending within a voxel of one another) gets one chest joint
+    /// carrying all three; the legs, far apart at the hips, stay.
+    #[test]
+    fn links_ending_at_one_place_share_a_new_joint_there() {
+        let root = MotionJoint {
+            name: "root".into(),
+            parent: None,
+            offset: [0.0; 3],
+            end_site: None,
+            track_link: None,
+        };
+        let mut m = BodyModel {
+            joints: vec![
+                root,
+                joint("l_leg", [90.0, -100.0, 0.0], [0.0, -800.0, 0.0]),
+                joint("l_arm", [10.0, 400.0, -10.0], [300.0, 0.0, 0.0]),
+                joint("r_leg", [-90.0, -100.0, 0.0], [0.0, -800.0, 0.0]),
+                joint("r_arm", [-8.0, 395.0, 5.0], [-300.0, 0.0, 0.0]),
+                joint("head", [0.0, 410.0, 2.0], [0.0, 250.0, 0.0]),
+            ],
+            capsules: vec![
+                cap(0, [0.0, -50.0, 0.0], [0.0, 180.0, 0.0], 110.0),
+                cap(0, [0.0, 180.0, 0.0], [0.0, 400.0, 0.0], 120.0),
+                cap(1, [0.0; 3], [0.0, -800.0, 0.0], 60.0),
+                cap(2, [0.0; 3], [300.0, 0.0, 0.0], 40.0),
+                cap(3, [0.0; 3], [0.0, -800.0, 0.0], 60.0),
+                cap(4, [0.0; 3], [-300.0, 0.0, 0.0], 40.0),
+                cap(5, [0.0; 3], [0.0, 250.0, 0.0], 80.0),
+            ],
+        };
+        let turn = |deg: f64| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), deg.to_radians());
+        let mut poses = vec![Pose {
+            root: Vector3::new(5.0, 900.0, -3.0),
+            local: vec![
+                turn(10.0),
+                turn(-5.0),
+                turn(30.0),
+                turn(4.0),
+                turn(-20.0),
+                turn(7.0),
+            ],
+        }];
+        let before = m.world(&poses[0]);
+        let axes_before = m.capsule_axes(&before);
+        let mut seeds = vec![Some(poses[0].clone())];
+        let joined = join_shared_branch_points(&mut m, &mut poses, &mut seeds, 20.0, 2.0, 4.0);
+        assert_eq!(joined, 1);
+        m.validate().unwrap();
+        let parents: Vec<Option<usize>> = m.joints.iter().map(|j| j.parent).collect();
+        // root, l_leg, chest (before l_arm), l_arm, r_leg, r_arm, head.
+        assert_eq!(
+            parents,
+            [None, Some(0), Some(0), Some(2), Some(0), Some(2), Some(2)]
+        );
+        let chest = Vector3::from(m.joints[2].offset);
+        assert!((chest - Vector3::new(2.0 / 3.0, 1205.0 / 3.0, -1.0)).norm() < 1e-9);
+        // Nothing moved: the joints and the capsules stay where they were.
+        let after = m.world(&poses[0]);
+        for (old, new) in [(0, 0), (1, 1), (2, 3), (3, 4), (4, 5), (5, 6)] {
+            assert!((before.positions[old] - after.positions[new]).norm() < 1e-9);
+        }
+        for (a, b) in m.capsule_axes(&after).iter().zip(&axes_before) {
+            assert!((a.0 - b.0).norm() < 1e-9 && (a.1 - b.1).norm() < 1e-9);
+        }
+        // The upper torso rides on the chest; the pelvis stays on the root.
+        assert_eq!(m.capsules[0].joint, 0);
+        assert_eq!(m.capsules[1].joint, 2);
+        assert_eq!(seeds[0].as_ref().unwrap().local.len(), 7);
+        // Once joined, nothing more to join.
+        assert_eq!(
+            join_shared_branch_points(&mut m, &mut poses, &mut seeds, 20.0, 2.0, 4.0),
             0
         );
     }

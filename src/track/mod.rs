@@ -24,8 +24,11 @@
 //!    too rarely, a held object). A limb segment that pass 2 drew as a
 //!    link of the trunk (a thigh from the pelvis to the knee, its hip
 //!    missed) gets its own joint where its voxels leave the trunk
-//!    ([`limbs::split_trunk_links`]), and the sequence is re-tracked so
-//!    that it swings.
+//!    ([`limbs::split_trunk_links`]); optionally, links of one joint that
+//!    end at one place (a trunk drawn from the pelvis to each shoulder and
+//!    the neck) share a new joint there, the chest
+//!    ([`limbs::join_shared_branch_points`]); and the sequence is
+//!    re-tracked so that they swing.
 //! 4. **Joints where the body bends** ([`merge_still_joints`]): a joint
 //!    whose links never swing against its parent by more than a threshold
 //!    over the tracked sequence is merged into the parent (off by default);
@@ -100,6 +103,19 @@ pub struct TrackParams {
     /// `refine_shapes`.
     #[serde(default = "default_true")]
     pub functional_centres: bool,
+    /// After the first track, give a branching point that several links
+    /// of one joint end at (a trunk drawn from the pelvis to each
+    /// shoulder and the neck) a joint of its own, the chest
+    /// ([`limbs::join_shared_branch_points`]: within 2 voxels, at least 4
+    /// voxels from their joint), and re-track; default off. On the
+    /// real-motion report it made the joint count exact in 13 clips of 50
+    /// instead of 10 (all five `02_01` clips gained their spine joint) and
+    /// the worst clip's leaf error 6.08 voxels instead of 6.60, but the
+    /// mean leaf error rose from 2.36 to 2.53; the humanoid naming then
+    /// fails on one more file of ten and the held stick's tip leaves the
+    /// 1-voxel bar in its worst frame (1.16 voxels).
+    #[serde(default)]
+    pub join_branch_points: bool,
 }
 
 fn default_true() -> bool {
@@ -123,6 +139,7 @@ impl Default for TrackParams {
             split_bends: false,
             split_lone_limbs: true,
             functional_centres: true,
+            join_branch_points: false,
         }
     }
 }
@@ -814,7 +831,7 @@ pub fn acquire_and_track_observed(
         {
             let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
             let sample = spaced(&all, params.shape_frames);
-            let split = limbs::split_trunk_links(
+            let mut split = limbs::split_trunk_links(
                 &mut model,
                 &mut poses,
                 &mut seeds,
@@ -822,6 +839,15 @@ pub fn acquire_and_track_observed(
                 &sample,
                 centres::CentreParams::default().min_elongation,
             );
+            if params.join_branch_points {
+                let voxel = sample
+                    .iter()
+                    .find_map(|&t| data[t].map(|d| d.voxel_size))
+                    .unwrap_or(1.0);
+                split += limbs::join_shared_branch_points(
+                    &mut model, &mut poses, &mut seeds, voxel, 2.0, 4.0,
+                );
+            }
             if split > 0 {
                 measure_shapes(&mut model, data, &poses, &sample);
                 (poses, _) =

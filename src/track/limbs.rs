@@ -802,14 +802,18 @@ fn direction_about(
 /// on a grown arm, an ankle). Per sampled frame, the surface voxels of the
 /// link's capsules (nearest to them, at most 1.5 voxels outside) are carried into the link's
 /// frame and fitted by one ray from the joint and by two rays meeting at a
-/// fraction `u ∈ {0.3, 0.4, …, 0.7}` of the link; the measure is the
+/// fraction `u ∈ {0.3, 0.4, …, 1.0}` of the link (1.0: a forearm folded
+/// beyond an End Site that sits at the elbow); the measure is the
 /// variance of the voxels' distances from the rays (a straight tube has
 /// one radius; a bent tube fitted straight does not). A link whose median
 /// two-ray variance is under half its median one-ray variance, with the
 /// rays bent by more than 20° in the median frame, gets a joint at the
 /// rays' meeting point for the best `u` (the median over frames, in the
-/// link's frame; its name the link's with `_2`), which takes the End Site
-/// and the capsules beyond it; poses and seeds get no rotation there. With
+/// link's frame; its name the link's with `_2`), which takes the capsules
+/// beyond it (at least the outermost) and an End Site at the second ray's
+/// reach (the median over frames of its voxels' 98th-percentile
+/// projection less their median distance from it); poses and seeds get no
+/// rotation there. With
 /// `lone_only`, only limbs of one link are tried (a grown arm: shoulder to
 /// hand). Returns the number of links split.
 pub fn split_bent_links(
@@ -820,7 +824,7 @@ pub fn split_bent_links(
     frames: &[usize],
     lone_only: bool,
 ) -> usize {
-    const FRACTIONS: [f64; 5] = [0.3, 0.4, 0.5, 0.6, 0.7];
+    const FRACTIONS: [f64; 8] = [0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0];
     let children = model.children();
     let lone = |j: usize| match model.joints[j].parent {
         None => true,
@@ -857,7 +861,7 @@ pub fn split_bent_links(
         v.sort_by(|a, b| a.total_cmp(b));
         v[v.len() / 2]
     };
-    let mut splits: Vec<(usize, Vector3<f64>)> = Vec::new();
+    let mut splits: Vec<(usize, Vector3<f64>, Vector3<f64>)> = Vec::new();
     for (l, &j) in leaves.iter().enumerate() {
         let per_frame = &local[l];
         if per_frame.len() < 3 {
@@ -873,12 +877,14 @@ pub fn split_bent_links(
             .iter()
             .map(|pts| radial_variance(pts, &direction_about(pts, &zero, &e), None))
             .collect();
-        // (variance, bend, split points) of the best fraction.
-        let mut best: Option<(f64, f64, Vec<Vector3<f64>>)> = None;
+        // (variance, bend, split points, far ends) of the best fraction.
+        type Best = (f64, f64, Vec<Vector3<f64>>, Vec<Vector3<f64>>);
+        let mut best: Option<Best> = None;
         for u in FRACTIONS {
             let mut var = Vec::with_capacity(per_frame.len());
             let mut bend = Vec::with_capacity(per_frame.len());
             let mut at = Vec::with_capacity(per_frame.len());
+            let mut ends = Vec::with_capacity(per_frame.len());
             for pts in per_frame {
                 let d0 = direction_about(pts, &zero, &e);
                 let (near, far): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) =
@@ -894,20 +900,36 @@ pub fn split_bent_links(
                 var.push(radial_variance(pts, &da, Some((p, db))));
                 bend.push(da.angle(&db).to_degrees());
                 at.push(p);
+                // The far ray's end: its voxels' 98th-percentile reach
+                // less their median distance from it (the cap's radius).
+                let mut reach: Vec<f64> = far.iter().map(|y| (y - p).dot(&db)).collect();
+                let mut radius: Vec<f64> = far
+                    .iter()
+                    .map(|y| {
+                        let d = y - p;
+                        (d - db * d.dot(&db)).norm()
+                    })
+                    .collect();
+                let r = super::quantile(&mut reach, 0.98).unwrap_or(0.0)
+                    - super::quantile(&mut radius, 0.5).unwrap_or(0.0);
+                ends.push(p + db * r.max(0.0));
             }
             let (v, b) = (median(var), median(bend));
             if best.as_ref().is_none_or(|x| v < x.0) {
-                best = Some((v, b, at));
+                best = Some((v, b, at, ends));
             }
         }
-        let Some((v2, bend, at)) = best else { continue };
+        let Some((v2, bend, at, ends)) = best else {
+            continue;
+        };
         if v2 < 0.5 * median(one) && bend > 20.0 && !at.is_empty() {
-            let c = |k: usize| median(at.iter().map(|p| p[k]).collect());
-            splits.push((j, Vector3::new(c(0), c(1), c(2))));
+            let c = |v: &[Vector3<f64>], k: usize| median(v.iter().map(|p| p[k]).collect());
+            let cut = Vector3::new(c(&at, 0), c(&at, 1), c(&at, 2));
+            let end = Vector3::new(c(&ends, 0), c(&ends, 1), c(&ends, 2));
+            splits.push((j, cut, end));
         }
     }
-    for &(j, cut) in &splits {
-        let e = Vector3::from(model.joints[j].end_site.expect("a leaf"));
+    for &(j, cut, e) in &splits {
         let k = model.joints.len();
         let name = format!("{}_2", model.joints[j].name);
         let track_link = model.joints[j].track_link.map(|(t, i)| (t, i + 1));
@@ -920,12 +942,31 @@ pub fn split_bent_links(
             track_link,
         });
         let unit = cut / cut.norm();
+        let mut moved = false;
         for c in model.capsules.iter_mut().filter(|c| c.joint == j) {
             let mid = 0.5 * (Vector3::from(c.a) + Vector3::from(c.b));
             if mid.dot(&unit) > cut.norm() {
                 c.joint = k;
                 c.a = (Vector3::from(c.a) - cut).into();
                 c.b = (Vector3::from(c.b) - cut).into();
+                moved = true;
+            }
+        }
+        if !moved {
+            // A bend at the link's end (a forearm beyond an End Site at
+            // the elbow): its outermost capsule goes along the new link.
+            let along = |c: &super::body::Capsule| {
+                (0.5 * (Vector3::from(c.a) + Vector3::from(c.b))).dot(&unit)
+            };
+            if let Some(c) = model
+                .capsules
+                .iter_mut()
+                .filter(|c| c.joint == j)
+                .max_by(|a, b| along(a).total_cmp(&along(b)))
+            {
+                c.joint = k;
+                c.a = [0.0; 3];
+                c.b = (e - cut).into();
             }
         }
         for p in poses.iter_mut().chain(seeds.iter_mut().flatten()) {
@@ -1612,6 +1653,91 @@ mod tests {
             0
         );
         assert_eq!(m2, straight);
+    }
+
+    /// A forearm folded at a fixed right angle (a runner's), which the
+    /// model carries rigidly on the upper arm's link: its End Site at the
+    /// elbow, its outer capsule along the forearm. The bend sits at the
+    /// link's end; the split puts the elbow there and the new End Site at
+    /// the hand.
+    #[test]
+    fn a_forearm_folded_beyond_the_end_site_gets_its_elbow_and_hand() {
+        let mut truth = model();
+        truth.joints.truncate(2);
+        truth.capsules.truncate(2);
+        truth.joints[1].end_site = None;
+        truth.joints.push(MotionJoint {
+            name: "elbow".into(),
+            parent: Some(1),
+            offset: [160.0, 0.0, 0.0],
+            end_site: Some([120.0, 0.0, 0.0]),
+            track_link: None,
+        });
+        truth.capsules[1] = cap(1, [0.0; 3], [160.0, 0.0, 0.0], 30.0);
+        truth
+            .capsules
+            .push(cap(2, [0.0; 3], [120.0, 0.0, 0.0], 30.0));
+        let fold = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), (-90.0f64).to_radians());
+        let frames: Vec<usize> = (0..5).collect();
+        let true_poses: Vec<Pose> = frames
+            .iter()
+            .map(|&t| {
+                let mut p = Pose::rest(3, Vector3::zeros());
+                p.local[1] = UnitQuaternion::from_axis_angle(
+                    &Vector3::z_axis(),
+                    (10.0 * t as f64 + 20.0).to_radians(),
+                );
+                p.local[2] = fold;
+                p
+            })
+            .collect();
+        let vols: Vec<PointVolume> = true_poses
+            .iter()
+            .map(|p| voxelise(&truth, p, &[0, 1, 2]))
+            .collect();
+        let data: Vec<_> = vols.iter().map(|v| surface_data(v, |x| x)).collect();
+        let data: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        // The rigid model: one link, End Site at the elbow, the forearm
+        // covered by the link's outer capsule.
+        let mut m = model();
+        m.joints.truncate(2);
+        m.capsules.truncate(2);
+        m.joints[1].end_site = Some([160.0, 0.0, 0.0]);
+        m.capsules[1] = cap(1, [0.0; 3], [160.0, 0.0, 0.0], 30.0);
+        m.capsules
+            .push(cap(1, [160.0, 0.0, 0.0], [160.0, -120.0, 0.0], 30.0));
+        let mut poses: Vec<Pose> = true_poses
+            .iter()
+            .map(|p| Pose {
+                root: p.root,
+                local: vec![p.local[0], p.local[1]],
+            })
+            .collect();
+        let n = split_bent_links(&mut m, &mut poses, &mut [], &data, &frames, true);
+        assert_eq!(n, 1);
+        m.validate().unwrap();
+        assert_eq!(m.joint_count(), 3);
+        assert_eq!(m.joints[2].parent, Some(1));
+        assert!(
+            m.capsules.iter().any(|c| c.joint == 2),
+            "the new link carries a capsule"
+        );
+        let world = m.world(&poses[2]);
+        let truth_world = truth.world(&true_poses[2]);
+        let elbow = world.positions[2];
+        assert!(
+            (elbow - truth_world.positions[2]).norm() < 2.0 * VS,
+            "elbow {elbow:?} against {:?}",
+            truth_world.positions[2]
+        );
+        let hand = world.positions[2]
+            + world.rotations[2] * Vector3::from(m.joints[2].end_site.expect("a leaf"));
+        let hand_truth =
+            truth_world.positions[2] + truth_world.rotations[2] * Vector3::new(120.0, 0.0, 0.0);
+        assert!(
+            (hand - hand_truth).norm() < 2.0 * VS,
+            "hand {hand:?} against {hand_truth:?}"
+        );
     }
 
     /// A thigh that pass 2 drew from the pelvis to the knee, carried on the

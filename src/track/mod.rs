@@ -38,6 +38,10 @@
 //!    sequence re-tracked. Optionally
 //!    ([`TrackParams::split_bends`]) a leaf link that bends gets the joint
 //!    the model missed, and the sequence is tracked once more.
+//! 5. **Limbs seen only now** ([`TrackParams::regrow_limbs`]): the
+//!    unexplained pieces are looked for once more on the last track (a
+//!    forearm folded on an arm that step 3 grew), and the sequence is
+//!    re-tracked if a limb grew.
 
 pub mod body;
 pub mod centres;
@@ -116,6 +120,14 @@ pub struct TrackParams {
     /// 1-voxel bar in its worst frame (1.16 voxels).
     #[serde(default)]
     pub join_branch_points: bool,
+    /// After the last track, look once more for missing limbs
+    /// ([`limbs::grow_missing_limbs`] on the tracked model: a forearm
+    /// folded on an arm that the first track lacked) and re-track if any
+    /// grew; default on. Needs `grow_limbs`. On the real-motion report it
+    /// grew a limb in 2 clips of 50 (worst leaf error 6.60 -> 6.05 voxels,
+    /// 5.92 -> 3.14 in the other), mean leaf error 2.52 -> 2.43.
+    #[serde(default = "default_true")]
+    pub regrow_limbs: bool,
 }
 
 fn default_true() -> bool {
@@ -140,6 +152,7 @@ impl Default for TrackParams {
             split_lone_limbs: true,
             functional_centres: true,
             join_branch_points: false,
+            regrow_limbs: true,
         }
     }
 }
@@ -895,6 +908,29 @@ pub fn acquire_and_track_observed(
             data,
             &sample,
             !params.split_bends,
+        ) > 0
+        {
+            measure_shapes(&mut model, data, &poses, &sample);
+            (poses, fits) =
+                track_poses_observed(&model, data, &seeds, anchor, &params.fit, progress);
+        }
+    }
+    if params.grow_limbs && params.regrow_limbs {
+        // Limbs the first round could not see: pieces that attach to a
+        // limb grown or tracked only now (a forearm folded on an arm that
+        // the first track lacked); re-track.
+        let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
+        let sample = spaced(&all, params.shape_frames);
+        let mut probe = model.clone();
+        measure_bone_shapes(&mut probe, data, &poses, &sample);
+        if limbs::grow_missing_limbs(
+            &probe,
+            &mut model,
+            &mut poses,
+            &mut seeds,
+            data,
+            &sample,
+            &limbs::GrowParams::default(),
         ) > 0
         {
             measure_shapes(&mut model, data, &poses, &sample);

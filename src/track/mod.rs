@@ -128,6 +128,21 @@ pub struct TrackParams {
     /// 5.92 -> 3.14 in the other), mean leaf error 2.52 -> 2.43.
     #[serde(default = "default_true")]
     pub regrow_limbs: bool,
+    /// Shapes are measured only from the voxels that persist in their
+    /// joint's frame: cells two voxels wide that the joint's voxels fill in
+    /// at least this share of its frames ([`measure_shapes_with`]), so that
+    /// a limb the model lacks, swinging past a segment (a runner's forearm
+    /// past the trunk), does not stretch the segment's capsules across its
+    /// sweep; a segment that would lose more than half its voxels keeps
+    /// them all. Default 0 (off): on the real-motion report 0.4, 0.5 and
+    /// 0.6 gave a mean leaf error of 1.87, 1.96 and 2.19 voxels instead of
+    /// 2.43 (worst clip 5.08 instead of 6.05 at 0.5) and the joint count
+    /// within one of the truth in 26, 30 and 28 clips of 50 instead of 27,
+    /// but at 0.5 the humanoid naming fails on 4 files of 10 instead of 2,
+    /// the demo's human grows a sixth limb and a chain5 joint leaves its
+    /// 1.5-voxel bar (30.8 mm).
+    #[serde(default)]
+    pub persistent_share: f64,
 }
 
 fn default_true() -> bool {
@@ -153,6 +168,7 @@ impl Default for TrackParams {
             functional_centres: true,
             join_branch_points: false,
             regrow_limbs: true,
+            persistent_share: 0.0,
         }
     }
 }
@@ -177,6 +193,12 @@ impl TrackParams {
             return Err(format!(
                 "min_limb_share must be in [0, 1], got {}",
                 crate::text::num(self.min_limb_share)
+            ));
+        }
+        if !(self.persistent_share.is_finite() && (0.0..1.0).contains(&self.persistent_share)) {
+            return Err(format!(
+                "persistent_share must be in [0, 1), got {}",
+                crate::text::num(self.persistent_share)
             ));
         }
         if self.shape_frames == 0 {
@@ -265,7 +287,7 @@ pub fn measure_shapes(
     poses: &[Pose],
     frames: &[usize],
 ) {
-    measure_shapes_with(model, data, poses, frames, false);
+    measure_shapes_with(model, data, poses, frames, false, 0.0);
 }
 
 /// [`measure_shapes`] with every capsule held on its bone: its axis keeps
@@ -280,15 +302,20 @@ pub fn measure_bone_shapes(
     poses: &[Pose],
     frames: &[usize],
 ) {
-    measure_shapes_with(model, data, poses, frames, true);
+    measure_shapes_with(model, data, poses, frames, true, 0.0);
 }
 
-fn measure_shapes_with(
+/// [`measure_shapes`] (or, `on_bone`, [`measure_bone_shapes`]) where a
+/// joint's voxels measure only in the cells of its rest frame (two voxels
+/// wide) that they fill in at least `persistent_share` of the frames it has
+/// voxels in ([`TrackParams::persistent_share`]; 0 keeps every voxel).
+pub fn measure_shapes_with(
     model: &mut BodyModel,
     data: &[Option<&FrameData>],
     poses: &[Pose],
     frames: &[usize],
     on_bone: bool,
+    persistent_share: f64,
 ) {
     let nc = model.capsules.len();
     let voxel = frames
@@ -346,7 +373,8 @@ fn measure_shapes_with(
         };
         // Every frame's voxels in the rest frame of each joint.
         let mut local: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); nj];
-        for &t in frames {
+        let mut tags: Vec<Vec<usize>> = vec![Vec::new(); nj];
+        for (fi, &t) in frames.iter().enumerate() {
             let Some(d) = data[t] else { continue };
             let world = model.world(&poses[t]);
             let near = fit::nearest_capsules(model, &world, &d.points);
@@ -358,6 +386,50 @@ fn measure_shapes_with(
                 let j = model.capsules[c].joint;
                 if carriers[j] {
                     local[j].push(world.rotations[j].inverse() * (x - world.positions[j]));
+                    tags[j].push(fi);
+                }
+            }
+        }
+        // Only where the joint's voxels persist: a cell of its rest frame
+        // (two voxels wide) holding its voxels in at least half the frames
+        // it has any. A limb the model lacks, swinging past the segment (a
+        // runner's forearm past the trunk), is nearest the segment's
+        // capsules in some frames at ever other places, and would stretch
+        // them across its sweep; the segment's own flesh is there in every
+        // frame. A segment tracked too loosely to persist keeps all its
+        // voxels (the majority would drop more than half of them).
+        if persistent_share > 0.0 {
+            let cell = 2.0 * voxel;
+            for j in 0..nj {
+                let key = |x: &Vector3<f64>| {
+                    [
+                        (x.x / cell).floor() as i64,
+                        (x.y / cell).floor() as i64,
+                        (x.z / cell).floor() as i64,
+                    ]
+                };
+                let mut seen: std::collections::HashMap<[i64; 3], (usize, usize)> =
+                    std::collections::HashMap::new();
+                let mut frames_j = 0;
+                let mut last = usize::MAX;
+                for (x, &f) in local[j].iter().zip(&tags[j]) {
+                    if f != last {
+                        frames_j += 1;
+                        last = f;
+                    }
+                    let e = seen.entry(key(x)).or_insert((usize::MAX, 0));
+                    if e.0 != f {
+                        *e = (f, e.1 + 1);
+                    }
+                }
+                let need = persistent_share * frames_j as f64;
+                let kept: Vec<Vector3<f64>> = local[j]
+                    .iter()
+                    .filter(|x| seen[&key(x)].1 as f64 >= need)
+                    .copied()
+                    .collect();
+                if kept.len() >= local[j].len() / 2 {
+                    local[j] = kept;
                 }
             }
         }
@@ -787,6 +859,13 @@ pub fn acquire_and_track_observed(
         .map(|d| d.voxel_size)
         .next()
         .unwrap_or(20.0);
+    let persist = params.persistent_share;
+    let shapes = |m: &mut BodyModel, poses: &[Pose], frames: &[usize]| {
+        measure_shapes_with(m, data, poses, frames, false, persist)
+    };
+    let bone_shapes = |m: &mut BodyModel, poses: &[Pose], frames: &[usize]| {
+        measure_shapes_with(m, data, poses, frames, true, persist)
+    };
     let mut model =
         BodyModel::with_link_pieces(initial.joints.clone(), 2.0 * voxel, params.pieces_per_link);
     // Every frame's pass-3 pose is a candidate start (the cost decides);
@@ -796,9 +875,8 @@ pub fn acquire_and_track_observed(
         .collect();
     let ok: Vec<bool> = (0..nt).map(|t| trusted[t] && data[t].is_some()).collect();
     let initial_poses: Vec<Pose> = (0..nt).map(|t| BodyModel::pose_of(initial, t)).collect();
-    measure_shapes(
+    shapes(
         &mut model,
-        data,
         &initial_poses,
         &spaced(&ok, params.shape_frames),
     );
@@ -828,7 +906,7 @@ pub fn acquire_and_track_observed(
             let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
             let sample = spaced(&all, params.shape_frames);
             let mut probe = model.clone();
-            measure_bone_shapes(&mut probe, data, &poses, &sample);
+            bone_shapes(&mut probe, &poses, &sample);
             limbs::grow_missing_limbs(
                 &probe,
                 &mut model,
@@ -862,7 +940,7 @@ pub fn acquire_and_track_observed(
                 );
             }
             if split > 0 {
-                measure_shapes(&mut model, data, &poses, &sample);
+                shapes(&mut model, &poses, &sample);
                 (poses, _) =
                     track_poses_observed(&model, data, &seeds, anchor, &params.fit, progress);
             }
@@ -882,7 +960,7 @@ pub fn acquire_and_track_observed(
         }
         let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
         let sample = spaced(&all, params.shape_frames);
-        measure_shapes(&mut model, data, &poses, &sample);
+        shapes(&mut model, &poses, &sample);
         if params.functional_centres
             && centres::move_to_functional_centres(
                 &mut model,
@@ -892,7 +970,7 @@ pub fn acquire_and_track_observed(
                 &centres::CentreParams::default(),
             ) > 0
         {
-            measure_shapes(&mut model, data, &poses, &sample);
+            shapes(&mut model, &poses, &sample);
         }
     }
     let (mut poses, mut fits) =
@@ -910,7 +988,7 @@ pub fn acquire_and_track_observed(
             !params.split_bends,
         ) > 0
         {
-            measure_shapes(&mut model, data, &poses, &sample);
+            shapes(&mut model, &poses, &sample);
             (poses, fits) =
                 track_poses_observed(&model, data, &seeds, anchor, &params.fit, progress);
         }
@@ -922,7 +1000,7 @@ pub fn acquire_and_track_observed(
         let all: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
         let sample = spaced(&all, params.shape_frames);
         let mut probe = model.clone();
-        measure_bone_shapes(&mut probe, data, &poses, &sample);
+        bone_shapes(&mut probe, &poses, &sample);
         if limbs::grow_missing_limbs(
             &probe,
             &mut model,
@@ -933,7 +1011,7 @@ pub fn acquire_and_track_observed(
             &limbs::GrowParams::default(),
         ) > 0
         {
-            measure_shapes(&mut model, data, &poses, &sample);
+            shapes(&mut model, &poses, &sample);
             (poses, fits) =
                 track_poses_observed(&model, data, &seeds, anchor, &params.fit, progress);
         }
@@ -1492,6 +1570,58 @@ mod tests {
         }
         for q in &poses[1].local {
             assert!(q.angle() < 1e-9, "frame 1 is the rest pose");
+        }
+    }
+
+    /// The trunk of a model that lacks the arm, while the arm swings about
+    /// the shoulder: the arm's voxels fill each place of the trunk's frame
+    /// in few frames, so the trunk's capsule keeps the trunk's axis and
+    /// radius instead of stretching over the arm's sweep.
+    #[test]
+    fn a_swinging_limb_the_model_lacks_does_not_stretch_the_trunk() {
+        let truth_model = arm_model();
+        let poses: Vec<Pose> = (0..8)
+            .map(|i| Pose {
+                root: Vector3::new(20.0, 10.0, -5.0),
+                local: vec![
+                    rot(Vector3::y(), 15.0),
+                    rot(Vector3::y(), -70.0 + 20.0 * i as f64),
+                    rot(Vector3::y(), 90.0),
+                ],
+            })
+            .collect();
+        let vols: Vec<PointVolume> = poses
+            .iter()
+            .map(|p| voxelise(&truth_model, p, &[]))
+            .collect();
+        let data: Vec<FrameData> = vols.iter().map(|v| surface_data(v, |p| p)).collect();
+        let refs: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        let mut model = BodyModel {
+            joints: vec![joint("root", None, [0.0; 3], Some([0.0, 150.0, 0.0]))],
+            capsules: vec![Capsule {
+                joint: 0,
+                a: [0.0, -120.0, 0.0],
+                b: [0.0, 120.0, 0.0],
+                ra: 40.0,
+                rb: 40.0,
+            }],
+        };
+        let trunk_poses: Vec<Pose> = poses
+            .iter()
+            .map(|p| Pose {
+                root: p.root,
+                local: vec![p.local[0]],
+            })
+            .collect();
+        let frames: Vec<usize> = (0..8).collect();
+        measure_shapes_with(&mut model, &refs, &trunk_poses, &frames, false, 0.5);
+        let c = model.capsules[0];
+        let axis = Vector3::from(c.b) - Vector3::from(c.a);
+        let tilt = axis.angle(&Vector3::y()).to_degrees();
+        let tilt = tilt.min(180.0 - tilt);
+        assert!(tilt < 5.0, "trunk axis {tilt:.1} degrees off its own");
+        for r in [c.ra, c.rb] {
+            assert!((r - 65.0).abs() < VS, "trunk radius {r:.1} mm, truth 65");
         }
     }
 

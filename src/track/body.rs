@@ -171,6 +171,48 @@ impl BodyModel {
         }
     }
 
+    /// Puts the joints in depth-first order (each joint's subtree right
+    /// after it, children in their present order), the order a BVH file
+    /// lists them in, so that joint `j` of the model, of its motion and of
+    /// the BVH written from it are one joint. Returns the old index of each
+    /// new joint (identity when already in that order); re-index poses with
+    /// [`Pose::reordered`].
+    pub fn into_depth_first(&mut self) -> Vec<usize> {
+        let nj = self.joints.len();
+        let mut children = vec![Vec::new(); nj];
+        for (j, mj) in self.joints.iter().enumerate() {
+            if let Some(p) = mj.parent {
+                children[p].push(j);
+            }
+        }
+        let mut order = Vec::with_capacity(nj);
+        let mut stack = vec![0usize];
+        while let Some(j) = stack.pop() {
+            order.push(j);
+            stack.extend(children[j].iter().rev());
+        }
+        if order.len() != nj || order.iter().enumerate().all(|(i, &j)| i == j) {
+            return (0..nj).collect();
+        }
+        let mut new_of = vec![0usize; nj];
+        for (i, &j) in order.iter().enumerate() {
+            new_of[j] = i;
+        }
+        self.joints = order
+            .iter()
+            .map(|&j| {
+                let mut mj = self.joints[j].clone();
+                mj.parent = mj.parent.map(|p| new_of[p]);
+                mj
+            })
+            .collect();
+        for c in &mut self.capsules {
+            c.joint = new_of[c.joint];
+        }
+        self.capsules.sort_by_key(|c| c.joint);
+        order
+    }
+
     /// Checks the model's own consistency: a tree with parents before
     /// children, finite offsets, capsules on existing joints with finite,
     /// positive radii. The message names the first fault.
@@ -233,6 +275,15 @@ impl BodyModel {
 }
 
 impl Pose {
+    /// This pose for the joints re-indexed by `order` (the old index of
+    /// each new joint, as [`BodyModel::into_depth_first`] returns).
+    pub fn reordered(&self, order: &[usize]) -> Pose {
+        Pose {
+            root: self.root,
+            local: order.iter().map(|&j| self.local[j]).collect(),
+        }
+    }
+
     /// The zero pose (rest posture) with the root at `root`.
     pub fn rest(joints: usize, root: Vector3<f64>) -> Pose {
         Pose {
@@ -322,6 +373,56 @@ mod tests {
         model.capsules[0].ra = 1.0;
         model.joints[1].parent = Some(5);
         assert!(model.validate().unwrap_err().contains("parent 5"));
+    }
+
+    #[test]
+    fn a_limb_appended_last_moves_into_depth_first_order_with_the_same_world_pose() {
+        // root -> a -> a2 (End Site), root -> b (End Site), and a grown
+        // piece on a listed last: depth-first is root, a, a2, c, b.
+        let joints = vec![
+            joint("root", None, [0.0; 3], None),
+            joint("a", Some(0), [100.0, 0.0, 0.0], None),
+            joint("b", Some(0), [-100.0, 0.0, 0.0], Some([-50.0, 0.0, 0.0])),
+            joint("a2", Some(1), [100.0, 0.0, 0.0], Some([50.0, 0.0, 0.0])),
+            joint("c", Some(1), [0.0, 80.0, 0.0], Some([0.0, 30.0, 0.0])),
+        ];
+        let mut model = BodyModel::with_link_capsules(joints, 10.0);
+        let r = |deg: f64| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), deg.to_radians());
+        let pose = Pose {
+            root: Vector3::new(1.0, 2.0, 3.0),
+            local: vec![r(10.0), r(20.0), r(30.0), r(40.0), r(50.0)],
+        };
+        let before = model.clone();
+        let w0 = before.world(&pose);
+        let order = model.into_depth_first();
+        assert_eq!(order, vec![0, 1, 3, 4, 2]);
+        let names: Vec<&str> = model.joints.iter().map(|j| j.name.as_str()).collect();
+        assert_eq!(names, ["root", "a", "a2", "c", "b"]);
+        let parents: Vec<Option<usize>> = model.joints.iter().map(|j| j.parent).collect();
+        assert_eq!(parents, [None, Some(0), Some(1), Some(1), Some(0)]);
+        assert!(model.validate().is_ok());
+        let w1 = model.world(&pose.reordered(&order));
+        for (new, &old) in order.iter().enumerate() {
+            assert!((w1.positions[new] - w0.positions[old]).norm() < 1e-9);
+        }
+        // Every capsule rides on the same joint, now under its new index.
+        let axes = |m: &BodyModel, w: &WorldPose| {
+            let mut v: Vec<[i64; 6]> = m
+                .capsule_axes(w)
+                .iter()
+                .map(|(a, b)| {
+                    let q = |x: f64| (x * 1e6).round() as i64;
+                    [q(a.x), q(a.y), q(a.z), q(b.x), q(b.y), q(b.z)]
+                })
+                .collect();
+            v.sort();
+            v
+        };
+        assert_eq!(axes(&model, &w1), axes(&before, &w0));
+        // Already in order: nothing moves.
+        let again = model.clone();
+        assert_eq!(model.into_depth_first(), vec![0, 1, 2, 3, 4]);
+        assert_eq!(model, again);
     }
 
     #[test]

@@ -128,19 +128,19 @@ pub struct TrackParams {
     /// 5.92 -> 3.14 in the other), mean leaf error 2.52 -> 2.43.
     #[serde(default = "default_true")]
     pub regrow_limbs: bool,
-    /// Shapes are measured only from the voxels that persist in their
-    /// joint's frame: cells two voxels wide that the joint's voxels fill in
-    /// at least this share of its frames ([`measure_shapes_with`]), so that
-    /// a limb the model lacks, swinging past a segment (a runner's forearm
-    /// past the trunk), does not stretch the segment's capsules across its
-    /// sweep; a segment that would lose more than half its voxels keeps
-    /// them all. Default 0 (off): on the real-motion report 0.4, 0.5 and
-    /// 0.6 gave a mean leaf error of 1.87, 1.96 and 2.19 voxels instead of
-    /// 2.43 (worst clip 5.08 instead of 6.05 at 0.5) and the joint count
-    /// within one of the truth in 26, 30 and 28 clips of 50 instead of 27,
-    /// but at 0.5 the humanoid naming fails on 4 files of 10 instead of 2,
-    /// the demo's human grows a sixth limb and a chain5 joint leaves its
-    /// 1.5-voxel bar (30.8 mm).
+    /// Shapes are measured only from the voxels where the body persists in
+    /// their joint's frame: cells two voxels wide that the voxels (any
+    /// joint's) fill in at least this share of the frames
+    /// ([`measure_shapes_with`]), so that a limb the model lacks, swinging
+    /// past a segment (a runner's forearm past the trunk), does not stretch
+    /// the segment's capsules across its sweep; a segment that would lose
+    /// more than half its voxels keeps them all. Default 0 (off): on the
+    /// real-motion report 0.5 gives a mean leaf error of 1.92 voxels
+    /// instead of 2.43 (worst clip 5.79 instead of 6.05), key joints 3.26
+    /// instead of 3.52 and the joint count within one of the truth in 28
+    /// clips of 50 instead of 27, but the humanoid naming fails on 4 files
+    /// of 10 instead of 2 and two held-arm and saved-model tests leave
+    /// their bars.
     #[serde(default)]
     pub persistent_share: f64,
 }
@@ -307,8 +307,9 @@ pub fn measure_bone_shapes(
 
 /// [`measure_shapes`] (or, `on_bone`, [`measure_bone_shapes`]) where a
 /// joint's voxels measure only in the cells of its rest frame (two voxels
-/// wide) that they fill in at least `persistent_share` of the frames it has
-/// voxels in ([`TrackParams::persistent_share`]; 0 keeps every voxel).
+/// wide) that the body (the voxels of any joint) fills in at least
+/// `persistent_share` of the frames ([`TrackParams::persistent_share`]; 0
+/// keeps every voxel).
 pub fn measure_shapes_with(
     model: &mut BodyModel,
     data: &[Option<&FrameData>],
@@ -363,6 +364,17 @@ pub fn measure_shapes_with(
                 .unwrap_or_else(|| Vector3::from(c.b) - Vector3::from(c.a))
         })
         .collect();
+    let mut occupancy = (persistent_share > 0.0).then(|| {
+        Occupancy::new(
+            model,
+            data,
+            poses,
+            frames,
+            &carriers,
+            2.0 * voxel,
+            persistent_share,
+        )
+    });
     for round in 0..4 {
         // No ghost gate in the first round: the starting radii may be far
         // too small (a torso would be gated out whole).
@@ -390,42 +402,22 @@ pub fn measure_shapes_with(
                 }
             }
         }
-        // Only where the joint's voxels persist: a cell of its rest frame
-        // (two voxels wide) holding its voxels in at least half the frames
-        // it has any. A limb the model lacks, swinging past the segment (a
-        // runner's forearm past the trunk), is nearest the segment's
-        // capsules in some frames at ever other places, and would stretch
-        // them across its sweep; the segment's own flesh is there in every
-        // frame. A segment tracked too loosely to persist keeps all its
-        // voxels (the majority would drop more than half of them).
-        if persistent_share > 0.0 {
-            let cell = 2.0 * voxel;
+        // Only where the body persists in the joint's frame: a cell of its
+        // rest frame (two voxels wide) occupied in at least
+        // `persistent_share` of the frames, by whichever voxels (see
+        // `occupancy` below). A limb the model lacks, swinging past the
+        // segment (a runner's forearm past the trunk), is nearest the
+        // segment's capsules in some frames at ever other places, and would
+        // stretch them across its sweep; the segment's own flesh is there
+        // in every frame, even where a neighbour's capsule claims it. A
+        // segment tracked too loosely to persist keeps all its voxels (the
+        // filter would drop more than half of them).
+        if let Some(occ) = &mut occupancy {
             for j in 0..nj {
-                let key = |x: &Vector3<f64>| {
-                    [
-                        (x.x / cell).floor() as i64,
-                        (x.y / cell).floor() as i64,
-                        (x.z / cell).floor() as i64,
-                    ]
-                };
-                let mut seen: std::collections::HashMap<[i64; 3], (usize, usize)> =
-                    std::collections::HashMap::new();
-                let mut frames_j = 0;
-                let mut last = usize::MAX;
-                for (x, &f) in local[j].iter().zip(&tags[j]) {
-                    if f != last {
-                        frames_j += 1;
-                        last = f;
-                    }
-                    let e = seen.entry(key(x)).or_insert((usize::MAX, 0));
-                    if e.0 != f {
-                        *e = (f, e.1 + 1);
-                    }
-                }
-                let need = persistent_share * frames_j as f64;
+                occ.add_beyond_reach(j, &local[j], &tags[j]);
                 let kept: Vec<Vector3<f64>> = local[j]
                     .iter()
-                    .filter(|x| seen[&key(x)].1 as f64 >= need)
+                    .filter(|x| occ.persists(j, x))
                     .copied()
                     .collect();
                 if kept.len() >= local[j].len() / 2 {
@@ -522,6 +514,119 @@ pub fn measure_shapes_with(
         if leaf_capsule[i] {
             model.joints[c.joint].end_site = Some(c.b);
         }
+    }
+}
+
+/// Which cells of each joint's rest frame the body fills in enough frames
+/// ([`TrackParams::persistent_share`]): every voxel within a joint's reach
+/// (its capsules' farthest surface point plus four voxels), carried into
+/// the joint's rest frame, marks its cell for that frame.
+struct Occupancy {
+    cell: f64,
+    reach: Vec<f64>,
+    /// Per joint: cell -> (last frame counted, frames occupied), within
+    /// the joint's reach.
+    cells: Vec<std::collections::HashMap<[i64; 3], (usize, usize)>>,
+    /// The same beyond the reach, from the joint's own voxels of one round
+    /// ([`Occupancy::add_beyond_reach`]).
+    beyond: std::collections::HashMap<[i64; 3], (usize, usize)>,
+    need: f64,
+}
+
+impl Occupancy {
+    fn new(
+        model: &BodyModel,
+        data: &[Option<&FrameData>],
+        poses: &[Pose],
+        frames: &[usize],
+        carriers: &[bool],
+        cell: f64,
+        share: f64,
+    ) -> Occupancy {
+        let nj = model.joint_count();
+        let pad = 2.0 * cell;
+        let reach: Vec<f64> = (0..nj)
+            .map(|j| {
+                model
+                    .capsules
+                    .iter()
+                    .filter(|c| c.joint == j)
+                    .map(|c| {
+                        (Vector3::from(c.a).norm() + c.ra).max(Vector3::from(c.b).norm() + c.rb)
+                    })
+                    .fold(0.0, f64::max)
+                    + pad
+            })
+            .collect();
+        let mut cells = vec![std::collections::HashMap::new(); nj];
+        let mut observed = 0usize;
+        for (fi, &t) in frames.iter().enumerate() {
+            let Some(d) = data[t] else { continue };
+            observed += 1;
+            let world = model.world(&poses[t]);
+            for j in (0..nj).filter(|&j| carriers[j]) {
+                let (p, r2) = (world.positions[j], reach[j] * reach[j]);
+                let inv = world.rotations[j].inverse();
+                for x in &d.points {
+                    if (x - p).norm_squared() > r2 {
+                        continue;
+                    }
+                    let e = cells[j]
+                        .entry(Self::key(cell, &(inv * (x - p))))
+                        .or_insert((usize::MAX, 0));
+                    if e.0 != fi {
+                        *e = (fi, e.1 + 1);
+                    }
+                }
+            }
+        }
+        Occupancy {
+            cell,
+            reach,
+            cells,
+            beyond: std::collections::HashMap::new(),
+            need: share * observed as f64,
+        }
+    }
+
+    /// Counts joint `j`'s own voxels `local` (rest frame; `tags` their
+    /// frames, ascending) beyond its reach, for [`Occupancy::persists`] on
+    /// joint `j` (replacing the previous joint's).
+    fn add_beyond_reach(&mut self, j: usize, local: &[Vector3<f64>], tags: &[usize]) {
+        self.beyond.clear();
+        for (x, &f) in local.iter().zip(tags) {
+            if x.norm() > self.reach[j] {
+                let e = self
+                    .beyond
+                    .entry(Self::key(self.cell, x))
+                    .or_insert((usize::MAX, 0));
+                if e.0 != f {
+                    *e = (f, e.1 + 1);
+                }
+            }
+        }
+    }
+
+    fn key(cell: f64, x: &Vector3<f64>) -> [i64; 3] {
+        [
+            (x.x / cell).floor() as i64,
+            (x.y / cell).floor() as i64,
+            (x.z / cell).floor() as i64,
+        ]
+    }
+
+    /// Whether rest-frame point `x` of joint `j` lies where the body
+    /// persists (beyond the joint's reach, where its own voxels do:
+    /// [`Occupancy::add_beyond_reach`] on `j` first).
+    fn persists(&self, j: usize, x: &Vector3<f64>) -> bool {
+        let cells = if x.norm() > self.reach[j] {
+            &self.beyond
+        } else {
+            &self.cells[j]
+        };
+        cells
+            .get(&Self::key(self.cell, x))
+            .is_some_and(|&(_, n)| n as f64 >= self.need)
     }
 }
 
@@ -1017,6 +1122,11 @@ pub fn acquire_and_track_observed(
         }
     }
     rebase(&mut model, &mut poses, anchor);
+    // Grown limbs were appended: the BVH's joint order from here on.
+    let order = model.into_depth_first();
+    for p in poses.iter_mut() {
+        *p = p.reordered(&order);
+    }
     let missing = unsupported_tracks(&model, data, &poses, 0.25);
     let quality = (0..nt)
         .map(|t| FrameQuality {
@@ -1065,7 +1175,7 @@ impl ModelFile {
     /// Parses and validates a model file's text; the message names what
     /// is wrong.
     pub fn parse(text: &str) -> Result<ModelFile, String> {
-        let f: ModelFile =
+        let mut f: ModelFile =
             serde_json::from_str(text).map_err(|e| format!("not a voxkin body model: {e}"))?;
         if f.format != MODEL_FORMAT {
             return Err(format!(
@@ -1083,6 +1193,8 @@ impl ModelFile {
             ));
         }
         f.model.validate()?;
+        // Older files list grown limbs last; joints in the BVH's order.
+        f.model.into_depth_first();
         Ok(f)
     }
 }

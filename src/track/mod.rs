@@ -1666,6 +1666,74 @@ mod tests {
         assert!(!merge_joint(&mut m3, &mut p3, 2));
     }
 
+    /// A model file written before joints were kept in depth-first order
+    /// (a limb grown late listed last) loads in the BVH's order, so that
+    /// the motion tracked with it numbers its joints as its BVH does.
+    #[test]
+    fn a_model_file_with_a_limb_listed_last_loads_in_bvh_order() {
+        let cap = |joint, b: [f64; 3]| Capsule {
+            joint,
+            a: [0.0; 3],
+            b,
+            ra: 30.0,
+            rb: 30.0,
+        };
+        let out_of_order = BodyModel {
+            joints: vec![
+                joint("root", None, [0.0; 3], None),
+                joint("shoulder", Some(0), [110.0, 130.0, 0.0], None),
+                joint(
+                    "other",
+                    Some(0),
+                    [-110.0, 130.0, 0.0],
+                    Some([-250.0, 0.0, 0.0]),
+                ),
+                joint(
+                    "forearm",
+                    Some(1),
+                    [250.0, 0.0, 0.0],
+                    Some([220.0, 0.0, 0.0]),
+                ),
+            ],
+            capsules: vec![
+                cap(0, [0.0, 150.0, 0.0]),
+                cap(1, [250.0, 0.0, 0.0]),
+                cap(3, [220.0, 0.0, 0.0]),
+                cap(2, [-250.0, 0.0, 0.0]),
+            ],
+        };
+        assert!(out_of_order.validate().is_ok());
+        let bvh_names = |m: &BodyModel| -> Vec<String> {
+            let motion = motion_of(
+                m,
+                &[Pose::rest(4, Vector3::zeros())],
+                30.0,
+                vec![Default::default()],
+            );
+            crate::bvh::Bvh::from_motion(&motion, 1.0)
+                .joints
+                .iter()
+                .map(|j| j.name.clone())
+                .collect()
+        };
+        let names =
+            |m: &BodyModel| -> Vec<String> { m.joints.iter().map(|j| j.name.clone()).collect() };
+        // As listed, joint 2 of the model is not joint 2 of its BVH.
+        assert_ne!(bvh_names(&out_of_order), names(&out_of_order));
+        let text = serde_json::to_string(&ModelFile::new(out_of_order, VS)).unwrap();
+        let back = ModelFile::parse(&text).unwrap().model;
+        assert_eq!(names(&back), ["root", "shoulder", "forearm", "other"]);
+        assert_eq!(bvh_names(&back), names(&back));
+        // Each capsule still rides on its joint.
+        let carried: Vec<(String, [f64; 3])> = back
+            .capsules
+            .iter()
+            .map(|c| (back.joints[c.joint].name.clone(), c.b))
+            .collect();
+        assert!(carried.contains(&("forearm".into(), [220.0, 0.0, 0.0])));
+        assert!(carried.contains(&("other".into(), [-250.0, 0.0, 0.0])));
+    }
+
     #[test]
     fn rebasing_keeps_every_posture_and_makes_the_reference_the_rest() {
         let mut model = arm_model();

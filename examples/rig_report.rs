@@ -8,7 +8,8 @@
 //! The ring copies the geometry of the Pose2Sim demo's four-camera rig
 //! (`../shared/data/multiview`): cameras 3.5 m from the subject and 1.9 m
 //! high, looking down at it. Per motion (the first `FRAMES` frames, 20 mm)
-//! and camera count it prints the hull's volume against the exact body's,
+//! and camera count (and for the exact scan, as `real_motion_report` solves
+//! it) it prints the hull's volume against the exact body's,
 //! the BVH's End Site count (5 for a person), and the mean distance from
 //! each true end effector to the nearest End Site, in voxels.
 //!
@@ -44,9 +45,15 @@ fn motion_bounds(s: &Subject, margin: f64) -> ([f64; 3], [f64; 3]) {
     (lo, hi)
 }
 
-/// (hull voxels / exact voxels, End Sites, mean leaf error in voxels).
-fn run(s: &Subject, cameras: usize) -> (f64, usize, f64) {
+/// (hull voxels / exact voxels, End Sites, mean leaf error in voxels)
+/// through `cameras`, or of the exact scan for `None`.
+fn run(s: &Subject, cameras: Option<usize>) -> (f64, usize, f64) {
     let n = s.frame_count();
+    let Some(cameras) = cameras else {
+        let vols: Vec<_> = (0..n).map(|t| s.scan(t, VOXEL_MM).unwrap()).collect();
+        let (sites, err) = solve_and_score(s, &vols);
+        return (1.0, sites, err);
+    };
     let (lo, hi) = motion_bounds(s, 2.0 * VOXEL_MM);
     let centre = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
     // The Pose2Sim rig: 3.5 m away, 1.9 m high, the body about two thirds
@@ -79,12 +86,19 @@ fn run(s: &Subject, cameras: usize) -> (f64, usize, f64) {
             v
         })
         .collect();
+    let (sites, err) = solve_and_score(s, &vols);
+    (hull as f64 / exact.max(1) as f64, sites, err)
+}
+
+/// End Sites and mean leaf error (voxels) of the solved `vols`.
+fn solve_and_score(s: &Subject, vols: &[voxkin::volume::PointVolume]) -> (usize, f64) {
+    let n = s.frame_count();
     let params = SequenceParams {
         fps: s.fps,
         ..SequenceParams::default()
     };
     let solver = NssParams::default().validate().unwrap();
-    let sol = solve_sequence(&vols, &solver, &params).unwrap();
+    let sol = solve_sequence(vols, &solver, &params).unwrap();
     let m = &sol.motion;
     let childless: Vec<bool> = (0..m.joints.len())
         .map(|j| !m.joints.iter().any(|k| k.parent == Some(j)))
@@ -105,11 +119,7 @@ fn run(s: &Subject, cameras: usize) -> (f64, usize, f64) {
         }
     }
     let sites = m.joints.iter().filter(|j| j.end_site.is_some()).count();
-    (
-        hull as f64 / exact.max(1) as f64,
-        sites,
-        e / (n * leaves.len()) as f64 / VOXEL_MM,
-    )
+    (sites, e / (n * leaves.len()) as f64 / VOXEL_MM)
 }
 
 fn main() {
@@ -126,7 +136,7 @@ fn main() {
         .collect();
     files.sort();
     println!("{frames} frames at {VOXEL_MM} mm; per camera count: hull/exact volume, End Sites (5), mean leaf error (voxels)");
-    let counts = [4usize, 8];
+    let counts = [None, Some(4usize), Some(8)];
     let mut sums = vec![(0.0, 0usize, 0.0); counts.len()];
     for f in &files {
         let bvh = Bvh::read(f).unwrap();
@@ -136,7 +146,8 @@ fn main() {
         let mut line = format!("{:<24}", f.file_stem().unwrap().to_string_lossy());
         for (k, &c) in counts.iter().enumerate() {
             let (ratio, sites, err) = run(&s, c);
-            line += &format!("  {c} cams: {ratio:.2}x {sites:>2} ends {err:5.2}");
+            let label = c.map_or("exact scan".to_string(), |c| format!("{c} cams"));
+            line += &format!("  {label}: {ratio:.2}x {sites:>2} ends {err:5.2}");
             sums[k].0 += err;
             sums[k].1 += (sites == 5) as usize;
             sums[k].2 += ratio;
@@ -145,8 +156,9 @@ fn main() {
     }
     let nf = files.len().max(1) as f64;
     for (k, &c) in counts.iter().enumerate() {
+        let label = c.map_or("exact scan".to_string(), |c| format!("{c} cameras"));
         println!(
-            "{c} cameras: mean leaf error {:.2} voxels, 5 End Sites in {} of {}, hull {:.2}x the body",
+            "{label}: mean leaf error {:.2} voxels, 5 End Sites in {} of {}, hull {:.2}x the body",
             sums[k].0 / nf,
             sums[k].1,
             files.len(),

@@ -9,7 +9,8 @@
 //! same for the key joints (elbows and shoulders, counted up each arm from
 //! its end; knees and hips, up each leg: ankle, knee, hip) to the nearest
 //! BVH joint; and the model's joint count against the truth's (joints
-//! with children, the root included).
+//! with children, the root included); the summary also counts the clips
+//! whose End Sites are as many as the truth's leaves.
 //!
 //! `cargo run --release --example real_motion_report [DIR] [VOXEL_MM]`
 use nalgebra::Vector3;
@@ -88,6 +89,8 @@ struct Score {
     leaf: f64,
     key: f64,
     joints: usize,
+    /// End Sites (leaves) of the model.
+    ends: usize,
     shape: String,
     /// Mean error of elbows, shoulders, knees, hips (voxels).
     kinds: [f64; 4],
@@ -131,6 +134,7 @@ fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
         leaf: leaf / (n * leaves.len()) as f64 / vs,
         key: key / (n * keys.len().max(1)) as f64 / vs,
         joints: m.joints.len(),
+        ends: m.joints.iter().filter(|j| j.end_site.is_some()).count(),
         kinds,
         shape: shape(&m.joints.iter().map(|j| j.parent).collect::<Vec<_>>()),
     }
@@ -157,7 +161,7 @@ fn main() {
     let jobs: Vec<(usize, usize)> = (0..files.len())
         .flat_map(|f| (0..CLIPS.len()).map(move |c| (f, c)))
         .collect();
-    let results: Vec<Option<(Score, Score, usize)>> = jobs
+    let results: Vec<Option<(Score, Score, usize, usize)>> = jobs
         .par_iter()
         .map(|&(fi, ci)| {
             let f = &files[fi];
@@ -203,11 +207,13 @@ fn main() {
                 score(&s, &sol.motion, vs),
                 score(&s, &sol.initial, vs),
                 truth_joints,
+                s.leaves().len(),
             ))
         })
         .collect();
     let (mut leaf, mut key, mut count, mut exact, mut off_by_one, mut worst) =
         (0.0, 0.0, 0, 0, 0, 0.0f64);
+    let mut ends_right = 0;
     let mut p3 = 0.0;
     let mut kinds = [0.0; 4];
     for (fi, f) in files.iter().enumerate() {
@@ -215,7 +221,8 @@ fn main() {
         for ci in 0..CLIPS.len() {
             match &results[fi * CLIPS.len() + ci] {
                 None => line.push_str(" -"),
-                Some((a, b, tj)) => {
+                Some((a, b, tj, tl)) => {
+                    ends_right += usize::from(a.ends == *tl);
                     line.push_str(&format!(
                         " {:.2}/{:.2}/{}({}) [{:.2}/{:.2}/{}]",
                         a.leaf, a.key, a.joints, tj, b.leaf, b.key, b.joints
@@ -237,7 +244,7 @@ fn main() {
     }
     let c = count.max(1) as f64;
     println!(
-        "over {count} clips: leaf error mean {:.2} voxels (worst {:.2}; pass 3 alone {:.2}), key joints mean {:.2}; joint count exact in {exact}, within one in {off_by_one}",
+        "over {count} clips: leaf error mean {:.2} voxels (worst {:.2}; pass 3 alone {:.2}), key joints mean {:.2}; joint count exact in {exact}, within one in {off_by_one}; End Sites as many as the truth's leaves in {ends_right}",
         leaf / c,
         worst,
         p3 / c,

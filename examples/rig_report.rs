@@ -13,7 +13,9 @@
 //! the BVH's End Site count (5 for a person), and the mean distance from
 //! each true end effector to the nearest End Site, in voxels.
 //!
-//! `cargo run --release --example rig_report [DIR] [FRAMES]`
+//! `cargo run --release --example rig_report [DIR] [FRAMES] [STEP]`
+//! (defaults: 60 frames, every 4th frame of the file: 30 fps for CMU's
+//! 120 fps captures, the usual rate of a camera rig).
 use nalgebra::Vector3;
 use std::path::PathBuf;
 use voxkin::bvh::Bvh;
@@ -57,13 +59,17 @@ fn run(s: &Subject, cameras: Option<usize>) -> (f64, usize, f64) {
     let (lo, hi) = motion_bounds(s, 2.0 * VOXEL_MM);
     let centre = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
     // The Pose2Sim rig: 3.5 m away, 1.9 m high, the body about two thirds
-    // of a 1088x1920 portrait image's height.
+    // of a 1088x1920 portrait image's height. A subject that travels far
+    // (a walk, a run) gets a ring wide enough to stay 2 m inside it, the
+    // focal length scaled so that it keeps its size in the images.
+    let travel = (hi[0] - lo[0]).max(hi[2] - lo[2]);
+    let radius = 3500f64.max(0.5 * travel + 2000.0);
     let rig = RingRig {
         cameras,
-        radius: 3500.0,
+        radius,
         height: 1900.0,
         target: [centre[0], 900.0, centre[2]],
-        focal: 1670.0,
+        focal: 1670.0 * radius / 3500.0,
         width: 1088,
         image_height: 1920,
         k1: -0.05,
@@ -129,20 +135,21 @@ fn main() {
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from("../shared/data/motions"));
     let frames: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(60);
+    let step: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(4).max(1);
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "bvh"))
         .collect();
     files.sort();
-    println!("{frames} frames at {VOXEL_MM} mm; per camera count: hull/exact volume, End Sites (5), mean leaf error (voxels)");
+    println!("{frames} frames (every {step}th) at {VOXEL_MM} mm; per camera count: hull/exact volume, End Sites (5), mean leaf error (voxels)");
     let counts = [None, Some(4usize), Some(8)];
     let mut sums = vec![(0.0, 0usize, 0.0); counts.len()];
     for f in &files {
         let bvh = Bvh::read(f).unwrap();
         let (subject, _) = subject_from_bvh(&bvh, "bvh", BvhUnits::Auto).unwrap();
-        let n = frames.min(subject.frame_count());
-        let s = subject.resample(0, 1, Some(n)).unwrap();
+        let n = frames.min(subject.frame_count() / step);
+        let s = subject.resample(0, step, Some(n)).unwrap();
         let mut line = format!("{:<24}", f.file_stem().unwrap().to_string_lossy());
         for (k, &c) in counts.iter().enumerate() {
             let (ratio, sites, err) = run(&s, c);

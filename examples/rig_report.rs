@@ -13,9 +13,11 @@
 //! the BVH's End Site count (5 for a person), and the mean distance from
 //! each true end effector to the nearest End Site, in voxels.
 //!
-//! `cargo run --release --example rig_report [DIR] [FRAMES] [STEP]`
+//! `cargo run --release --example rig_report [DIR] [FRAMES] [STEP] [INPUTS]`
 //! (defaults: 60 frames, every 4th frame of the file: 30 fps for CMU's
-//! 120 fps captures, the usual rate of a camera rig).
+//! 120 fps captures, the usual rate of a camera rig; inputs `exact,4,8`,
+//! a comma-separated list of `exact` and camera counts). With
+//! `RIG_REPORT_LEAVES` set, each solve's per-leaf errors go to stderr.
 use nalgebra::Vector3;
 use std::path::PathBuf;
 use voxkin::bvh::Bvh;
@@ -111,18 +113,29 @@ fn solve_and_score(s: &Subject, vols: &[voxkin::volume::PointVolume]) -> (usize,
         .collect();
     let leaves = s.leaves();
     let mut e = 0.0;
+    let mut per_leaf = vec![0.0; leaves.len()];
     for t in 0..n {
         let truth = s.joint_positions(t);
         let (_, ends) = m.world_positions(t);
-        for &l in &leaves {
-            e += ends
+        for (k, &l) in leaves.iter().enumerate() {
+            let d = ends
                 .iter()
                 .zip(&childless)
                 .filter(|(_, &c)| c)
                 .filter_map(|(p, _)| *p)
                 .map(|p| (Vector3::from(p) - Vector3::from(truth[l])).norm())
                 .fold(f64::INFINITY, f64::min);
+            e += d;
+            per_leaf[k] += d;
         }
+    }
+    if std::env::var_os("RIG_REPORT_LEAVES").is_some() {
+        let names: Vec<String> = leaves
+            .iter()
+            .zip(&per_leaf)
+            .map(|(&l, d)| format!("{} {:.1}", s.joints[l].name, d / n as f64 / VOXEL_MM))
+            .collect();
+        eprintln!("  leaves: {}", names.join(", "));
     }
     let sites = m.joints.iter().filter(|j| j.end_site.is_some()).count();
     (sites, e / (n * leaves.len()) as f64 / VOXEL_MM)
@@ -143,7 +156,18 @@ fn main() {
         .collect();
     files.sort();
     println!("{frames} frames (every {step}th) at {VOXEL_MM} mm; per camera count: hull/exact volume, End Sites (5), mean leaf error (voxels)");
-    let counts = [None, Some(4usize), Some(8)];
+    let counts: Vec<Option<usize>> = args
+        .get(4)
+        .map_or("exact,4,8", |s| s.as_str())
+        .split(',')
+        .map(|w| match w {
+            "exact" => None,
+            n => Some(
+                n.parse()
+                    .unwrap_or_else(|_| panic!("input '{n}': 'exact' or a camera count")),
+            ),
+        })
+        .collect();
     let mut sums = vec![(0.0, 0usize, 0.0); counts.len()];
     for f in &files {
         let bvh = Bvh::read(f).unwrap();

@@ -502,6 +502,21 @@ enum voxkin_status voxkin_volume_read_ply(const char *path,
                                           double voxel_size,
                                           struct voxkin_volume **out);
 
+// Records the optical centres (mm, the volume's frame) of the `count`
+// cameras that carved `volume`, as `x y z` triples at `xyz` (`count` 0
+// clears them). Volumes from `voxkin_carver_carve` carry them already; a
+// volume carved by the caller's own carver gets them here. The sequence
+// stage then fits each frame to its cameras' rays instead of to every
+// surface voxel, so that the visual hull's phantom volume does not pull
+// the limbs. Non-finite centres are refused and leave the volume as it
+// was.
+enum voxkin_status voxkin_volume_set_viewpoints(struct voxkin_volume *volume,
+                                                const double *xyz,
+                                                size_t count);
+
+// Number of camera centres recorded on `volume` (0 for NULL or a scan).
+size_t voxkin_volume_viewpoint_count(const struct voxkin_volume *volume);
+
 // Number of occupied voxels (0 for NULL).
 size_t voxkin_volume_len(const struct voxkin_volume *volume);
 

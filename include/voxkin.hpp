@@ -101,6 +101,15 @@ public:
     xyz.resize(3 * written);
     return xyz;
   }
+  /// Records the optical centres (x y z per camera, mm) of the cameras
+  /// that carved the volume (a carver's own volumes carry them already).
+  void set_viewpoints(const std::vector<double> &xyz) {
+    if (xyz.size() % 3 != 0) {
+      throw error(VOXKIN_STATUS_INVALID_ARGUMENT, "viewpoints: x y z per camera");
+    }
+    check(voxkin_volume_set_viewpoints(p_.get(), xyz.data(), xyz.size() / 3));
+  }
+  size_t viewpoint_count() const { return voxkin_volume_viewpoint_count(p_.get()); }
   const voxkin_volume *get() const { return p_.get(); }
   explicit Volume(voxkin_volume *v) : p_(v) {}
 

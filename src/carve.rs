@@ -644,7 +644,7 @@ impl Carver {
         let need = self.params.min_views;
         let min_seen = self.params.min_seen.clamp(1, self.cameras.len());
         let thr = self.params.threshold;
-        match &self.coarse {
+        let volume = match &self.coarse {
             None => {
                 let mut occ = vec![0u8; g.len()];
                 occ.par_chunks_mut(nx * ny)
@@ -655,10 +655,25 @@ impl Carver {
                             *o = self.fine.occupied(base + i, masks, need, thr, min_seen) as u8;
                         }
                     });
-                Ok(PointVolume::from_dense(&g, &occ).expect("buffer matches grid"))
+                PointVolume::from_dense(&g, &occ).expect("buffer matches grid")
             }
-            Some(coarse) => Ok(self.carve_coarse_to_fine(coarse, masks)),
-        }
+            Some(coarse) => self.carve_coarse_to_fine(coarse, masks),
+        };
+        Ok(volume
+            .with_viewpoints(self.viewpoints())
+            .expect("camera centres are finite"))
+    }
+
+    /// The cameras' optical centres (mm, world frame), recorded on every
+    /// carved volume ([`PointVolume::viewpoints`]).
+    pub fn viewpoints(&self) -> Vec<[f64; 3]> {
+        // A camera whose centre is undefined (a degenerate projection
+        // matrix) is left out: fewer viewpoints only keep more limbs.
+        self.cameras
+            .iter()
+            .map(|c| c.pose().centre)
+            .filter(|c| c.iter().all(|v| v.is_finite()))
+            .collect()
     }
 
     /// Blocks, then cells, that enough cameras prove empty are skipped: one

@@ -50,6 +50,9 @@ struct Wire {
     origin: [f64; 3],
     voxel_size: f64,
     voxels: Vec<[i32; 3]>,
+    /// Camera centres of a carved frame (absent in older files and scans).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    viewpoints: Vec<[f64; 3]>,
     dropped_voxels: usize,
     loops: usize,
     shells: usize,
@@ -66,6 +69,7 @@ pub fn encode(f: &FrameSolution) -> String {
         origin: f.volume.origin(),
         voxel_size: f.volume.voxel_size(),
         voxels: f.volume.voxels().to_vec(),
+        viewpoints: f.volume.viewpoints().to_vec(),
         dropped_voxels: f.dropped_voxels,
         loops: f.loops,
         shells: f.shells,
@@ -99,6 +103,7 @@ pub fn decode(text: &str) -> Result<FrameSolution, FrameDecodeError> {
         return Err(corrupt("no voxels".into()));
     }
     let volume = PointVolume::from_indices(w.origin, w.voxel_size, w.voxels)
+        .and_then(|v| v.with_viewpoints(w.viewpoints))
         .map_err(|e| corrupt(e.to_string()))?;
     check_skeleton(&w.skeleton).map_err(corrupt)?;
     check_model(&w.model).map_err(corrupt)?;
@@ -219,6 +224,15 @@ mod tests {
             (f.loops, f.shells, f.dropped_voxels)
         );
         assert_eq!(encode(&g), encode(&f), "re-encoding is stable");
+        assert!(!encode(&f).contains("viewpoints"), "a scan has none");
+        // A carved frame keeps its cameras' centres.
+        let mut carved = f.clone();
+        carved.volume = carved
+            .volume
+            .with_viewpoints(vec![[3500.0, 1200.0, 0.0], [0.0, 1200.0, -3500.0]])
+            .unwrap();
+        let g = decode(&encode(&carved)).unwrap();
+        assert_eq!(g.volume.viewpoints(), carved.volume.viewpoints());
     }
 
     #[test]

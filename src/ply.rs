@@ -56,6 +56,9 @@ pub struct PlyCloud {
     pub points: Vec<[f64; 3]>,
     /// The voxel size from a `comment voxel_size` header line, if any.
     pub voxel_size: Option<f64>,
+    /// Camera centres from `comment viewpoint <x> <y> <z>` header lines
+    /// (written by `voxkin carve`).
+    pub viewpoints: Vec<[f64; 3]>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -142,6 +145,7 @@ struct Header {
     encoding: Encoding,
     elements: Vec<Element>,
     voxel_size: Option<f64>,
+    viewpoints: Vec<[f64; 3]>,
     body_start: usize,
 }
 
@@ -175,6 +179,7 @@ fn parse_header(path: &Path, bytes: &[u8]) -> Result<Header, PlyError> {
     let mut encoding = None;
     let mut elements: Vec<Element> = Vec::new();
     let mut voxel_size = None;
+    let mut viewpoints = Vec::new();
     for (n, raw) in text.lines().enumerate().skip(1) {
         let line = raw.trim();
         let mut words = line.split_whitespace();
@@ -190,7 +195,18 @@ fn parse_header(path: &Path, bytes: &[u8]) -> Result<Header, PlyError> {
                 });
             }
             "comment" => {
-                if words.next() == Some("voxel_size") {
+                let what = words.next();
+                if what == Some("viewpoint") {
+                    let xyz: Vec<f64> = words
+                        .by_ref()
+                        .take(3)
+                        .filter_map(|w| w.parse().ok())
+                        .collect();
+                    if xyz.len() != 3 || !xyz.iter().all(|v| v.is_finite()) {
+                        return Err(at("viewpoint comment needs three finite numbers"));
+                    }
+                    viewpoints.push([xyz[0], xyz[1], xyz[2]]);
+                } else if what == Some("voxel_size") {
                     let v: f64 = words
                         .next()
                         .and_then(|w| w.parse().ok())
@@ -249,6 +265,7 @@ fn parse_header(path: &Path, bytes: &[u8]) -> Result<Header, PlyError> {
         encoding,
         elements,
         voxel_size,
+        viewpoints,
         body_start,
     })
 }
@@ -342,6 +359,7 @@ pub fn parse_ply(path: &Path, bytes: &[u8]) -> Result<PlyCloud, PlyError> {
     Ok(PlyCloud {
         points,
         voxel_size: header.voxel_size,
+        viewpoints: header.viewpoints,
     })
 }
 
@@ -517,10 +535,12 @@ fn volume_of(
             )
         })?,
     };
-    PointVolume::from_world_points(&cloud.points, size, None).map_err(|source| PlyError::Volume {
-        path: path.to_path_buf(),
-        source,
-    })
+    PointVolume::from_world_points(&cloud.points, size, None)
+        .and_then(|v| v.with_viewpoints(cloud.viewpoints))
+        .map_err(|source| PlyError::Volume {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 /// Like [`read_volume`], but a file with no points (a frame whose subject
@@ -540,10 +560,12 @@ pub fn read_volume_allow_empty(
             "file holds no points and states no voxel size; pass --voxel-size",
         )
     })?;
-    PointVolume::from_indices([0.0; 3], size, Vec::new()).map_err(|source| PlyError::Volume {
-        path: path.to_path_buf(),
-        source,
-    })
+    PointVolume::from_indices([0.0; 3], size, Vec::new())
+        .and_then(|v| v.with_viewpoints(cloud.viewpoints))
+        .map_err(|source| PlyError::Volume {
+            path: path.to_path_buf(),
+            source,
+        })
 }
 
 /// Serialises voxel centres as `binary_little_endian` PLY with double x/y/z.
@@ -553,9 +575,16 @@ pub fn encode_volume(volume: &PointVolume) -> Vec<u8> {
     let _ = write!(
         out,
         "ply\nformat binary_little_endian 1.0\ncomment voxkin occupied voxel centres, mm\n\
-         comment voxel_size {}\nelement vertex {}\nproperty double x\nproperty double y\n\
-         property double z\nend_header\n",
+         comment voxel_size {}\n",
         volume.voxel_size(),
+    );
+    for c in volume.viewpoints() {
+        let _ = writeln!(out, "comment viewpoint {} {} {}", c[0], c[1], c[2]);
+    }
+    let _ = write!(
+        out,
+        "element vertex {}\nproperty double x\nproperty double y\n\
+         property double z\nend_header\n",
         centres.len()
     );
     for p in &centres {
@@ -604,6 +633,37 @@ mod tests {
         b.extend_from_slice(&7.25f32.to_be_bytes());
         let c = parse_ply(p(), &b).unwrap();
         assert_eq!(c.points, vec![[1.5, -2.0, 7.25]]);
+    }
+
+    #[test]
+    fn viewpoint_comments_are_read_and_checked() {
+        let txt = "ply\nformat ascii 1.0\ncomment voxel_size 20\ncomment viewpoint 1 -2.5 3e3\n\
+                   comment viewpoint 0 0 0\nelement vertex 1\nproperty float x\nproperty float y\n\
+                   property float z\nend_header\n10 10 10\n";
+        let c = parse_ply(p(), txt.as_bytes()).unwrap();
+        assert_eq!(c.viewpoints, vec![[1.0, -2.5, 3000.0], [0.0; 3]]);
+        let v = parse_volume(p(), txt.as_bytes(), None).unwrap();
+        assert_eq!(v.viewpoints(), &[[1.0, -2.5, 3000.0], [0.0; 3]]);
+        for bad in [
+            "comment viewpoint 1 2",
+            "comment viewpoint 1 2 nan",
+            "comment viewpoint a b c",
+        ] {
+            let t = txt.replace("comment viewpoint 0 0 0", bad);
+            let e = parse_ply(p(), t.as_bytes()).unwrap_err().to_string();
+            assert!(
+                e.contains("viewpoint comment needs three finite numbers"),
+                "{e}"
+            );
+        }
+        // Written back, the comments come first in the header.
+        let out = String::from_utf8_lossy(&encode_volume(&v)).into_owned();
+        assert!(
+            out.contains(
+                "comment viewpoint 1 -2.5 3000\ncomment viewpoint 0 0 0\nelement vertex 1"
+            ),
+            "{out}"
+        );
     }
 
     #[test]

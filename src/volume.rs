@@ -45,6 +45,9 @@ pub struct PointVolume {
     origin: [f64; 3],
     voxel_size: f64,
     voxels: Vec<[i32; 3]>,
+    /// Optical centres (mm, the volume's frame) of the cameras that carved
+    /// it; empty for a volume scanned or read without them.
+    viewpoints: Vec<[f64; 3]>,
 }
 
 fn sort_key(v: &[i32; 3]) -> (i32, i32, i32) {
@@ -75,6 +78,7 @@ impl PointVolume {
             origin,
             voxel_size,
             voxels,
+            viewpoints: Vec::new(),
         })
     }
 
@@ -105,6 +109,7 @@ impl PointVolume {
             origin: grid.origin(),
             voxel_size: grid.voxel_size(),
             voxels,
+            viewpoints: Vec::new(),
         })
     }
 
@@ -245,7 +250,39 @@ impl PointVolume {
             origin: self.origin,
             voxel_size: self.voxel_size,
             voxels,
+            viewpoints: self.viewpoints.clone(),
         }
+    }
+
+    /// The volume, recording the optical centres (mm, this volume's frame)
+    /// of the cameras that carved it. The sequence stage uses them to tell
+    /// a limb from a visual-hull wedge: a wedge is the volume every
+    /// camera sees only behind or in front of other parts of the body.
+    /// Non-finite centres are refused.
+    pub fn with_viewpoints(mut self, viewpoints: Vec<[f64; 3]>) -> Result<Self, VolumeError> {
+        self.set_viewpoints(viewpoints)?;
+        Ok(self)
+    }
+
+    /// [`PointVolume::with_viewpoints`] in place; on error the volume is
+    /// unchanged.
+    pub fn set_viewpoints(&mut self, viewpoints: Vec<[f64; 3]>) -> Result<(), VolumeError> {
+        if let Some(index) = viewpoints
+            .iter()
+            .position(|p| !p.iter().all(|v| v.is_finite()))
+        {
+            return Err(VolumeError::NonFinitePoint {
+                index,
+                point: viewpoints[index],
+            });
+        }
+        self.viewpoints = viewpoints;
+        Ok(())
+    }
+
+    /// Optical centres of the cameras that carved the volume (may be empty).
+    pub fn viewpoints(&self) -> &[[f64; 3]] {
+        &self.viewpoints
     }
 
     /// Index of voxel `v` in [`PointVolume::voxels`], if occupied (binary search).

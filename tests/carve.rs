@@ -653,3 +653,67 @@ fn voxels_seen_by_one_camera_are_carved_away_by_default() {
         );
     }
 }
+
+#[test]
+fn a_carved_volume_carries_its_cameras_through_ply_into_ray_groups() {
+    // The carver records the optical centres on every volume; a PLY file
+    // keeps them (`comment viewpoint`), and the tracker's frame data
+    // groups the hull's surface by the rays of those cameras.
+    let s = preset("human_waving", 1).unwrap();
+    let rig = RingRig {
+        cameras: 4,
+        radius: 3500.0,
+        height: 1200.0,
+        target: [0.0, 1000.0, 0.0],
+        focal: 700.0,
+        width: 640,
+        image_height: 480,
+        k1: -0.05,
+    };
+    let cams = rig.build();
+    let masks: Vec<Vec<u8>> = cams.iter().map(|c| s.silhouette(0, c)).collect();
+    let views: Vec<MaskView> = masks
+        .iter()
+        .map(|m| MaskView::packed(m, 640, 480))
+        .collect();
+    let grid =
+        VoxelGrid::from_bounds([-1000.0, 0.0, -800.0], [1000.0, 2000.0, 800.0], 20.0).unwrap();
+    let hull = Carver::new(&cams, grid, CarveParams::default())
+        .unwrap()
+        .carve(&views)
+        .unwrap();
+    assert_eq!(hull.viewpoints().len(), 4);
+    for c in hull.viewpoints() {
+        let horizontal = (c[0] * c[0] + c[2] * c[2]).sqrt();
+        assert!((horizontal - 3500.0).abs() < 1e-6, "{c:?}");
+        assert!((c[1] - 1200.0).abs() < 1e-6, "{c:?}");
+    }
+    let bytes = voxkin::ply::encode_volume(&hull);
+    let back = voxkin::ply::parse_volume(Path::new("hull.ply"), &bytes, None).unwrap();
+    assert_eq!(back.len(), hull.len());
+    let same = back
+        .centres()
+        .iter()
+        .zip(hull.centres())
+        .all(|(a, b)| (0..3).all(|k| (a[k] - b[k]).abs() < 1e-6));
+    assert!(same, "the PLY file keeps the voxel centres");
+    for (a, b) in back.viewpoints().iter().zip(hull.viewpoints()) {
+        for k in 0..3 {
+            assert!((a[k] - b[k]).abs() < 1e-9 * b[k].abs().max(1.0));
+        }
+    }
+    // Every surface voxel is on one ray of each camera that sees it in
+    // front: four cameras, about four memberships a voxel.
+    let data = voxkin::track::surface_data(&back, |p| p);
+    assert_eq!(data.viewpoints.len(), 4);
+    let members = data.rays.members.len();
+    assert!(
+        members > 3 * data.points.len() && members <= 4 * data.points.len(),
+        "{members} memberships for {} points",
+        data.points.len()
+    );
+    assert!(data.rays.len() < members, "rays hold several voxels");
+    // A scan has no cameras, hence no rays.
+    let scan = voxkin::track::surface_data(&s.scan(0, 20.0).unwrap(), |p| p);
+    assert!(scan.viewpoints.is_empty() && scan.rays.is_empty());
+}

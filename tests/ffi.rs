@@ -354,6 +354,40 @@ fn carve_through_the_abi_with_padded_masks() {
             voxkin_status::VOXKIN_STATUS_OK
         );
         assert!(voxkin_volume_len(vol) > 1000);
+        // The carved volume carries its four cameras' centres; a caller's
+        // own volume gets them set, and bad ones are refused.
+        assert_eq!(voxkin_volume_viewpoint_count(vol), 4);
+        assert_eq!(
+            voxkin_volume_set_viewpoints(vol, null(), 0),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(voxkin_volume_viewpoint_count(vol), 0);
+        let centres = [3500.0, 1200.0, 0.0, 0.0, 1200.0, 3500.0];
+        assert_eq!(
+            voxkin_volume_set_viewpoints(vol, centres.as_ptr(), 2),
+            voxkin_status::VOXKIN_STATUS_OK
+        );
+        assert_eq!(voxkin_volume_viewpoint_count(vol), 2);
+        let bad = [0.0, f64::NAN, 0.0];
+        assert_eq!(
+            voxkin_volume_set_viewpoints(vol, bad.as_ptr(), 1),
+            voxkin_status::VOXKIN_STATUS_INVALID_ARGUMENT
+        );
+        assert!(
+            last_error().contains("viewpoint 0 is not finite"),
+            "{}",
+            last_error()
+        );
+        assert_eq!(voxkin_volume_viewpoint_count(vol), 2, "left as it was");
+        assert_eq!(
+            voxkin_volume_set_viewpoints(vol, null(), 1),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        assert_eq!(
+            voxkin_volume_set_viewpoints(null_mut(), centres.as_ptr(), 2),
+            voxkin_status::VOXKIN_STATUS_NULL_POINTER
+        );
+        assert_eq!(voxkin_volume_viewpoint_count(null()), 0);
         voxkin_volume_free(vol);
         voxkin_carver_free(carver);
         voxkin_rig_free(rig);

@@ -219,13 +219,15 @@ fn sequence_inputs(s: &voxkin_sequence) -> Result<SequenceInputs, Failure> {
         .data
         .iter()
         .map(|d| {
-            d.as_ref().map(|d| FrameData {
-                points: d
-                    .points
-                    .iter()
-                    .map(|p| crate::sequence::to_y_up(up, (*p).into()).into())
-                    .collect(),
-                voxel_size: d.voxel_size,
+            d.as_ref().map(|d| {
+                let map = |p: &nalgebra::Vector3<f64>| -> nalgebra::Vector3<f64> {
+                    crate::sequence::to_y_up(up, (*p).into()).into()
+                };
+                FrameData::new(
+                    d.points.iter().map(map).collect(),
+                    d.voxel_size,
+                    d.viewpoints.iter().map(map).collect(),
+                )
             })
         })
         .collect();

@@ -83,6 +83,63 @@ pub unsafe extern "C" fn voxkin_volume_read_ply(
     })
 }
 
+/// Records the optical centres (mm, the volume's frame) of the `count`
+/// cameras that carved `volume`, as `x y z` triples at `xyz` (`count` 0
+/// clears them). Volumes from `voxkin_carver_carve` carry them already; a
+/// volume carved by the caller's own carver gets them here. The sequence
+/// stage then fits each frame to its cameras' rays instead of to every
+/// surface voxel, so that the visual hull's phantom volume does not pull
+/// the limbs. Non-finite centres are refused and leave the volume as it
+/// was.
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_set_viewpoints(
+    volume: *mut voxkin_volume,
+    xyz: *const f64,
+    count: usize,
+) -> voxkin_status {
+    run(|| {
+        // SAFETY: the pointer is NULL or a live voxkin handle not freed or used elsewhere during
+        // the call: the C API's contract.
+        let v = unsafe { volume.as_mut() }.ok_or_else(|| null("volume"))?;
+        if xyz.is_null() && count > 0 {
+            return Err(null("xyz"));
+        }
+        let total = count
+            .checked_mul(3)
+            .ok_or_else(|| invalid("count * 3 overflows"))?;
+        check_span("xyz", total, std::mem::size_of::<f64>())?;
+        let data = if count == 0 {
+            &[][..]
+        } else {
+            // SAFETY: the caller's buffer holds `3 * count` doubles; its pointer was checked
+            // non-NULL and its span against isize::MAX above.
+            unsafe { std::slice::from_raw_parts(xyz, total) }
+        };
+        let centres: Vec<[f64; 3]> = data.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+        if let Some(i) = centres
+            .iter()
+            .position(|c| !c.iter().all(|x| x.is_finite()))
+        {
+            return Err(invalid(format!(
+                "viewpoint {i} is not finite: {:?}",
+                centres[i]
+            )));
+        }
+        v.inner
+            .set_viewpoints(centres)
+            .map_err(|e| invalid(e.to_string()))
+    })
+}
+
+/// Number of camera centres recorded on `volume` (0 for NULL or a scan).
+#[no_mangle]
+pub unsafe extern "C" fn voxkin_volume_viewpoint_count(volume: *const voxkin_volume) -> usize {
+    // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during the
+    // call: the C API's contract.
+    catch_unwind(|| unsafe { volume.as_ref() }.map_or(0, |v| v.inner.viewpoints().len()))
+        .unwrap_or(0)
+}
+
 /// Number of occupied voxels (0 for NULL).
 #[no_mangle]
 pub unsafe extern "C" fn voxkin_volume_len(volume: *const voxkin_volume) -> usize {

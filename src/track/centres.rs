@@ -402,6 +402,8 @@ mod tests {
             frames.push(FrameData {
                 points: pts,
                 voxel_size: voxel,
+                viewpoints: Vec::new(),
+                rays: Default::default(),
             });
             poses.push(Pose {
                 root,
@@ -465,6 +467,8 @@ mod tests {
             frames.push(FrameData {
                 points: pts,
                 voxel_size: voxel,
+                viewpoints: Vec::new(),
+                rays: Default::default(),
             });
             poses.push(Pose::rest(3, root));
         }

@@ -67,6 +67,16 @@ pub struct FitParams {
     pub translation_prior: f64,
     /// Levenberg–Marquardt iterations at most; default 12.
     pub max_iterations: usize,
+    /// On a carved frame ([`RayGroups`]), only the surface voxels within
+    /// this many voxels of the nearest to the model on one of their camera
+    /// rays count in the data term; default 1. `None` counts every voxel
+    /// (as on a scanned frame).
+    #[serde(default = "default_ray_tolerance")]
+    pub ray_tolerance_voxels: Option<f64>,
+}
+
+fn default_ray_tolerance() -> Option<f64> {
+    Some(1.0)
 }
 
 impl Default for FitParams {
@@ -76,6 +86,7 @@ impl Default for FitParams {
             rotation_prior: 0.2,
             translation_prior: 0.01,
             max_iterations: 12,
+            ray_tolerance_voxels: default_ray_tolerance(),
         }
     }
 }
@@ -94,6 +105,14 @@ impl FitParams {
         if !nonneg(self.rotation_prior) || !nonneg(self.translation_prior) {
             return Err("prior weights must be finite and >= 0".into());
         }
+        if let Some(t) = self.ray_tolerance_voxels {
+            if !nonneg(t) {
+                return Err(format!(
+                    "ray_tolerance_voxels must be finite and >= 0, got {}",
+                    crate::text::num(t)
+                ));
+            }
+        }
         if self.max_iterations == 0 || self.max_iterations > 1000 {
             return Err(format!(
                 "max_iterations must be in 1..=1000, got {}",
@@ -111,6 +130,148 @@ pub struct FrameData {
     pub points: Vec<Vector3<f64>>,
     /// Voxel size (mm).
     pub voxel_size: f64,
+    /// Optical centres (mm) of the cameras that carved the frame, in the
+    /// points' frame; empty for a scanned volume.
+    pub viewpoints: Vec<Vector3<f64>>,
+    /// The cameras' rays through the points (empty for a scanned volume):
+    /// see [`RayGroups`].
+    pub rays: RayGroups,
+}
+
+impl FrameData {
+    /// The data of surface voxel centres `points`; with `viewpoints`, also
+    /// their [`RayGroups`].
+    pub fn new(
+        points: Vec<Vector3<f64>>,
+        voxel_size: f64,
+        viewpoints: Vec<Vector3<f64>>,
+    ) -> FrameData {
+        let rays = RayGroups::build(&points, &viewpoints, voxel_size);
+        FrameData {
+            points,
+            voxel_size,
+            viewpoints,
+            rays,
+        }
+    }
+}
+
+/// The surface voxels of a carved frame grouped by the camera ray they lie
+/// on: per camera, the points whose directions from its centre fall in one
+/// bin one voxel wide at the subject's distance.
+///
+/// A carved hull is larger than the body (the wedges that few cameras
+/// cannot carve away), so "every surface voxel lies on the model" pulls
+/// the model into the phantom volume. What the images do say is that
+/// every silhouette pixel's ray meets the body: **one** point of each
+/// ray's stretch of hull surface is on the body, not all. With groups, a
+/// surface voxel counts in the data term only if it is, on at least one
+/// of its rays, the point nearest the model or within a voxel of it
+/// (`|r_i| ≤ min_{k ∈ ray} |r_k| + 1`, [`FitParams::ray_tolerance_voxels`]):
+/// a phantom facet voxel, whose ray also touches the real body's contour,
+/// then costs nothing, while on a hull close to the body (many cameras)
+/// nearly every voxel still counts. Stored as CSR:
+/// ray `g` holds `members[start[g]..start[g + 1]]`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RayGroups {
+    /// Offsets into `members`, one more than there are rays (or empty).
+    pub start: Vec<u32>,
+    /// Point indices, ray after ray.
+    pub members: Vec<u32>,
+}
+
+impl RayGroups {
+    /// Groups `points` by ray from every viewpoint (none without
+    /// viewpoints). A viewpoint's bins are square in its gnomonic image
+    /// about the direction of the points' centroid, `voxel / distance`
+    /// wide; points behind a viewpoint are left out of its rays.
+    pub fn build(points: &[Vector3<f64>], viewpoints: &[Vector3<f64>], voxel: f64) -> RayGroups {
+        let mut g = RayGroups::default();
+        if points.is_empty() || viewpoints.is_empty() {
+            return g;
+        }
+        let centroid = points.iter().sum::<Vector3<f64>>() / points.len() as f64;
+        g.start.push(0);
+        let mut bins: std::collections::HashMap<(i64, i64), Vec<u32>> =
+            std::collections::HashMap::new();
+        for c in viewpoints {
+            let axis = centroid - c;
+            let dist = axis.norm();
+            if dist.is_nan() || dist <= voxel {
+                continue;
+            }
+            let e0 = axis / dist;
+            let helper = if e0.x.abs() < 0.9 {
+                Vector3::x()
+            } else {
+                Vector3::y()
+            };
+            let e1 = e0.cross(&helper).normalize();
+            let e2 = e0.cross(&e1);
+            let bin = voxel / dist;
+            bins.clear();
+            for (i, x) in points.iter().enumerate() {
+                let u = x - c;
+                let z = u.dot(&e0);
+                if z <= 0.0 {
+                    continue;
+                }
+                let key = (
+                    (u.dot(&e1) / z / bin).floor() as i64,
+                    (u.dot(&e2) / z / bin).floor() as i64,
+                );
+                bins.entry(key).or_default().push(i as u32);
+            }
+            let mut keys: Vec<_> = bins.keys().copied().collect();
+            keys.sort_unstable();
+            for k in keys {
+                g.members.extend_from_slice(&bins[&k]);
+                g.start.push(g.members.len() as u32);
+            }
+        }
+        if g.members.is_empty() {
+            g.start.clear();
+        }
+        g
+    }
+
+    /// Number of rays.
+    pub fn len(&self) -> usize {
+        self.start.len().saturating_sub(1)
+    }
+
+    /// No rays (a scanned frame).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Per point, its weight in the data term (1 or 0), and the number of
+/// terms: every point, or with `rays`, the points within `tolerance`
+/// voxels of the smallest `|r|` on at least one of their rays (the point
+/// nearest the model, and the points a voxel's quantisation cannot tell
+/// from it).
+fn term_weights(residuals: &[f64], rays: Option<&RayGroups>, tolerance: f64) -> (Vec<f64>, f64) {
+    match rays {
+        Some(g) if !g.is_empty() => {
+            let mut w = vec![0.0; residuals.len()];
+            for k in 0..g.len() {
+                let members = &g.members[g.start[k] as usize..g.start[k + 1] as usize];
+                let best = members
+                    .iter()
+                    .map(|&i| residuals[i as usize].abs())
+                    .fold(f64::INFINITY, f64::min);
+                for &i in members {
+                    if residuals[i as usize].abs() <= best + tolerance {
+                        w[i as usize] = 1.0;
+                    }
+                }
+            }
+            let n = w.iter().sum::<f64>();
+            (w, n)
+        }
+        _ => (vec![1.0; residuals.len()], residuals.len() as f64),
+    }
 }
 
 /// Outcome of one fit.
@@ -323,23 +484,49 @@ pub fn data_cost(
     world: &WorldPose,
     data: &FrameData,
     sigma_voxels: f64,
+    ray_tolerance: Option<f64>,
 ) -> (f64, f64) {
     let ax = axes(model, world);
     if ax.is_empty() {
         return (0.0, 0.0);
     }
     let inv = 1.0 / data.voxel_size;
+    let mut hint = 0;
+    let r: Vec<f64> = data
+        .points
+        .iter()
+        .map(|x| {
+            let (d, c, _) = nearest(x, &ax, hint);
+            hint = c;
+            d * inv
+        })
+        .collect();
+    cost_and_coverage(&r, data, sigma_voxels, ray_tolerance)
+}
+
+/// Robust cost per term and the share of terms within one voxel of the
+/// model, from the points' residuals `r` (voxels).
+fn cost_and_coverage(
+    r: &[f64],
+    data: &FrameData,
+    sigma_voxels: f64,
+    ray_tolerance: Option<f64>,
+) -> (f64, f64) {
     let s2 = sigma_voxels * sigma_voxels;
-    let (mut cost, mut covered, mut hint) = (0.0, 0usize, 0);
-    for x in &data.points {
-        let (d, c, _) = nearest(x, &ax, hint);
-        hint = c;
-        let r = d * inv;
-        cost += r * r / (1.0 + r * r / s2);
-        covered += usize::from(r.abs() <= 1.0);
+    let (w, n) = term_weights(
+        r,
+        ray_tolerance.map(|_| &data.rays),
+        ray_tolerance.unwrap_or(0.0),
+    );
+    let (mut cost, mut covered) = (0.0, 0.0);
+    for (r, w) in r.iter().zip(&w) {
+        cost += w * r * r / (1.0 + r * r / s2);
+        if r.abs() <= 1.0 {
+            covered += w;
+        }
     }
-    let n = data.points.len().max(1) as f64;
-    (cost / n, covered as f64 / n)
+    let n = n.max(1.0);
+    (cost / n, covered / n)
 }
 
 /// The prior's target step for every parameter block at `pose`: the
@@ -391,17 +578,33 @@ fn linearise(
     let mut forces = vec![Vector6::<f64>::zeros(); nj];
     let mut cost = 0.0;
     cands.refresh(&ax, &data.points);
+    let near: Vec<(f64, usize, Vector3<f64>)> = data
+        .points
+        .iter()
+        .enumerate()
+        .map(|(i, x)| cands.nearest(i, x, &ax))
+        .collect();
+    let residuals: Vec<f64> = near.iter().map(|n| n.0 * inv).collect();
+    let (terms, n_terms) = term_weights(
+        &residuals,
+        params.ray_tolerance_voxels.map(|_| &data.rays),
+        params.ray_tolerance_voxels.unwrap_or(0.0),
+    );
     for (i, x) in data.points.iter().enumerate() {
-        let (d, c, q) = cands.nearest(i, x, &ax);
+        let wt = terms[i];
+        if wt == 0.0 {
+            continue;
+        }
+        let (_, c, q) = near[i];
         let diff = x - q;
         let dist = diff.norm();
-        let r = d * inv;
+        let r = residuals[i];
         let rr = r * r;
-        cost += rr / (1.0 + rr / s2);
+        cost += wt * rr / (1.0 + rr / s2);
         if dist < 1e-9 {
             continue;
         }
-        let w = 1.0 / ((1.0 + rr / s2) * (1.0 + rr / s2));
+        let w = wt / ((1.0 + rr / s2) * (1.0 + rr / s2));
         // The unit normal stands for the signed distance's gradient: the
         // taper's slope along the axis is left out (see the module doc).
         let g = diff * (inv / dist);
@@ -460,9 +663,9 @@ fn linearise(
             h[(i, k)] = h[(k, i)];
         }
     }
-    // Averaged over points: the prior weights stay comparable across
+    // Averaged over terms: the prior weights stay comparable across
     // voxel counts.
-    let n = data.points.len().max(1) as f64;
+    let n = n_terms.max(1.0);
     h /= n;
     b /= n;
     cost /= n;
@@ -517,7 +720,13 @@ pub fn fit_pose(
     let mut iterations = 0;
     if data.points.is_empty() || model.capsules.is_empty() {
         let world = model.world(&pose);
-        let (cost, coverage) = data_cost(model, &world, data, params.sigma_voxels);
+        let (cost, coverage) = data_cost(
+            model,
+            &world,
+            data,
+            params.sigma_voxels,
+            params.ray_tolerance_voxels,
+        );
         return FitResult {
             pose,
             cost,
@@ -563,18 +772,18 @@ pub fn fit_pose(
     let ax = axes(model, &model.world(&pose));
     cands.refresh(&ax, &data.points);
     let inv = 1.0 / data.voxel_size;
-    let s2 = params.sigma_voxels * params.sigma_voxels;
-    let (mut cost, mut covered) = (0.0, 0usize);
-    for (i, x) in data.points.iter().enumerate() {
-        let r = cands.nearest(i, x, &ax).0 * inv;
-        cost += r * r / (1.0 + r * r / s2);
-        covered += usize::from(r.abs() <= 1.0);
-    }
-    let n = data.points.len() as f64;
+    let r: Vec<f64> = data
+        .points
+        .iter()
+        .enumerate()
+        .map(|(i, x)| cands.nearest(i, x, &ax).0 * inv)
+        .collect();
+    let (cost, coverage) =
+        cost_and_coverage(&r, data, params.sigma_voxels, params.ray_tolerance_voxels);
     FitResult {
         pose,
-        cost: cost / n,
-        coverage: covered as f64 / n,
+        cost,
+        coverage,
         iterations,
     }
 }
@@ -625,8 +834,131 @@ mod tests {
         let data = FrameData {
             points,
             voxel_size: 10.0,
+            viewpoints: Vec::new(),
+            rays: Default::default(),
         };
         (model, chains, data, pose)
+    }
+
+    /// A ball of radius 60 mm 3 m in front of a camera at the origin,
+    /// and per ray through it three points: where the ray meets the ball
+    /// and 20 and 40 mm farther on (the phantom stretch of a hull).
+    fn ball_and_rays() -> (BodyModel, FrameData) {
+        let joints = vec![MotionJoint {
+            name: "ball".into(),
+            parent: None,
+            offset: [0.0; 3],
+            end_site: None,
+            track_link: None,
+        }];
+        let mut model = BodyModel::with_link_capsules(joints, 60.0);
+        model.capsules = vec![super::super::body::Capsule {
+            joint: 0,
+            a: [0.0, 0.0, 3000.0],
+            b: [0.0, 0.0, 3000.0],
+            ra: 60.0,
+            rb: 60.0,
+        }];
+        let voxel = 10.0;
+        let c = Vector3::zeros();
+        // Rays at the centres of the bins of a block about the axis that
+        // covers the ball's image; those that miss it carry no point.
+        let mut first = Vec::new();
+        let mut dirs = Vec::new();
+        for i in -8..8 {
+            for j in -8..8 {
+                dirs.push(Vector3::new(i as f64, j as f64, 0.0));
+            }
+        }
+        // The points' centroid sits on the axis (the block is symmetric),
+        // at a distance the bins are measured from; iterate it once.
+        let mut dist = 3000.0;
+        let mut points = Vec::new();
+        for _ in 0..3 {
+            let bin = voxel / dist;
+            points.clear();
+            first.clear();
+            for d in &dirs {
+                let ray = Vector3::new((d.x + 0.5) * bin, (d.y + 0.5) * bin, 1.0).normalize();
+                // |c + t ray - centre| = 60 at the nearer root.
+                let centre = Vector3::new(0.0, 0.0, 3000.0);
+                let b = ray.dot(&(c - centre));
+                let disc = b * b - ((c - centre).norm_squared() - 3600.0);
+                if disc <= 0.0 {
+                    continue;
+                }
+                let t = -b - disc.sqrt();
+                first.push(points.len());
+                for extra in [0.0, 20.0, 40.0] {
+                    points.push(c + ray * (t + extra));
+                }
+            }
+            let centroid = points.iter().sum::<Vector3<f64>>() / points.len() as f64;
+            dist = centroid.norm();
+        }
+        (model, FrameData::new(points, voxel, vec![c]))
+    }
+
+    #[test]
+    fn one_residual_per_ray_ignores_the_phantom_stretch_behind_the_body() {
+        let (model, data) = ball_and_rays();
+        let rays = data.points.len() / 3;
+        assert!(rays > 100, "{rays} rays meet the ball");
+        assert_eq!(data.rays.len(), rays, "one ray per bin");
+        for k in 0..data.rays.len() {
+            let m =
+                &data.rays.members[data.rays.start[k] as usize..data.rays.start[k + 1] as usize];
+            assert_eq!(m.len(), 3, "the three points of a ray share its bin");
+        }
+        let world = model.world(&Pose::rest(1, Vector3::zeros()));
+        let (per_voxel, cov_voxel) = data_cost(&model, &world, &data, 2.0, None);
+        // One point per ray (the stretch's points are 2 voxels apart).
+        let (per_ray, cov_ray) = data_cost(&model, &world, &data, 2.0, Some(0.0));
+        assert!(per_ray < 1e-9, "every ray meets the ball: {per_ray}");
+        assert!((cov_ray - 1.0).abs() < 1e-12);
+        assert!(
+            per_voxel > 0.5,
+            "the stretch behind is up to 4 voxels off: {per_voxel}"
+        );
+        assert!(cov_voxel < 0.6, "{cov_voxel}");
+        // Without viewpoints there are no rays and both terms agree.
+        let scan = FrameData::new(data.points.clone(), data.voxel_size, Vec::new());
+        assert!(scan.rays.is_empty());
+        assert_eq!(
+            data_cost(&model, &world, &scan, 2.0, Some(1.0)),
+            (per_voxel, cov_voxel)
+        );
+        // A tolerance wider than the stretch counts every point again.
+        assert_eq!(
+            data_cost(&model, &world, &data, 2.0, Some(10.0)),
+            (per_voxel, cov_voxel)
+        );
+    }
+
+    #[test]
+    fn the_ray_fit_puts_the_body_where_every_ray_meets_it() {
+        // Started 3 voxels sideways, the per-ray fit moves the ball back
+        // onto the rays' nearest points; the per-voxel fit is pulled
+        // deeper, into the phantom stretch.
+        let (model, data) = ball_and_rays();
+        let chains = model.chains();
+        let start = Pose::rest(1, Vector3::new(30.0, 0.0, 0.0));
+        let fitted = |ray_tolerance_voxels: Option<f64>| {
+            let params = FitParams {
+                ray_tolerance_voxels,
+                max_iterations: 50,
+                ..FitParams::default()
+            };
+            let pose = fit_pose(&model, &chains, &data, &start, None, &params).pose;
+            // The ball's centre (the root may turn as well as move).
+            model.capsule_axes(&model.world(&pose))[0].0 - Vector3::new(0.0, 0.0, 3000.0)
+        };
+        // The stretch's points are 2 voxels apart: a tolerance under that
+        // keeps only the nearest point of each ray.
+        let by_ray = fitted(Some(0.5));
+        assert!(by_ray.norm() < 1.0, "per ray: {by_ray:?}");
+        let by_voxel = fitted(None);
+        assert!(by_voxel.z > 5.0, "per voxel, pulled behind: {by_voxel:?}");
     }
 
     #[test]
@@ -673,7 +1005,14 @@ mod tests {
         let (h, b, cost) = linearise(&model, &chains, &pose, &data, None, &params, &mut cands);
         let cost_at = |step: &DVector<f64>| {
             let p = apply(&model, &pose, step);
-            data_cost(&model, &model.world(&p), &data, params.sigma_voxels).0
+            data_cost(
+                &model,
+                &model.world(&p),
+                &data,
+                params.sigma_voxels,
+                params.ray_tolerance_voxels,
+            )
+            .0
         };
         assert!((cost - cost_at(&DVector::zeros(12))).abs() < 1e-12);
         for k in 0..12 {

@@ -216,6 +216,8 @@ mod tests {
         let empty = FrameData {
             points: Vec::new(),
             voxel_size: 20.0,
+            viewpoints: Vec::new(),
+            rays: Default::default(),
         };
         let f = live.track(&empty);
         assert!(f.fit.no_data);

@@ -245,10 +245,15 @@ pub fn surface_data(volume: &PointVolume, map: impl Fn([f64; 3]) -> [f64; 3]) ->
         })
         .map(|&v| Vector3::from(map(volume.centre_of(v))))
         .collect();
-    FrameData {
+    FrameData::new(
         points,
-        voxel_size: volume.voxel_size(),
-    }
+        volume.voxel_size(),
+        volume
+            .viewpoints()
+            .iter()
+            .map(|&c| Vector3::from(map(c)))
+            .collect(),
+    )
 }
 
 /// Evenly spaced frame indices, at most `n`, among those `ok`.
@@ -1416,7 +1421,14 @@ fn merge_like(from: &[MotionJoint], to: &BodyModel, poses: &mut [Pose]) {
 
 /// Mean data cost of `model` posed by `pose` on `data`.
 pub fn pose_cost(model: &BodyModel, pose: &Pose, data: &FrameData, params: &FitParams) -> f64 {
-    data_cost(model, &model.world(pose), data, params.sigma_voxels).0
+    data_cost(
+        model,
+        &model.world(pose),
+        data,
+        params.sigma_voxels,
+        params.ray_tolerance_voxels,
+    )
+    .0
 }
 
 /// Rotation angle (degrees) of a unit quaternion.

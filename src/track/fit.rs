@@ -170,7 +170,12 @@ impl FrameData {
 /// (`|r_i| ≤ min_{k ∈ ray} |r_k| + 1`, [`FitParams::ray_tolerance_voxels`]):
 /// a phantom facet voxel, whose ray also touches the real body's contour,
 /// then costs nothing, while on a hull close to the body (many cameras)
-/// nearly every voxel still counts. Stored as CSR:
+/// nearly every voxel still counts. This is exact for the rays that graze
+/// the hull (a silhouette's contour, where the body touches the hull's
+/// surface); a ray that crosses the hull meets the body inside it, so its
+/// nearest surface voxel overstates its distance (the exact term, the
+/// distance of the ray's line to the capsules, is not implemented).
+/// Stored as CSR:
 /// ray `g` holds `members[start[g]..start[g + 1]]`.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct RayGroups {
@@ -251,7 +256,11 @@ impl RayGroups {
 /// voxels of the smallest `|r|` on at least one of their rays (the point
 /// nearest the model, and the points a voxel's quantisation cannot tell
 /// from it).
-fn term_weights(residuals: &[f64], rays: Option<&RayGroups>, tolerance: f64) -> (Vec<f64>, f64) {
+pub(crate) fn term_weights(
+    residuals: &[f64],
+    rays: Option<&RayGroups>,
+    tolerance: f64,
+) -> (Vec<f64>, f64) {
     match rays {
         Some(g) if !g.is_empty() => {
             let mut w = vec![0.0; residuals.len()];

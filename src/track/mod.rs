@@ -292,7 +292,15 @@ pub fn measure_shapes(
     poses: &[Pose],
     frames: &[usize],
 ) {
-    measure_shapes_with(model, data, poses, frames, false, 0.0);
+    measure_shapes_with(
+        model,
+        data,
+        poses,
+        frames,
+        false,
+        0.0,
+        FitParams::default().ray_tolerance_voxels,
+    );
 }
 
 /// [`measure_shapes`] with every capsule held on its bone: its axis keeps
@@ -307,14 +315,23 @@ pub fn measure_bone_shapes(
     poses: &[Pose],
     frames: &[usize],
 ) {
-    measure_shapes_with(model, data, poses, frames, true, 0.0);
+    measure_shapes_with(
+        model,
+        data,
+        poses,
+        frames,
+        true,
+        0.0,
+        FitParams::default().ray_tolerance_voxels,
+    );
 }
 
 /// [`measure_shapes`] (or, `on_bone`, [`measure_bone_shapes`]) where a
 /// joint's voxels measure only in the cells of its rest frame (two voxels
 /// wide) that the body (the voxels of any joint) fills in at least
 /// `persistent_share` of the frames ([`TrackParams::persistent_share`]; 0
-/// keeps every voxel).
+/// keeps every voxel), and, on a carved frame with `ray_tolerance`, only
+/// the voxels the pose fit counts ([`fit::RayGroups`]).
 pub fn measure_shapes_with(
     model: &mut BodyModel,
     data: &[Option<&FrameData>],
@@ -322,6 +339,7 @@ pub fn measure_shapes_with(
     frames: &[usize],
     on_bone: bool,
     persistent_share: f64,
+    ray_tolerance: Option<f64>,
 ) {
     let nc = model.capsules.len();
     let voxel = frames
@@ -395,9 +413,19 @@ pub fn measure_shapes_with(
             let Some(d) = data[t] else { continue };
             let world = model.world(&poses[t]);
             let near = fit::nearest_capsules(model, &world, &d.points);
-            for (x, &(sd, c)) in d.points.iter().zip(&near) {
+            // On a carved frame, only the voxels the fit counts (on a
+            // camera ray, within the tolerance of the one nearest the
+            // model): the hull's phantom volume does not fatten the shapes.
+            let on_rays = match ray_tolerance {
+                Some(tol) if !d.rays.is_empty() => {
+                    let r: Vec<f64> = near.iter().map(|n| n.0 / voxel).collect();
+                    fit::term_weights(&r, Some(&d.rays), tol).0
+                }
+                _ => Vec::new(),
+            };
+            for (i, (x, &(sd, c))) in d.points.iter().zip(&near).enumerate() {
                 // Carried by the joint of the nearest capsule surface.
-                if sd > gate {
+                if sd > gate || on_rays.get(i) == Some(&0.0) {
                     continue;
                 }
                 let j = model.capsules[c].joint;
@@ -970,11 +998,12 @@ pub fn acquire_and_track_observed(
         .next()
         .unwrap_or(20.0);
     let persist = params.persistent_share;
+    let rays = params.fit.ray_tolerance_voxels;
     let shapes = |m: &mut BodyModel, poses: &[Pose], frames: &[usize]| {
-        measure_shapes_with(m, data, poses, frames, false, persist)
+        measure_shapes_with(m, data, poses, frames, false, persist, rays)
     };
     let bone_shapes = |m: &mut BodyModel, poses: &[Pose], frames: &[usize]| {
-        measure_shapes_with(m, data, poses, frames, true, persist)
+        measure_shapes_with(m, data, poses, frames, true, persist, rays)
     };
     let mut model =
         BodyModel::with_link_pieces(initial.joints.clone(), 2.0 * voxel, params.pieces_per_link);
@@ -1765,6 +1794,53 @@ mod tests {
         }
     }
 
+    /// A cylinder of radius 60 seen by one camera in front: its carved
+    /// hull keeps the front half of the surface but, behind, a phantom
+    /// half-ellipse reaching 100 mm back. Shapes measured on the camera's
+    /// rays keep the radius; on every surface voxel the phantom fattens it.
+    /// (Held on its bone: one camera's front half alone would pull a free
+    /// axis forward.)
+    #[test]
+    fn shapes_on_a_carved_frame_are_measured_on_the_cameras_rays() {
+        let mut points = Vec::new();
+        for i in 0..=40 {
+            let x = 10.0 * i as f64;
+            for k in -18..=18 {
+                let th = (5.0 * k as f64).to_radians();
+                points.push(Vector3::new(x, 60.0 * th.sin(), 60.0 * th.cos()));
+                points.push(Vector3::new(x, 60.0 * th.sin(), -100.0 * th.cos()));
+            }
+        }
+        let camera = Vector3::new(200.0, 0.0, 4000.0);
+        let carved = FrameData::new(points.clone(), 10.0, vec![camera]);
+        let scan = FrameData::new(points, 10.0, Vec::new());
+        let radius = |data: &FrameData, rays: Option<f64>| {
+            let mut model = BodyModel {
+                joints: vec![joint("root", None, [0.0; 3], Some([400.0, 0.0, 0.0]))],
+                capsules: vec![Capsule {
+                    joint: 0,
+                    a: [0.0; 3],
+                    b: [400.0, 0.0, 0.0],
+                    ra: 60.0,
+                    rb: 60.0,
+                }],
+            };
+            let refs = [Some(data)];
+            let poses = [Pose::rest(1, Vector3::zeros())];
+            measure_shapes_with(&mut model, &refs, &poses, &[0], true, 0.0, rays);
+            let c = model.capsules[0];
+            0.5 * (c.ra + c.rb)
+        };
+        let on_rays = radius(&carved, Some(1.0));
+        let every_voxel = radius(&carved, None);
+        assert!(
+            (on_rays - 60.0).abs() < 10.0,
+            "on the rays: {on_rays:.1} mm"
+        );
+        assert!(every_voxel > 66.0, "every voxel: {every_voxel:.1} mm");
+        assert_eq!(radius(&scan, Some(1.0)), every_voxel, "a scan has no rays");
+    }
+
     /// The trunk of a model that lacks the arm, while the arm swings about
     /// the shoulder: the arm's voxels fill each place of the trunk's frame
     /// in few frames, so the trunk's capsule keeps the trunk's axis and
@@ -1806,7 +1882,7 @@ mod tests {
             })
             .collect();
         let frames: Vec<usize> = (0..8).collect();
-        measure_shapes_with(&mut model, &refs, &trunk_poses, &frames, false, 0.5);
+        measure_shapes_with(&mut model, &refs, &trunk_poses, &frames, false, 0.5, None);
         let c = model.capsules[0];
         let axis = Vector3::from(c.b) - Vector3::from(c.a);
         let tilt = axis.angle(&Vector3::y()).to_degrees();

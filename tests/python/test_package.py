@@ -55,6 +55,16 @@ def test_points_are_read_through_their_stride_and_wrong_shapes_are_named():
         assert got.shape == (len(pts), 3) and got.dtype == np.float64
         key = lambda a: set(map(tuple, np.round(a / VS).astype(int)))
         assert key(got) == key(pts)
+        # Camera centres: none on a volume from points, set and cleared
+        # here, non-finite ones refused.
+        assert vol.viewpoint_count == 0
+        vol.set_viewpoints([[3500.0, 1200.0, 0.0], [0.0, 1200.0, 3500.0]])
+        assert vol.viewpoint_count == 2
+        with pytest.raises(voxkin.VoxkinError, match="viewpoint 0 is not finite"):
+            vol.set_viewpoints([[np.nan, 0.0, 0.0]])
+        assert vol.viewpoint_count == 2
+        vol.set_viewpoints(np.zeros((0, 3)))
+        assert vol.viewpoint_count == 0
     with pytest.raises(ValueError, match=r"\(N, 3\) array, got shape \(3, 4\).*transposed"):
         voxkin.Volume.from_points(np.zeros((3, 4)), VS)
     with pytest.raises(ValueError, match=r"got shape \(9,\)"):

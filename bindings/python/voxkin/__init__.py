@@ -156,6 +156,8 @@ _SIGNATURES = [
     ("voxkin_version", [], _c),
     ("voxkin_volume_from_points", [_pd, _sz, _sz, _d, _pp], _i),
     ("voxkin_volume_read_ply", [_c, _d, _pp], _i),
+    ("voxkin_volume_set_viewpoints", [_p, _pd, _sz], _i),
+    ("voxkin_volume_viewpoint_count", [_p], _sz),
     ("voxkin_volume_len", [_p], _sz),
     ("voxkin_volume_centres", [_p, _pd, _sz, _psz], _i),
     ("voxkin_volume_free", [_p], None),
@@ -394,6 +396,19 @@ class Volume(_Handle):
         written = _sz(0)
         _check(_lib.voxkin_volume_centres(self._ptr, _ptr(a, _d), n, ctypes.byref(written)))
         return a[: written.value]
+
+    def set_viewpoints(self, centres) -> None:
+        """Records the optical centres (``(K, 3)`` mm) of the cameras that
+        carved the volume, so that the tracker fits the frame to their rays
+        (a :class:`Carver`'s volumes carry them already); an empty array
+        clears them."""
+        a = np.ascontiguousarray(np.asarray(centres, dtype=np.float64).reshape(-1, 3))
+        _check(_lib.voxkin_volume_set_viewpoints(self._live(), _ptr(a, _d), a.shape[0]))
+
+    @property
+    def viewpoint_count(self) -> int:
+        """Number of camera centres recorded on the volume."""
+        return _lib.voxkin_volume_viewpoint_count(self._live())
 
 
 class Frame(_Handle):

@@ -20,7 +20,9 @@
 //! and people mostly walk forwards (root velocity). With
 //! `f` that direction and `up` the Y axis, the body's left is `up × f`:
 //! limb `A` of a pair is the left one when `Σ_t (up × f_t)·(c_A − c_B) > 0`,
-//! with `c` the centroid of the limb's own joints in frame `t`. A weak prior
+//! with `c` the centroid of the proximal half of the limb's points (its own
+//! joints and End Site, from the trunk out) in frame `t`: hips and
+//! shoulders never swap sides, feet and hands do (a cross-step). A weak prior
 //! (as strong as a 5 mm knee bend) has the subject face +Z, BVH's
 //! convention, when nothing else tells.
 //!
@@ -294,7 +296,12 @@ pub fn humanoid_limbs(motion: &Motion, thickness: Option<&[f64]>) -> Option<Vec<
             f += 0.1 * horizontal(v);
         }
         let left = up.cross(&f);
-        let centroid = |c: &[Vector3<f64>]| c.iter().sum::<Vector3<f64>>() / c.len().max(1) as f64;
+        // The limb's proximal half: hips and shoulders keep their sides
+        // where feet and hands cross over (a dance's cross-step).
+        let centroid = |c: &[Vector3<f64>]| {
+            let c = &c[..c.len().div_ceil(2)];
+            c.iter().sum::<Vector3<f64>>() / c.len().max(1) as f64
+        };
         side_legs += left.dot(&(centroid(&legs_c[0]) - centroid(&legs_c[1])));
         side_arms += left.dot(&(centroid(&arms_c[0]) - centroid(&arms_c[1])));
     }
@@ -472,5 +479,83 @@ pub fn apply(motion: &mut Motion, naming: Naming, thickness: Option<&[f64]>) -> 
             true
         }
         None => false,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::{FrameQuality, MotionJoint};
+    use nalgebra::UnitQuaternion;
+
+    fn joint(name: &str, parent: usize, offset: [f64; 3], end: Option<[f64; 3]>) -> MotionJoint {
+        MotionJoint {
+            name: name.into(),
+            parent: Some(parent),
+            offset,
+            end_site: end,
+            track_link: None,
+        }
+    }
+
+    /// A standing figure facing +Z (knees bent forward, elbows back, feet
+    /// ahead) whose feet have crossed over: the left ankle is on the right
+    /// of the body (-X, since the subject's left is `up × +Z = +X`) and
+    /// the right ankle on the left, as in a dance's cross-step. Measured
+    /// on the whole leg, the left leg's centroid lies on the right.
+    fn cross_step() -> Motion {
+        let mut joints = vec![MotionJoint {
+            name: "root".into(),
+            parent: None,
+            offset: [0.0; 3],
+            end_site: None,
+            track_link: None,
+        }];
+        for side in [1.0, -1.0] {
+            // Hip at ±100, knee at the middle, ankle at ∓150.
+            let hip = joints.len();
+            joints.push(joint("hip", 0, [100.0 * side, -50.0, 0.0], None));
+            joints.push(joint("knee", hip, [-100.0 * side, -450.0, 40.0], None));
+            joints.push(joint(
+                "ankle",
+                hip + 1,
+                [-150.0 * side, -420.0, -40.0],
+                Some([0.0, -30.0, 120.0]),
+            ));
+        }
+        joints.push(joint("spine", 0, [0.0, 300.0, 0.0], None));
+        for side in [1.0, -1.0] {
+            let shoulder = joints.len();
+            joints.push(joint("shoulder", 7, [180.0 * side, 0.0, 0.0], None));
+            joints.push(joint(
+                "elbow",
+                shoulder,
+                [20.0 * side, -280.0, -40.0],
+                Some([0.0, -250.0, 40.0]),
+            ));
+        }
+        joints.push(joint("neck", 7, [0.0, 150.0, 0.0], Some([0.0, 200.0, 0.0])));
+        let n = 10;
+        Motion {
+            rotations: vec![vec![UnitQuaternion::identity(); joints.len()]; n],
+            joints,
+            fps: 30.0,
+            root_positions: vec![[0.0, 1000.0, 0.0]; n],
+            quality: vec![FrameQuality::default(); n],
+        }
+    }
+
+    #[test]
+    fn crossed_feet_keep_their_legs_sides() {
+        let m = cross_step();
+        let limbs = humanoid_limbs(&m, None).expect("a humanoid");
+        let of = |j: usize| limbs.iter().find(|(l, _)| *l == j).map(|(_, k)| *k);
+        // Joints: 0 root; 1-3 the leg on +X (the subject's left), 4-6 the
+        // one on -X; 7 spine; 8-9 the arm on +X, 10-11 on -X; 12 neck.
+        assert_eq!(of(3), Some(Limb::LeftLeg));
+        assert_eq!(of(6), Some(Limb::RightLeg));
+        assert_eq!(of(9), Some(Limb::LeftArm));
+        assert_eq!(of(11), Some(Limb::RightArm));
+        assert_eq!(of(12), Some(Limb::Head));
     }
 }

@@ -284,6 +284,64 @@ impl crate::options::Options for SequenceParams {
     Ok(())
 },
             },
+            OptionSpec {
+                key: "track_sigma",
+                values: "a number > 0 (voxels)",
+                help: "pass 4: scale of the robust (Geman-McClure) loss of the pose fit; a voxel this far outside every capsule weighs a quarter",
+                cli: true,
+                get: |p| show(tracker_or_default(p).fit.sigma_voxels),
+                set: |p, v| {
+                    tracker(p)?.fit.sigma_voxels = number(v)?;
+                    Ok(())
+                },
+            },
+            OptionSpec {
+                key: "track_ray_tolerance",
+                values: "a number >= 0 (voxels) | off",
+                help: "pass 4, carved frames: only the surface voxels within this of the nearest to the model on one of their camera rays count in the fit; off counts every voxel",
+                cli: true,
+                get: |p| tracker_or_default(p).fit.ray_tolerance_voxels.map_or("off".into(), show),
+                set: |p, v| {
+                    tracker(p)?.fit.ray_tolerance_voxels = match v {
+                        "off" => None,
+                        x => Some(number(x)?),
+                    };
+                    Ok(())
+                },
+            },
+            OptionSpec {
+                key: "track_min_limb_share",
+                values: "a number in [0, 1]",
+                help: "pass 4: a limb whose capsules alone explain less than this share of their surface in the median frame is removed (a copy, a ghost); 0 keeps every limb",
+                cli: true,
+                get: |p| show(tracker_or_default(p).min_limb_share),
+                set: |p, v| {
+                    tracker(p)?.min_limb_share = number(v)?;
+                    Ok(())
+                },
+            },
+            OptionSpec {
+                key: "track_grow_limbs",
+                values: "on | off",
+                help: "pass 4: grow the limbs pass 2 missed where voxels no capsule explains sit at one place of the body in most frames",
+                cli: true,
+                get: |p| on_off(tracker_or_default(p).grow_limbs),
+                set: |p, v| {
+                    tracker(p)?.grow_limbs = switch(v)?;
+                    Ok(())
+                },
+            },
+            OptionSpec {
+                key: "track_persistent_share",
+                values: "a number in [0, 1)",
+                help: "pass 4: measure each capsule only on the voxels where the body persists in its joint's frame in this share of frames (0 off); 0.5 fits closer on real motions but grows more limbs",
+                cli: true,
+                get: |p| show(tracker_or_default(p).persistent_share),
+                set: |p, v| {
+                    tracker(p)?.persistent_share = number(v)?;
+                    Ok(())
+                },
+            },
         ];
         T
     }
@@ -291,6 +349,19 @@ impl crate::options::Options for SequenceParams {
     fn check(&self) -> Result<(), String> {
         self.validate().map_err(|e| e.to_string())
     }
+}
+
+/// The tracker's parameters, for an option that sets one: refused while
+/// tracking is off (a value that would do nothing).
+fn tracker(p: &mut SequenceParams) -> Result<&mut TrackParams, crate::options::SetError> {
+    p.track.as_mut().ok_or_else(|| {
+        crate::options::SetError::Invalid("tracking is off (track = off): nothing to tune".into())
+    })
+}
+
+/// The tracker's parameters, or the defaults while tracking is off.
+fn tracker_or_default(p: &SequenceParams) -> TrackParams {
+    p.track.unwrap_or_default()
 }
 
 /// Wall-clock seconds of each pass.
@@ -542,4 +613,48 @@ pub fn solve_sequence(
             ..out.timings
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::options::Options;
+
+    #[test]
+    fn tracker_options_set_pass_4_and_are_refused_while_tracking_is_off() {
+        let mut p = SequenceParams::default();
+        p.set_option("track_persistent_share", "0.5").unwrap();
+        p.set_option("track_sigma", "3").unwrap();
+        p.set_option("track_ray_tolerance", "off").unwrap();
+        p.set_option("track_min_limb_share", "0").unwrap();
+        p.set_option("track_grow_limbs", "off").unwrap();
+        let t = p.track.unwrap();
+        assert_eq!(t.persistent_share, 0.5);
+        assert_eq!(t.fit.sigma_voxels, 3.0);
+        assert_eq!(t.fit.ray_tolerance_voxels, None);
+        assert_eq!(t.min_limb_share, 0.0);
+        assert!(!t.grow_limbs);
+        assert_eq!(p.get_option("track_ray_tolerance").unwrap(), "off");
+        p.set_option("track_ray_tolerance", "1.5").unwrap();
+        assert_eq!(p.track.unwrap().fit.ray_tolerance_voxels, Some(1.5));
+        // The tracker's own rules refuse a value and leave it as it was.
+        let e = p.set_option("track_persistent_share", "1").unwrap_err();
+        assert!(
+            e.to_string().contains("persistent_share must be in [0, 1)"),
+            "{e}"
+        );
+        assert_eq!(p.track.unwrap().persistent_share, 0.5);
+        let e = p.set_option("track_sigma", "-2").unwrap_err();
+        assert!(e.to_string().contains("track_sigma"), "{e}");
+        // A tracker value with tracking off would do nothing: refused.
+        p.set_option("track", "off").unwrap();
+        let e = p.set_option("track_sigma", "2").unwrap_err();
+        assert!(e.to_string().contains("tracking is off"), "{e}");
+        assert!(p.track.is_none());
+        assert_eq!(
+            p.get_option("track_sigma").unwrap(),
+            "2",
+            "the default shows"
+        );
+    }
 }

@@ -615,3 +615,51 @@ fn option_tables_make_the_flags_and_list_themselves() {
         "{err}"
     );
 }
+
+/// Pass 4's table-driven flags reach the tracker: accepted values solve,
+/// a value the tracker's rules refuse (or one given with tracking off)
+/// fails naming the flag and leaves no BVH.
+#[test]
+fn tracker_flags_tune_pass_4_and_bad_ones_are_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let seq = d.path().join("seq");
+    synth(&seq, "chain5", "12", &[]);
+    let out = d.path().join("m.bvh");
+    let solve = |extra: &[&str]| {
+        let mut a = vec![
+            "solve",
+            seq.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ];
+        a.extend_from_slice(extra);
+        run(&a)
+    };
+    let (ok, _, err) = solve(&[
+        "--track-persistent-share",
+        "0.5",
+        "--track-grow-limbs",
+        "off",
+        "--track-ray-tolerance",
+        "off",
+        "--track-sigma",
+        "2.5",
+        "--track-min-limb-share",
+        "0.1",
+    ]);
+    assert!(ok, "{err}");
+    assert_eq!(voxkin::bvh::Bvh::read(&out).unwrap().frame_count, 12);
+    std::fs::remove_file(&out).unwrap();
+    let (ok, _, err) = solve(&["--track-persistent-share", "1"]);
+    assert!(
+        !ok && err.contains("--track-persistent-share") && err.contains("[0, 1)"),
+        "{err}"
+    );
+    let (ok, _, err) = solve(&["--no-track", "--track-sigma", "3"]);
+    assert!(
+        !ok && err.contains("--track-sigma") && err.contains("tracking is off"),
+        "{err}"
+    );
+    assert!(!out.exists(), "no BVH left behind");
+}

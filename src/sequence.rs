@@ -342,6 +342,17 @@ impl crate::options::Options for SequenceParams {
                     Ok(())
                 },
             },
+            OptionSpec {
+                key: "track_refine_persistent_share",
+                values: "a number in [0, 1)",
+                help: "pass 4's last step: refit every pose on capsules measured where the body persists in this share of frames, and end each leaf where its voxels do (no limb added or removed); 0 skips it",
+                cli: true,
+                get: |p| show(tracker_or_default(p).refine_persistent_share),
+                set: |p, v| {
+                    tracker(p)?.refine_persistent_share = number(v)?;
+                    Ok(())
+                },
+            },
         ];
         T
     }
@@ -628,7 +639,9 @@ mod tests {
         p.set_option("track_ray_tolerance", "off").unwrap();
         p.set_option("track_min_limb_share", "0").unwrap();
         p.set_option("track_grow_limbs", "off").unwrap();
+        p.set_option("track_refine_persistent_share", "0").unwrap();
         let t = p.track.unwrap();
+        assert_eq!(t.refine_persistent_share, 0.0);
         assert_eq!(t.persistent_share, 0.5);
         assert_eq!(t.fit.sigma_voxels, 3.0);
         assert_eq!(t.fit.ray_tolerance_voxels, None);

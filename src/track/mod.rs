@@ -42,6 +42,11 @@
 //!    unexplained pieces are looked for once more on the last track (a
 //!    forearm folded on an arm that step 3 grew), and the sequence is
 //!    re-tracked if a limb grew.
+//! 6. **Refine** ([`refine_on_persistent_shapes`]): with the tree final,
+//!    the shapes are measured once more only where the body persists in
+//!    the joints' frames, every frame's pose is refitted on them from
+//!    itself, and each leaf ends where its own voxels do in most frames,
+//!    not where another limb's sweep past its tip reached.
 
 pub mod body;
 pub mod centres;
@@ -143,6 +148,16 @@ pub struct TrackParams {
     /// their bars.
     #[serde(default)]
     pub persistent_share: f64,
+    /// The last step ([`refine_on_persistent_shapes`]): once the model's
+    /// tree is final, the shapes are measured again only on the voxels
+    /// where the body persists in this share of the frames, every frame's
+    /// pose is refined on them from its own, and the leaves take their
+    /// End Sites; 0 skips it. No limb is added or removed. Default 0.5: on
+    /// the real-motion report the mean leaf error falls from 2.43 to 2.15
+    /// voxels (worst clip 6.05 to 5.67), every clip's tree unchanged (the
+    /// End Sites alone, without refining the poses: 2.23).
+    #[serde(default = "default_refine_persistent_share")]
+    pub refine_persistent_share: f64,
 }
 
 fn default_true() -> bool {
@@ -151,6 +166,10 @@ fn default_true() -> bool {
 
 fn default_min_limb_share() -> f64 {
     0.15
+}
+
+fn default_refine_persistent_share() -> f64 {
+    0.5
 }
 
 impl Default for TrackParams {
@@ -169,6 +188,7 @@ impl Default for TrackParams {
             join_branch_points: false,
             regrow_limbs: true,
             persistent_share: 0.0,
+            refine_persistent_share: default_refine_persistent_share(),
         }
     }
 }
@@ -199,6 +219,14 @@ impl TrackParams {
             return Err(format!(
                 "persistent_share must be in [0, 1), got {}",
                 crate::text::num(self.persistent_share)
+            ));
+        }
+        if !(self.refine_persistent_share.is_finite()
+            && (0.0..1.0).contains(&self.refine_persistent_share))
+        {
+            return Err(format!(
+                "refine_persistent_share must be in [0, 1), got {}",
+                crate::text::num(self.refine_persistent_share)
             ));
         }
         if self.shape_frames == 0 {
@@ -1155,6 +1183,7 @@ pub fn acquire_and_track_observed(
                 track_poses_observed(&model, data, &seeds, anchor, &params.fit, progress);
         }
     }
+    refine_on_persistent_shapes(&mut model, data, &mut poses, &mut fits, params, progress);
     rebase(&mut model, &mut poses, anchor);
     // Grown limbs were appended: the BVH's joint order from here on.
     let order = model.into_depth_first();
@@ -1174,6 +1203,71 @@ pub fn acquire_and_track_observed(
         model,
         motion,
         fits,
+    }
+}
+
+/// The last step of acquisition: shapes are measured once more, only on
+/// the voxels where the body persists
+/// ([`TrackParams::refine_persistent_share`] of the sampled frames, see
+/// [`measure_shapes_with`]), so that a limb's sweep past a segment (a
+/// hand past a foot, a forearm past the head) neither widens the
+/// segment's capsules nor stretches a leaf beyond its tip. Every frame's
+/// pose is then fitted again on them from its own tracked pose, the
+/// temporal prior pulling towards it, so no limb can jump to another's
+/// voxels (`fits` get the new cost and coverage), and the leaves take the
+/// new End Sites. The model keeps its full capsules (what naming tells the
+/// head from the arms by, and what `--model-out` saves). Does nothing at
+/// share 0.
+pub fn refine_on_persistent_shapes(
+    model: &mut BodyModel,
+    data: &[Option<&FrameData>],
+    poses: &mut [Pose],
+    fits: &mut [FrameFit],
+    params: &TrackParams,
+    progress: &Progress,
+) {
+    use rayon::prelude::*;
+    let share = params.refine_persistent_share;
+    let nt = data.len();
+    if share <= 0.0 || progress.cancelled() {
+        return;
+    }
+    let all: Vec<bool> = data.iter().map(Option::is_some).collect();
+    let sample = spaced(&all, params.shape_frames);
+    let mut shaped = model.clone();
+    measure_shapes_with(
+        &mut shaped,
+        data,
+        poses,
+        &sample,
+        false,
+        share,
+        params.fit.ray_tolerance_voxels,
+    );
+    let chains = shaped.chains();
+    // One more sweep of the "track" stage (the C ABI's progress contract).
+    progress.begin("track", nt);
+    let refined: Vec<Option<fit::FitResult>> = (0..nt)
+        .into_par_iter()
+        .map(|t| {
+            let d = data[t].filter(|_| !progress.cancelled())?;
+            let r = fit_pose(&shaped, &chains, d, &poses[t], Some(&poses[t]), &params.fit);
+            progress.tick("track", nt);
+            Some(r)
+        })
+        .collect();
+    progress.end("track", nt);
+    for (t, r) in refined.into_iter().enumerate() {
+        if let Some(r) = r {
+            poses[t] = r.pose;
+            fits[t].cost = r.cost;
+            fits[t].coverage = r.coverage;
+        }
+    }
+    for (j, s) in model.joints.iter_mut().zip(&shaped.joints) {
+        if j.end_site.is_some() {
+            j.end_site = s.end_site;
+        }
     }
 }
 
@@ -1839,6 +1933,101 @@ mod tests {
         );
         assert!(every_voxel > 66.0, "every voxel: {every_voxel:.1} mm");
         assert_eq!(radius(&scan, Some(1.0)), every_voxel, "a scan has no rays");
+    }
+
+    /// Another limb's sweep passes the forearm's tip in six frames of
+    /// eight, each time at another place of the forearm's frame: the full
+    /// measure stretches the hand's End Site over it, the last step's
+    /// persistent one keeps it where the forearm's own voxels end, and the
+    /// refitted poses stay on the truth.
+    #[test]
+    fn a_sweep_past_a_leaf_tip_does_not_stretch_its_end_site() {
+        let model = arm_model();
+        let poses: Vec<Pose> = (0..8)
+            .map(|i| true_pose(-30.0 + 10.0 * i as f64, 20.0 + 5.0 * i as f64))
+            .collect();
+        let blob = |p: &Pose, t: usize| {
+            let w = model.world(p);
+            let r = w.rotations[2];
+            let (d, u, v) = (r * Vector3::x(), r * Vector3::y(), r * Vector3::z());
+            let mut b = Vec::new();
+            for k in 0..4 {
+                for a in -1..=1 {
+                    for c in -1..=1 {
+                        b.push(
+                            w.positions[2]
+                                + d * (240.0 + 20.0 * k as f64)
+                                + u * (15.0 * a as f64 + 30.0 * (t as f64 - 3.0))
+                                + v * (15.0 * c as f64),
+                        );
+                    }
+                }
+            }
+            b
+        };
+        let frames: Vec<usize> = (0..8).collect();
+        let end = |m: &BodyModel| Vector3::from(m.joints[2].end_site.unwrap()).norm();
+        let measured = |with_blob: bool| {
+            let vols: Vec<PointVolume> = poses
+                .iter()
+                .enumerate()
+                .map(|(t, p)| {
+                    let extra = if with_blob && t >= 2 {
+                        blob(p, t)
+                    } else {
+                        Vec::new()
+                    };
+                    voxelise(&model, p, &extra)
+                })
+                .collect();
+            vols.iter()
+                .map(|v| surface_data(v, |p| p))
+                .collect::<Vec<FrameData>>()
+        };
+        let (clean, swept) = (measured(false), measured(true));
+        let (clean, swept): (Vec<Option<&FrameData>>, Vec<Option<&FrameData>>) = (
+            clean.iter().map(Some).collect(),
+            swept.iter().map(Some).collect(),
+        );
+        // What acquisition measures, on every voxel.
+        let mut full = model.clone();
+        measure_shapes_with(&mut full, &swept, &poses, &frames, false, 0.0, None);
+        let mut reference = model.clone();
+        measure_shapes_with(&mut reference, &clean, &poses, &frames, false, 0.0, None);
+        // The last step on the full model.
+        let mut refined = full.clone();
+        let mut ps = poses.clone();
+        let mut fits = vec![FrameFit::default(); 8];
+        refine_on_persistent_shapes(
+            &mut refined,
+            &swept,
+            &mut ps,
+            &mut fits,
+            &TrackParams::default(),
+            &Progress::none(),
+        );
+        let (e_full, e_ref, e_refined) = (end(&full), end(&reference), end(&refined));
+        assert!(
+            e_full > e_ref + 2.0 * VS,
+            "the full measure: {e_full:.0} mm, without the sweep {e_ref:.0} mm"
+        );
+        assert!(
+            (e_refined - e_ref).abs() < VS,
+            "refined: {e_refined:.0} mm, without the sweep {e_ref:.0} mm"
+        );
+        assert_eq!(
+            refined.capsules, full.capsules,
+            "the model keeps its capsules"
+        );
+        for (t, (p, q)) in ps.iter().zip(&poses).enumerate() {
+            let e = joint_error(&refined, p, q);
+            assert!(e < 0.5, "frame {t}: {e:.2} voxels off the truth");
+            assert!(
+                fits[t].coverage > 0.8,
+                "frame {t}: coverage {}",
+                fits[t].coverage
+            );
+        }
     }
 
     /// The trunk of a model that lacks the arm, while the arm swings about

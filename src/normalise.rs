@@ -583,9 +583,10 @@ pub fn normalise(
     // The persistent topology: no more leaf tracks than the largest leaf
     // count that at least `min_support` of the frames show (at least that
     // many leaves). A branch seen now and then beside the true limbs (a
-    // contact loop, a limb seen twice) goes, the least-supported first; a
-    // limb hidden against the body in most frames but seen apart in a good
-    // share of them stays.
+    // contact loop, a limb seen twice) goes, the least seen in the frames
+    // showing that many leaves first (then the least seen at all); a limb
+    // hidden against the body in most frames but seen apart in a good share
+    // of them stays.
     let solved: Vec<usize> = frames
         .iter()
         .filter(|f| !f.branches.is_empty())
@@ -595,13 +596,28 @@ pub fn normalise(
         .rev()
         .find(|&c| solved.iter().filter(|&&n| n >= c).count() >= need);
     if let Some(mode) = persistent {
+        // Support in the frames that show the persistent topology (at least
+        // `mode` leaves): a track seen only while limbs merge into the body
+        // (a trunk and head drawn as one limb while both arms hang against
+        // it) is no limb of the clean frames, however many frames it has.
+        let mut clean_support = vec![0usize; nt];
+        for (f, a) in frames.iter().zip(&raw_assign) {
+            if !f.branches.is_empty() && f.leaf_count() >= mode {
+                for k in a.iter().flatten() {
+                    clean_support[*k] += 1;
+                }
+            }
+        }
         loop {
             let has_child = |k: usize| (0..nt).any(|c| keep[c] && c != k && voted[c] == Some(k));
             let leaves: Vec<usize> = (0..nt).filter(|&k| keep[k] && !has_child(k)).collect();
             if leaves.len() <= mode.max(1) {
                 break;
             }
-            let weakest = *leaves.iter().min_by_key(|&&k| support[k]).unwrap();
+            let weakest = *leaves
+                .iter()
+                .min_by_key(|&&k| (clean_support[k], support[k]))
+                .unwrap();
             keep[weakest] = false;
         }
     }

@@ -480,41 +480,58 @@ fn a_saved_body_model_tracks_another_take_and_a_wrong_one_is_refused() {
 }
 
 /// Self-contact: the arms come down and hang against the torso and hips
-/// for the second half (33 of 60 frames touching at 20 mm). Tracked, every
-/// end effector should stay within 2 voxels in the contact frames too, and
-/// keep its identity: the End Site nearest each true end effector is the
-/// same one in every frame.
+/// for the second half (33 of 60 frames touching at 20 mm), where pass 1
+/// sees three limbs instead of five. The model comes from the frames that
+/// show all five (a trunk-and-head limb seen only while the arms hang is no
+/// limb of them), so, tracked, every end effector stays within 2 voxels in
+/// the contact frames too and keeps its identity: the End Site nearest each
+/// true end effector is the same one in every frame. Clean and with the
+/// default carving noise, seeds 1 to 3.
 #[test]
-#[ignore = "known failure (issue 10): pass 2 builds a wrong model of this take (the left arm's track misses the reference frame; pass 3 puts the left hand 41 voxels off), so the tracker starts from it and the left hand stays 27 voxels off"]
 fn limbs_against_the_body_are_tracked_without_identity_swaps() {
-    let (s, sol) = run("human_arms_down", 60);
-    let contact: Vec<usize> = (0..60).filter(|&t| s.clearance(t) < 2.0 * VS).collect();
+    use voxkin::synth::noise::NoiseSpec;
+    let n = 60;
+    let s = preset("human_arms_down", n).unwrap();
+    let contact: Vec<usize> = (0..n).filter(|&t| s.clearance(t) < 2.0 * VS).collect();
     assert!(contact.len() >= 25, "{} contact frames", contact.len());
-    let nearest = |t: usize, l: usize| {
-        let truth = Vector3::from(s.joint_positions(t)[l]);
-        let (_, ends) = sol.motion.world_positions(t);
-        ends.iter()
-            .enumerate()
-            .filter_map(|(j, e)| e.map(|e| (j, (Vector3::from(e) - truth).norm())))
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .unwrap()
-    };
-    for &l in &s.leaves() {
-        let (owner, _) = nearest(0, l);
-        for t in 0..60 {
-            let (j, d) = nearest(t, l);
-            assert_eq!(
-                j, owner,
-                "{} changed End Site at frame {t}",
-                s.joints[l].name
-            );
-            if contact.contains(&t) {
-                assert!(
-                    d < 2.0 * VS,
-                    "{} frame {t}: {:.2} voxels",
-                    s.joints[l].name,
-                    d / VS
+    for seed in 0..=3u64 {
+        let noise = if seed == 0 {
+            NoiseSpec::none()
+        } else {
+            NoiseSpec {
+                seed,
+                ..NoiseSpec::default()
+            }
+        };
+        let vols: Vec<_> = (0..n)
+            .map(|t| noise.apply(&s.scan(t, VS).unwrap(), t as u64))
+            .collect();
+        let sol = solve(&s, &vols);
+        let nearest = |t: usize, l: usize| {
+            let truth = Vector3::from(s.joint_positions(t)[l]);
+            let (_, ends) = sol.motion.world_positions(t);
+            ends.iter()
+                .enumerate()
+                .filter_map(|(j, e)| e.map(|e| (j, (Vector3::from(e) - truth).norm())))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap()
+        };
+        for &l in &s.leaves() {
+            let name = &s.joints[l].name;
+            let (owner, _) = nearest(0, l);
+            for t in 0..n {
+                let (j, d) = nearest(t, l);
+                assert_eq!(
+                    j, owner,
+                    "seed {seed}: {name} changed End Site at frame {t}"
                 );
+                if contact.contains(&t) {
+                    assert!(
+                        d < 2.0 * VS,
+                        "seed {seed}: {name} frame {t}: {:.2} voxels",
+                        d / VS
+                    );
+                }
             }
         }
     }

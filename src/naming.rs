@@ -15,7 +15,9 @@
 //!
 //! **Left and right** come from the facing direction, estimated per frame
 //! from anatomy that bends one way: knees flex forward (a knee's offset
-//! from its hip–ankle line points ahead), elbows flex backward, feet point
+//! from its hip–ankle line points ahead; a short first link, a shoulder
+//! girdle or a pelvis link, is left out of the line), elbows flex
+//! backward, feet point
 //! ahead (a leg's last link when it is closer to horizontal than vertical),
 //! and people mostly walk forwards (root velocity). With
 //! `f` that direction and `up` the Y axis, the body's left is `up × f`:
@@ -246,7 +248,16 @@ pub fn humanoid_limbs(motion: &Motion, thickness: Option<&[f64]>) -> Option<Vec<
     let horizontal = |v: Vector3<f64>| Vector3::new(v.x, 0.0, v.z);
     // Offsets of a chain's inner points from the line through its first
     // point and its last (legs: the last joint, not the toe, when there is one).
+    // A short first link (a shoulder girdle from the chest, a pelvis link
+    // from the fork of the legs to the hip) is not the limb: it can bend at
+    // the shoulder or hip either way, so the line starts past it.
     let bend = |c: &[Vector3<f64>], skip_toe: bool| -> Vector3<f64> {
+        let total: f64 = c.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+        let c = if c.len() >= 3 && (c[1] - c[0]).norm() < 0.25 * total {
+            &c[1..]
+        } else {
+            c
+        };
         let end = if skip_toe && c.len() >= 4 {
             c.len() - 2
         } else {
@@ -557,5 +568,66 @@ mod tests {
         assert_eq!(of(9), Some(Limb::LeftArm));
         assert_eq!(of(11), Some(Limb::RightArm));
         assert_eq!(of(12), Some(Limb::Head));
+    }
+
+    /// A figure facing +Z whose arms hang straight, without elbows, from
+    /// girdle joints at the chest, which lies behind the shoulders (as a
+    /// tracked model of arms held against the torso has them): the bend at
+    /// the shoulder points forward, the way a knee does, but it is no
+    /// elbow. Left out of the line, the knees (bent forward by 20 mm) tell
+    /// the facing, and the sides do not swap.
+    #[test]
+    fn a_shoulder_girdle_is_not_read_as_an_elbow() {
+        let mut joints = vec![MotionJoint {
+            name: "root".into(),
+            parent: None,
+            offset: [0.0; 3],
+            end_site: None,
+            track_link: None,
+        }];
+        for side in [1.0, -1.0] {
+            let hip = joints.len();
+            joints.push(joint("hip", 0, [100.0 * side, -50.0, 0.0], None));
+            joints.push(joint(
+                "knee",
+                hip,
+                [0.0, -450.0, 20.0],
+                Some([0.0, -420.0, -20.0]),
+            ));
+        }
+        joints.push(joint("chest", 0, [0.0, 300.0, -60.0], None));
+        for side in [1.0, -1.0] {
+            let girdle = joints.len();
+            joints.push(joint("girdle", 5, [0.0; 3], None));
+            joints.push(joint(
+                "shoulder",
+                girdle,
+                [150.0 * side, 0.0, 60.0],
+                Some([0.0, -550.0, 0.0]),
+            ));
+        }
+        joints.push(joint(
+            "neck",
+            5,
+            [0.0, 150.0, 60.0],
+            Some([0.0, 200.0, 0.0]),
+        ));
+        let n = 10;
+        let m = Motion {
+            rotations: vec![vec![UnitQuaternion::identity(); joints.len()]; n],
+            joints,
+            fps: 30.0,
+            root_positions: vec![[0.0, 1000.0, 0.0]; n],
+            quality: vec![FrameQuality::default(); n],
+        };
+        let limbs = humanoid_limbs(&m, None).expect("a humanoid");
+        let of = |j: usize| limbs.iter().find(|(l, _)| *l == j).map(|(_, k)| *k);
+        // Joints: 0 root; 1-2 the leg on +X (the subject's left), 3-4 on
+        // -X; 5 chest; 6-7 the arm on +X, 8-9 on -X; 10 neck.
+        assert_eq!(of(2), Some(Limb::LeftLeg));
+        assert_eq!(of(4), Some(Limb::RightLeg));
+        assert_eq!(of(7), Some(Limb::LeftArm));
+        assert_eq!(of(9), Some(Limb::RightArm));
+        assert_eq!(of(10), Some(Limb::Head));
     }
 }

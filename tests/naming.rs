@@ -196,10 +196,15 @@ fn real_motions_get_humanoid_names_with_left_and_right() {
 #[test]
 fn human_presets_get_humanoid_names_and_the_hexapod_keeps_its_own() {
     let solver = NssParams::default().validate().unwrap();
-    // (human_arms_down is left out: over 40 frames its tracked arms get no
-    // elbow, and the bend from the shoulder girdle to the arm, which points
-    // forward, reads as elbows flexed the wrong way: the sides swap.)
-    for name in ["human_waving", "human_jumping_jacks", "hexapod_walker"] {
+    // (human_arms_down's tracked arms get no elbow over 40 frames; their
+    // girdle's bend at the shoulder, which points forward, must not read
+    // as elbows flexed the wrong way.)
+    for name in [
+        "human_waving",
+        "human_jumping_jacks",
+        "human_arms_down",
+        "hexapod_walker",
+    ] {
         let s = voxkin::synth::presets::preset(name, 40).unwrap();
         let vols: Vec<_> = (0..s.frame_count())
             .map(|t| s.scan(t, 20.0).unwrap())

@@ -537,6 +537,22 @@ fn limbs_against_the_body_are_tracked_without_identity_swaps() {
     }
 }
 
+/// Self-contact with loops: the hands come to rest on the hips, elbows
+/// out, for the second half. Pass 1 still sees five leaves in every frame,
+/// but in the contact frames each arm closes a loop with the pelvis and its
+/// "hand" is a piece of the loop, so the normaliser's reference frame (one
+/// of those) gives a model whose hands are wrong and the tracker keeps
+/// them 19 voxels off.
+#[test]
+#[ignore = "known failure (issue 10): a reference frame with contact loops; preferring loop-free frames in pass 2 fixes this take (hands 2.5 voxels) but gives the Pose2Sim capture 10 leaves instead of 7"]
+fn hands_resting_on_the_hips_are_tracked() {
+    let (s, sol) = run("human_hands_on_hips", 60);
+    let errors = leaf_errors(&s, &sol);
+    for (name, e) in &errors {
+        assert!(e / VS < 2.0, "{name}: {:.2} voxels", e / VS);
+    }
+}
+
 /// Limb growth on a real run: the capsule human driven by the CMU run
 /// 16_36 (first 30 frames, 20 mm) holds its arms bent against the chest,
 /// so pass 1 almost never sees them as branches and pass 2's model has no

@@ -34,8 +34,14 @@ pub const PRESET_NAMES: &[&str] = &[
 /// hang against the torso, hands by the thighs, for the second half.
 /// `human_holding_stick` waves holding a 45 cm stick (20 mm radius) in its
 /// right hand, across the hand, pointing forward: the stick is a limb of
-/// its own (terminal `stick_tip`).
-pub const CONTACT_PRESET_NAMES: &[&str] = &["human_arms_down", "human_holding_stick"];
+/// its own (terminal `stick_tip`). `human_hands_on_hips` lowers its raised
+/// arms to rest the hands on the hips, elbows out (akimbo), for the second
+/// half.
+pub const CONTACT_PRESET_NAMES: &[&str] = &[
+    "human_arms_down",
+    "human_holding_stick",
+    "human_hands_on_hips",
+];
 
 /// Default number of frames of a preset (one or two full motion cycles).
 pub const DEFAULT_FRAMES: usize = 60;
@@ -54,6 +60,7 @@ pub fn preset(name: &str, frames: usize) -> Result<Subject, SynthError> {
         "human_waving" => Ok(human(Motion::Waving, frames)),
         "human_jumping_jacks" => Ok(human(Motion::JumpingJacks, frames)),
         "human_arms_down" => Ok(human(Motion::ArmsDown, frames)),
+        "human_hands_on_hips" => Ok(human(Motion::HandsOnHips, frames)),
         "human_holding_stick" => Ok(human(Motion::HoldingStick, frames)),
         "hexapod_walker" => Ok(hexapod(frames)),
         "chain5" => Ok(chain(frames)),
@@ -185,6 +192,7 @@ enum Motion {
     JumpingJacks,
     ArmsDown,
     HoldingStick,
+    HandsOnHips,
 }
 
 /// Joint indices of the preset human, in tree order.
@@ -267,6 +275,31 @@ fn human(motion: Motion, frames: usize) -> Subject {
                 q[rsh] = rz(90.0 - arm);
                 q[lel] = ry(-12.0);
                 q[rel] = ry(12.0);
+                q[lhip] = rx(-25.0 * w.sin().max(0.0));
+                q[rhip] = rx(-25.0 * (-w.sin()).max(0.0));
+                q[lknee] = rx(40.0 * w.sin().max(0.0));
+                q[rknee] = rx(40.0 * (-w.sin()).max(0.0));
+                (Vector3::new(0.0, 950.0, 0.0), q)
+            })
+        }
+        Motion::HandsOnHips => {
+            let total = frames.max(2) as f64 / PRESET_FPS;
+            r.animate("human_hands_on_hips", frames, move |t| {
+                // Arms raised 70 degrees from the body, brought down over
+                // the second quarter to rest the hands on the hips for the
+                // second half: upper arms 35 degrees out, elbows bent 75
+                // degrees in the frontal plane (hands at x = +-170 mm,
+                // 940 mm high, against the pelvis); stepping in place.
+                let u = ((t / total - 0.25) / 0.25).clamp(0.0, 1.0);
+                let ease = 0.5 - 0.5 * (PI * u).cos();
+                let arm = 70.0 - 35.0 * ease;
+                let elbow = 75.3 * ease;
+                let w = 2.0 * PI * 1.0 * t;
+                let mut q = vec![UnitQuaternion::identity(); n];
+                q[lsh] = rz(arm - 90.0);
+                q[rsh] = rz(90.0 - arm);
+                q[lel] = rz(-elbow) * ry(-12.0 * (1.0 - ease));
+                q[rel] = rz(elbow) * ry(12.0 * (1.0 - ease));
                 q[lhip] = rx(-25.0 * w.sin().max(0.0));
                 q[rhip] = rx(-25.0 * (-w.sin()).max(0.0));
                 q[lknee] = rx(40.0 * w.sin().max(0.0));

@@ -76,10 +76,16 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
         .map(|d| voxkin::fsutil::OutputDir::create(d, cmd.force))
         .transpose()?;
     let t_start = std::time::Instant::now();
+    // Every pass on `--threads` workers.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(voxkin::limits::check_threads(cmd.carve.threads)?)
+        .build()?;
     let mut results: Vec<Result<FrameSolution, SolveError>> = Vec::new();
-    let n = carve_all(&cmd.carve, |_, vol| {
-        results.push(solver.solve(&vol));
-        Ok(())
+    let n = pool.install(|| {
+        carve_all(&cmd.carve, |_, vol| {
+            results.push(solver.solve(&vol));
+            Ok(())
+        })
     })?;
     let t_pass1 = t_start.elapsed().as_secs_f64();
     if results.iter().all(|r| r.is_err()) {
@@ -93,7 +99,7 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
         .iter()
         .map(|r| r.as_ref().ok().map(|s| frame_data(&s.volume, up)))
         .collect();
-    let out = model_and_motion(&models, &data, &params)?;
+    let out = pool.install(|| model_and_motion(&models, &data, &params))?;
     let motion = &out.motion;
     let text = Bvh::from_motion(motion, cmd.units.mm_per_unit()).to_text();
     outputs.write(0, text.as_bytes())?;

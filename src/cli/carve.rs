@@ -197,7 +197,7 @@ pub struct CarveArgs {
     pub fps: Option<f64>,
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
-    threads: usize,
+    pub(crate) threads: usize,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,

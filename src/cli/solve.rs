@@ -318,7 +318,8 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
             .map(|r| r.as_ref().ok().map(|s| frame_data(&s.volume, up)))
             .collect()
     });
-    let out = model_and_motion(&frame_models, &data, &params)?;
+    // Passes 2 to 4 on the same workers (`--threads` bounds the whole run).
+    let out = pool.install(|| model_and_motion(&frame_models, &data, &params))?;
     let (model, raw, motion) = (&out.model, &out.raw, &out.motion);
     let (t_norm, t_motion, t_track) =
         (out.timings.normalise, out.timings.motion, out.timings.track);

@@ -60,6 +60,7 @@ use crate::volume::PointVolume;
 use body::{segment_parameter, BodyModel, Pose};
 use fit::{data_cost, fit_pose, FitParams, FrameData};
 use nalgebra::{UnitQuaternion, Vector3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the tracking pass.
@@ -293,12 +294,14 @@ fn spaced(ok: &[bool], n: usize) -> Vec<usize> {
     (0..n).map(|i| idx[i * idx.len() / n]).collect()
 }
 
+/// The `q` quantile of `v` (the element of rank `round((n - 1) q)`), in
+/// O(n): `v` is reordered, not sorted.
 fn quantile(v: &mut [f64], q: f64) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
-    v.sort_by(|a, b| a.total_cmp(b));
-    Some(v[((v.len() - 1) as f64 * q).round() as usize])
+    let k = ((v.len() - 1) as f64 * q).round() as usize;
+    Some(*v.select_nth_unstable_by(k, |a, b| a.total_cmp(b)).1)
 }
 
 /// Fits every capsule's axis and radii to the surface voxels of `frames`
@@ -434,33 +437,44 @@ pub fn measure_shapes_with(
         } else {
             3.0 * voxel
         };
-        // Every frame's voxels in the rest frame of each joint.
+        // Every frame's voxels in the rest frame of each joint (frames in
+        // parallel, gathered in frame order).
+        let per_frame: Vec<Vec<Vec<Vector3<f64>>>> = frames
+            .par_iter()
+            .map(|&t| {
+                let mut local: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); nj];
+                let Some(d) = data[t] else { return local };
+                let world = model.world(&poses[t]);
+                let near = fit::nearest_capsules(model, &world, &d.points);
+                // On a carved frame, only the voxels the fit counts (on a
+                // camera ray, within the tolerance of the one nearest the
+                // model): the hull's phantom volume does not fatten the shapes.
+                let on_rays = match ray_tolerance {
+                    Some(tol) if !d.rays.is_empty() => {
+                        let r: Vec<f64> = near.iter().map(|n| n.0 / voxel).collect();
+                        fit::term_weights(&r, Some(&d.rays), tol).0
+                    }
+                    _ => Vec::new(),
+                };
+                for (i, (x, &(sd, c))) in d.points.iter().zip(&near).enumerate() {
+                    // Carried by the joint of the nearest capsule surface.
+                    if sd > gate || on_rays.get(i) == Some(&0.0) {
+                        continue;
+                    }
+                    let j = model.capsules[c].joint;
+                    if carriers[j] {
+                        local[j].push(world.rotations[j].inverse() * (x - world.positions[j]));
+                    }
+                }
+                local
+            })
+            .collect();
         let mut local: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); nj];
         let mut tags: Vec<Vec<usize>> = vec![Vec::new(); nj];
-        for (fi, &t) in frames.iter().enumerate() {
-            let Some(d) = data[t] else { continue };
-            let world = model.world(&poses[t]);
-            let near = fit::nearest_capsules(model, &world, &d.points);
-            // On a carved frame, only the voxels the fit counts (on a
-            // camera ray, within the tolerance of the one nearest the
-            // model): the hull's phantom volume does not fatten the shapes.
-            let on_rays = match ray_tolerance {
-                Some(tol) if !d.rays.is_empty() => {
-                    let r: Vec<f64> = near.iter().map(|n| n.0 / voxel).collect();
-                    fit::term_weights(&r, Some(&d.rays), tol).0
-                }
-                _ => Vec::new(),
-            };
-            for (i, (x, &(sd, c))) in d.points.iter().zip(&near).enumerate() {
-                // Carried by the joint of the nearest capsule surface.
-                if sd > gate || on_rays.get(i) == Some(&0.0) {
-                    continue;
-                }
-                let j = model.capsules[c].joint;
-                if carriers[j] {
-                    local[j].push(world.rotations[j].inverse() * (x - world.positions[j]));
-                    tags[j].push(fi);
-                }
+        for (fi, frame) in per_frame.into_iter().enumerate() {
+            for (j, pts) in frame.into_iter().enumerate() {
+                tags[j].extend(std::iter::repeat_n(fi, pts.len()));
+                local[j].extend(pts);
             }
         }
         // Only where the body persists in the joint's frame: a cell of its
@@ -778,7 +792,7 @@ pub fn track_poses_observed(
         // Fit the two starts that already explain the voxels best (on two
         // threads when there are two cores).
         let mut ranked: Vec<(f64, Pose, bool)> = starts
-            .into_iter()
+            .into_par_iter()
             .map(|(s, r)| (pose_cost(model, &s, d, params), s, r))
             .collect();
         ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -1226,7 +1240,6 @@ pub fn refine_on_persistent_shapes(
     params: &TrackParams,
     progress: &Progress,
 ) {
-    use rayon::prelude::*;
     let share = params.refine_persistent_share;
     let nt = data.len();
     if share <= 0.0 || progress.cancelled() {

@@ -489,11 +489,23 @@ fn a_saved_body_model_tracks_another_take_and_a_wrong_one_is_refused() {
 /// default carving noise, seeds 1 to 3.
 #[test]
 fn limbs_against_the_body_are_tracked_without_identity_swaps() {
+    assert_contact_tracked("human_arms_down", 25);
+}
+
+/// Every end effector of preset `name` (60 frames, 20 mm) within 2 voxels
+/// in each of its contact frames (at least `min_contact` of them) and
+/// nearest the same End Site in every frame, clean and with the default
+/// carving noise, seeds 1 to 3.
+fn assert_contact_tracked(name: &str, min_contact: usize) {
     use voxkin::synth::noise::NoiseSpec;
     let n = 60;
-    let s = preset("human_arms_down", n).unwrap();
+    let s = preset(name, n).unwrap();
     let contact: Vec<usize> = (0..n).filter(|&t| s.clearance(t) < 2.0 * VS).collect();
-    assert!(contact.len() >= 25, "{} contact frames", contact.len());
+    assert!(
+        contact.len() >= min_contact,
+        "{} contact frames",
+        contact.len()
+    );
     for seed in 0..=3u64 {
         let noise = if seed == 0 {
             NoiseSpec::none()
@@ -517,24 +529,37 @@ fn limbs_against_the_body_are_tracked_without_identity_swaps() {
                 .unwrap()
         };
         for &l in &s.leaves() {
-            let name = &s.joints[l].name;
+            let leaf = &s.joints[l].name;
             let (owner, _) = nearest(0, l);
             for t in 0..n {
                 let (j, d) = nearest(t, l);
                 assert_eq!(
                     j, owner,
-                    "seed {seed}: {name} changed End Site at frame {t}"
+                    "seed {seed}: {leaf} changed End Site at frame {t}"
                 );
                 if contact.contains(&t) {
                     assert!(
                         d < 2.0 * VS,
-                        "seed {seed}: {name} frame {t}: {:.2} voxels",
+                        "seed {seed}: {leaf} frame {t}: {:.2} voxels",
                         d / VS
                     );
                 }
             }
         }
     }
+}
+
+/// Self-contact across the chest: the raised arms come down and fold for
+/// the second half (35 of 60 frames touching at 20 mm), upper arms against
+/// the torso, forearms crossed in front of it, each hand against the other
+/// arm. Measured (`preset_report`): 13 joints for 10 clean (14-16 noisy),
+/// worst leaf 3.4 voxels clean (`l_hand`, mean over all frames), 2.9-3.8
+/// noisy, and shoulders 6-8 voxels from the nearest model joint. Pass 1
+/// sees five leaves in all 60 frames (`nss_probe`).
+#[test]
+#[ignore = "known failure (issue 10): clean, the left hand is 4.2 voxels off in the first contact frame, although pass 1 sees five leaves in every frame"]
+fn arms_folded_across_the_chest_are_tracked() {
+    assert_contact_tracked("human_arms_folded", 30);
 }
 
 /// Self-contact with loops: the hands come to rest on the hips, elbows

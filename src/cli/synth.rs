@@ -13,7 +13,7 @@ use voxkin::volume::PointVolume;
 #[derive(Args)]
 #[command(group(clap::ArgGroup::new("source").required(true).args(["preset", "bvh"])), allow_negative_numbers = true)]
 pub struct SynthArgs {
-    /// Preset subject: human_waving, human_jumping_jacks, hexapod_walker, chain5, tripod_tail; with self-contact or a held object: human_arms_down, human_holding_stick, human_hands_on_hips.
+    /// Preset subject: human_waving, human_jumping_jacks, hexapod_walker, chain5, tripod_tail; with self-contact or a held object: human_arms_down, human_holding_stick, human_hands_on_hips, human_arms_folded.
     #[arg(long, value_name = "NAME")]
     preset: Option<String>,
     /// Drive a capsule human with this BVH motion file instead of a preset.

@@ -36,11 +36,15 @@ pub const PRESET_NAMES: &[&str] = &[
 /// right hand, across the hand, pointing forward: the stick is a limb of
 /// its own (terminal `stick_tip`). `human_hands_on_hips` lowers its raised
 /// arms to rest the hands on the hips, elbows out (akimbo), for the second
-/// half.
+/// half. `human_arms_folded` brings its raised arms down and folds them
+/// across the chest for the second half: upper arms against the torso's
+/// sides and front, forearms crossed in front of it (the right one above),
+/// each hand short of the other arm's elbow.
 pub const CONTACT_PRESET_NAMES: &[&str] = &[
     "human_arms_down",
     "human_holding_stick",
     "human_hands_on_hips",
+    "human_arms_folded",
 ];
 
 /// Default number of frames of a preset (one or two full motion cycles).
@@ -61,6 +65,7 @@ pub fn preset(name: &str, frames: usize) -> Result<Subject, SynthError> {
         "human_jumping_jacks" => Ok(human(Motion::JumpingJacks, frames)),
         "human_arms_down" => Ok(human(Motion::ArmsDown, frames)),
         "human_hands_on_hips" => Ok(human(Motion::HandsOnHips, frames)),
+        "human_arms_folded" => Ok(human(Motion::ArmsFolded, frames)),
         "human_holding_stick" => Ok(human(Motion::HoldingStick, frames)),
         "hexapod_walker" => Ok(hexapod(frames)),
         "chain5" => Ok(chain(frames)),
@@ -193,6 +198,7 @@ enum Motion {
     ArmsDown,
     HoldingStick,
     HandsOnHips,
+    ArmsFolded,
 }
 
 /// Joint indices of the preset human, in tree order.
@@ -300,6 +306,49 @@ fn human(motion: Motion, frames: usize) -> Subject {
                 q[rsh] = rz(90.0 - arm);
                 q[lel] = rz(-elbow) * ry(-12.0 * (1.0 - ease));
                 q[rel] = rz(elbow) * ry(12.0 * (1.0 - ease));
+                q[lhip] = rx(-25.0 * w.sin().max(0.0));
+                q[rhip] = rx(-25.0 * (-w.sin()).max(0.0));
+                q[lknee] = rx(40.0 * w.sin().max(0.0));
+                q[rknee] = rx(40.0 * (-w.sin()).max(0.0));
+                (Vector3::new(0.0, 950.0, 0.0), q)
+            })
+        }
+        Motion::ArmsFolded => {
+            let total = frames.max(2) as f64 / PRESET_FPS;
+            // Folded: each upper arm hangs 36 degrees forward of the
+            // vertical (its elbow in front of the chest, 170 mm forward of
+            // the shoulders' line), the left forearm points straight across
+            // to the right, the right one across to the left rising 15
+            // degrees (so it lies on the left one where they cross).
+            // Forearm rotations are relative to the upper arm: the one
+            // that carries the rest direction (along x) onto the world
+            // direction wanted.
+            let fold = |side: f64, forward: f64, rise: f64| {
+                let upper = rx(-forward) * rz(-side * 90.0);
+                let rest = Vector3::new(side, 0.0, 0.0);
+                let across = Vector3::new(
+                    -side * rise.to_radians().cos(),
+                    rise.to_radians().sin(),
+                    0.0,
+                );
+                let fore = UnitQuaternion::rotation_between(&rest, &(upper.inverse() * across))
+                    .unwrap_or_else(UnitQuaternion::identity);
+                (upper, fore)
+            };
+            let (l_up, l_fore) = fold(1.0, 36.0, 0.0);
+            let (r_up, r_fore) = fold(-1.0, 36.0, 15.0);
+            r.animate("human_arms_folded", frames, move |t| {
+                // Arms raised 70 degrees from the body (as the other
+                // contact presets), folded over the second quarter, held
+                // folded for the second half; stepping in place.
+                let u = ((t / total - 0.25) / 0.25).clamp(0.0, 1.0);
+                let ease = 0.5 - 0.5 * (PI * u).cos();
+                let w = 2.0 * PI * 1.0 * t;
+                let mut q = vec![UnitQuaternion::identity(); n];
+                q[lsh] = rz(-20.0).slerp(&l_up, ease);
+                q[rsh] = rz(20.0).slerp(&r_up, ease);
+                q[lel] = ry(-12.0).slerp(&l_fore, ease);
+                q[rel] = ry(12.0).slerp(&r_fore, ease);
                 q[lhip] = rx(-25.0 * w.sin().max(0.0));
                 q[rhip] = rx(-25.0 * (-w.sin()).max(0.0));
                 q[lknee] = rx(40.0 * w.sin().max(0.0));
@@ -445,6 +494,8 @@ mod tests {
             ("chain5", 2, 6),
             ("tripod_tail", 4, 13),
             ("human_arms_down", 5, 15),
+            ("human_hands_on_hips", 5, 15),
+            ("human_arms_folded", 5, 15),
         ];
         for (name, leaves, joints) in expect {
             let s = preset(name, 10).unwrap();
@@ -468,8 +519,34 @@ mod tests {
     }
 
     #[test]
+    fn folded_arms_cross_in_front_of_the_chest() {
+        let n = 60;
+        let s = preset("human_arms_folded", n).unwrap();
+        let at = |t: usize, name: &str| {
+            let j = s.joints.iter().position(|j| j.name == name).unwrap();
+            Vector3::from(s.joint_positions(t)[j])
+        };
+        // Raised and apart at first; folded and touching for the second half.
+        assert!(s.clearance(0) > 40.0, "{}", s.clearance(0));
+        assert!(at(0, "l_hand").x > at(0, "l_elbow").x + 200.0);
+        for t in n / 2..n {
+            assert!(s.clearance(t) < 0.0, "frame {t}: {}", s.clearance(t));
+            let (l, r) = (at(t, "l_hand"), at(t, "r_hand"));
+            // Each hand across the midline, in front of the torso (radius
+            // 125 mm), below the shoulders; the right forearm above the left.
+            assert!(l.x < -50.0 && r.x > 50.0, "{l:?} {r:?}");
+            assert!(l.z > 125.0 && r.z > 125.0, "{l:?} {r:?}");
+            assert!(l.y < at(t, "l_shoulder").y && r.y > l.y + 40.0);
+            for side in ["l", "r"] {
+                let e = at(t, &format!("{side}_elbow"));
+                assert!((e.z - 170.0).abs() < 1.0, "{side} elbow {e:?}");
+            }
+        }
+    }
+
+    #[test]
     fn preset_link_lengths_are_constant() {
-        for name in PRESET_NAMES {
+        for name in PRESET_NAMES.iter().chain(CONTACT_PRESET_NAMES) {
             let s = preset(name, 40).unwrap();
             let p0 = s.joint_positions(0);
             for t in 1..40 {

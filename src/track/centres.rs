@@ -113,7 +113,7 @@ pub fn move_to_functional_centres(
     // The voxels are assigned to segments by the model itself, so a joint
     // far off first takes some of its neighbour's voxels: a few rounds
     // re-assign them from the moved joints.
-    let start: Vec<[f64; 3]> = model.joints.iter().map(|j| j.offset).collect();
+    let start = rest_positions(model);
     let voxel = frames
         .iter()
         .find_map(|&t| data[t].map(|d| d.voxel_size))
@@ -124,24 +124,37 @@ pub fn move_to_functional_centres(
             break;
         }
     }
-    model
-        .joints
+    rest_positions(model)
         .iter()
         .zip(&start)
-        .filter(|(j, s)| (Vector3::from(j.offset) - Vector3::from(**s)).norm() > 0.1 * voxel)
+        .filter(|(now, s)| (*now - *s).norm() > 0.1 * voxel)
         .count()
 }
 
-/// One round of [`move_to_functional_centres`]; `start` holds the offsets
-/// before the first round (the trust region's centre). A joint whose lines
-/// do not meet goes back to its start and is `frozen` from then on.
+/// Every joint's place in the rest pose (the root's frame; rest rotations
+/// are the identity, so the offsets add up).
+fn rest_positions(model: &BodyModel) -> Vec<Vector3<f64>> {
+    let mut out: Vec<Vector3<f64>> = Vec::with_capacity(model.joint_count());
+    for j in &model.joints {
+        let base = j.parent.map_or_else(Vector3::zeros, |p| out[p]);
+        out.push(base + Vector3::from(j.offset));
+    }
+    out
+}
+
+/// One round of [`move_to_functional_centres`]; `start` holds the joints'
+/// rest places before the first round (the trust region's centre). A joint
+/// whose lines do not meet goes back to its start and is `frozen` from
+/// then on. (Joints are moved by [`shift_joint`], which keeps every other
+/// joint's rest place, so the places of a round's start stay valid
+/// through the round.)
 fn centre_round(
     model: &mut BodyModel,
     poses: &[Pose],
     data: &[Option<&FrameData>],
     frames: &[usize],
     params: &CentreParams,
-    start: &[[f64; 3]],
+    start: &[Vector3<f64>],
     frozen: &mut [bool],
 ) -> usize {
     let nj = model.joint_count();
@@ -186,6 +199,9 @@ fn centre_round(
             }
         })
         .collect();
+    // Rest places at the round's start: the lines below are measured from
+    // the parents' places then.
+    let rest = rest_positions(model);
     if !movable.iter().any(|&m| m) {
         return 0;
     }
@@ -254,10 +270,12 @@ fn centre_round(
         if !movable[j] || frozen[j] {
             continue;
         }
-        let x0 = Vector3::from(start[j]);
+        // In the parent's rest frame, from its place at the round's start.
+        let from = rest[model.joints[j].parent.expect("movable joints have parents")];
+        let x0 = start[j] - from;
         let mut give_up = |model: &mut BodyModel| {
             frozen[j] = true;
-            let back = x0 - Vector3::from(model.joints[j].offset);
+            let back = start[j] - rest[j];
             if back.norm() > 0.0 {
                 shift_joint(model, j, back);
             }
@@ -291,7 +309,7 @@ fn centre_round(
             give_up(model);
             continue;
         }
-        let delta = x - Vector3::from(model.joints[j].offset);
+        let delta = from + x - rest[j];
         if !delta.iter().all(|v| v.is_finite()) || delta.norm() < 0.05 * voxel {
             continue;
         }
@@ -435,6 +453,83 @@ mod tests {
         // The End Site keeps its rest place (in the trunk's frame).
         let after_end = shoulder + elbow + Vector3::from(model.joints[2].end_site.unwrap());
         assert!((after_end - before_end).norm() < 1e-9);
+    }
+
+    /// A joint whose axis lines do not meet keeps its rest place even when
+    /// its parent moves in the same round: a hand that slides 30 mm to
+    /// either side of the forearm's axis from frame to frame gives parallel
+    /// lines 1.5 voxels apart, while the misplaced elbow above it moves 3
+    /// voxels up. (It used to get back its offset from before the round,
+    /// measured from the elbow's old place, and so moved with the elbow.)
+    #[test]
+    fn a_joint_that_gives_up_keeps_its_place_when_its_parent_moves() {
+        let voxel = 20.0;
+        let (upper, fore, hand) = (300.0, 260.0, 200.0);
+        let err = 60.0;
+        let joints = vec![
+            joint("trunk", None, [0.0; 3], None),
+            joint("shoulder", Some(0), [0.0; 3], None),
+            joint("elbow", Some(1), [0.0, -(upper + err), 0.0], None),
+            joint(
+                "wrist",
+                Some(2),
+                [0.0, -(fore - err), 0.0],
+                Some([0.0, -hand, 0.0]),
+            ),
+        ];
+        let mut model = BodyModel::with_link_capsules(joints, 40.0);
+        let n = 24;
+        let mut poses = Vec::new();
+        let mut frames = Vec::new();
+        for t in 0..n {
+            let swing = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2 * (t as f64 * 0.7).sin());
+            let bend =
+                UnitQuaternion::from_euler_angles(-(t as f64 / (n - 1) as f64) * 1.5, 0.0, 0.0);
+            let root = Vector3::new(0.0, 1400.0, 0.0);
+            let elbow = root + swing * Vector3::new(0.0, -upper, 0.0);
+            let turn = swing * bend;
+            let wrist = elbow + turn * Vector3::new(0.0, -fore, 0.0);
+            let slide = turn * Vector3::new(if t % 2 == 0 { 30.0 } else { -30.0 }, 0.0, 0.0);
+            let mut pts = capsule_surface(root, elbow, 40.0, voxel);
+            pts.extend(capsule_surface(elbow, wrist, 35.0, voxel));
+            pts.extend(capsule_surface(
+                wrist + slide,
+                wrist + slide + turn * Vector3::new(0.0, -hand, 0.0),
+                30.0,
+                voxel,
+            ));
+            frames.push(FrameData {
+                points: pts,
+                voxel_size: voxel,
+                viewpoints: Vec::new(),
+                rays: Default::default(),
+            });
+            poses.push(Pose {
+                root,
+                local: vec![
+                    UnitQuaternion::identity(),
+                    swing,
+                    bend,
+                    UnitQuaternion::identity(),
+                ],
+            });
+        }
+        let data: Vec<Option<&FrameData>> = frames.iter().map(Some).collect();
+        let sample: Vec<usize> = (0..n).collect();
+        let before = rest_positions(&model);
+        move_to_functional_centres(&mut model, &poses, &data, &sample, &CentreParams::default());
+        let after = rest_positions(&model);
+        assert!(
+            (after[2] - Vector3::new(0.0, -upper, 0.0)).norm() < 0.5 * voxel,
+            "elbow at {:?}",
+            after[2]
+        );
+        assert!(
+            (after[3] - before[3]).norm() < 0.1 * voxel,
+            "wrist moved from {:?} to {:?}",
+            before[3],
+            after[3]
+        );
     }
 
     /// A joint that never turns keeps its place: the lines are all

@@ -4,10 +4,10 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 use rayon::prelude::*;
 use std::hint::black_box;
+use voxkin::sequence::track::fit::FrameData;
 use voxkin::sequence::{model_and_motion, SequenceParams};
 use voxkin::solver::NssParams;
 use voxkin::synth::presets::preset;
-use voxkin::track::fit::FrameData;
 
 fn bench(c: &mut Criterion) {
     let n = 1000;

@@ -7,13 +7,13 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
+use voxkin::sequence::track::body::BodyModel;
+use voxkin::sequence::track::fit::{fit_pose, FitParams, FrameData};
+use voxkin::sequence::track::{acquire_and_track, TrackParams};
 use voxkin::sequence::{frame_data, solve_sequence, SequenceParams};
 use voxkin::solver::NssParams;
 use voxkin::synth::presets::preset;
 use voxkin::synth::Up;
-use voxkin::track::body::BodyModel;
-use voxkin::track::fit::{fit_pose, FitParams, FrameData};
-use voxkin::track::{acquire_and_track, TrackParams};
 
 fn bench(c: &mut Criterion) {
     let one = rayon::ThreadPoolBuilder::new()
@@ -53,9 +53,11 @@ fn bench(c: &mut Criterion) {
         // The live tracker: one frame per call from the two before (what a
         // rig's loop pays per frame, from surface voxels to the pose).
         g.bench_function(format!("live_track_one_frame_{vs}mm_1core"), |b| {
-            let mut live =
-                voxkin::track::live::LiveTracker::new(tr.model.clone(), TrackParams::default())
-                    .unwrap();
+            let mut live = voxkin::sequence::track::live::LiveTracker::new(
+                tr.model.clone(),
+                TrackParams::default(),
+            )
+            .unwrap();
             live.track(&data[t - 2]);
             live.track(&data[t - 1]);
             let mut k = 0usize;

@@ -14,7 +14,7 @@
 //! `cargo run --release --example preset_report [VOXEL_MM] [FRAMES]`
 use nalgebra::Vector3;
 use rayon::prelude::*;
-use voxkin::motion::Motion;
+use voxkin::sequence::motion::Motion;
 use voxkin::sequence::{solve_sequence, SequenceParams};
 use voxkin::solver::NssParams;
 use voxkin::synth::noise::NoiseSpec;

@@ -17,7 +17,7 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 use std::path::PathBuf;
 use voxkin::bvh::Bvh;
-use voxkin::motion::Motion;
+use voxkin::sequence::motion::Motion;
 use voxkin::sequence::{solve_sequence, SequenceParams};
 use voxkin::solver::NssParams;
 use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
@@ -177,7 +177,7 @@ fn main() {
             let vols: Vec<_> = (0..n).map(|t| s.scan(t, vs).unwrap()).collect();
             let params = SequenceParams {
                 fps: s.fps,
-                track: Some(voxkin::track::TrackParams::default()),
+                track: Some(voxkin::sequence::track::TrackParams::default()),
                 ..SequenceParams::default()
             };
             let sol = solve_sequence(&vols, &solver, &params).unwrap();

@@ -88,7 +88,7 @@ fn main() {
                         let u = i as f64 / 200.0;
                         (
                             u,
-                            (Vector3::from(voxkin::normalise::track_point(
+                            (Vector3::from(voxkin::sequence::normalise::track_point(
                                 pts,
                                 u,
                                 tr.is_leaf,
@@ -123,7 +123,7 @@ fn main() {
         let seen: Vec<(usize, usize)> = (0..n)
             .filter_map(|t| sol.model.branch_of[t][k].map(|b| (t, b)))
             .collect();
-        let prof = voxkin::normalise::rotation_profile(
+        let prof = voxkin::sequence::normalise::rotation_profile(
             &seen,
             &frames,
             1.0 / 6.0,

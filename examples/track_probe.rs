@@ -5,7 +5,7 @@
 //! `cargo run --release --example track_probe FILE.bvh [START_FRACTION] [STEP] [FRAMES] [VOXEL_MM]`
 use nalgebra::Vector3;
 use voxkin::bvh::Bvh;
-use voxkin::motion::Motion;
+use voxkin::sequence::motion::Motion;
 use voxkin::sequence::{solve_sequence, SequenceParams};
 use voxkin::solver::NssParams;
 use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
@@ -43,7 +43,7 @@ fn main() {
     let vols: Vec<_> = (0..n).map(|t| s.scan(t, vs).unwrap()).collect();
     let params = SequenceParams {
         fps: s.fps,
-        track: Some(voxkin::track::TrackParams::default()),
+        track: Some(voxkin::sequence::track::TrackParams::default()),
         ..SequenceParams::default()
     };
     let solver = NssParams::default().validate().unwrap();
@@ -157,8 +157,8 @@ fn dump_positions(s: &voxkin::synth::Subject, m: &Motion, t: usize) {
 /// `lShldr`–`lForeArm`–`lHand` chain at frame `t`, by the tracked joint
 /// whose capsule surface is nearest, with the mean signed distance (voxels).
 #[allow(dead_code)]
-fn dump_arm(s: &voxkin::synth::Subject, tr: &voxkin::track::Tracked, t: usize, vs: f64) {
-    use voxkin::track::body::{segment_parameter, BodyModel};
+fn dump_arm(s: &voxkin::synth::Subject, tr: &voxkin::sequence::track::Tracked, t: usize, vs: f64) {
+    use voxkin::sequence::track::body::{segment_parameter, BodyModel};
     let truth = s.joint_positions(t);
     let idx = |n: &str| s.joints.iter().position(|j| j.name == n);
     let (Some(a), Some(b), Some(c)) = (idx("lShldr"), idx("lForeArm"), idx("lHand")) else {
@@ -166,7 +166,7 @@ fn dump_arm(s: &voxkin::synth::Subject, tr: &voxkin::track::Tracked, t: usize, v
     };
     let segs = [(truth[a], truth[b]), (truth[b], truth[c])];
     let vol = s.scan(t, vs).unwrap();
-    let data = voxkin::track::surface_data(&vol, |x| x);
+    let data = voxkin::sequence::track::surface_data(&vol, |x| x);
     let pose = BodyModel::pose_of(&tr.motion, t);
     let world = tr.model.world(&pose);
     let axes = tr.model.capsule_axes(&world);

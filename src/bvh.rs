@@ -486,7 +486,7 @@ impl Bvh {
     }
 }
 
-/// Writing: a [`crate::motion::Motion`] as BVH.
+/// Writing: a [`crate::sequence::motion::Motion`] as BVH.
 ///
 /// Layout: one `ROOT root` with `Xposition Yposition Zposition Zrotation
 /// Yrotation Xrotation`, every other joint `Zrotation Yrotation Xrotation`
@@ -495,7 +495,7 @@ impl Bvh {
 /// in depth-first order, `.` decimals. Lengths are divided by `mm_per_unit`.
 impl Bvh {
     /// Builds the BVH of `motion` with lengths in units of `mm_per_unit` mm.
-    pub fn from_motion(motion: &crate::motion::Motion, mm_per_unit: f64) -> Bvh {
+    pub fn from_motion(motion: &crate::sequence::motion::Motion, mm_per_unit: f64) -> Bvh {
         let nj = motion.joints.len();
         let mut children = vec![Vec::new(); nj];
         for (j, mj) in motion.joints.iter().enumerate() {

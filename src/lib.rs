@@ -11,13 +11,15 @@
 //! | synthetic subjects (section 2) | [`synth`], [`bvh`] |
 //! | per-frame NSS (sections 3, 3.1, 4) | [`geodesic`], [`embedding`], [`shells`], [`skeleton`], [`model`], [`solver`] |
 //! | limits, messages, files | [`limits`], [`text`], [`fsutil`] |
-//! | sequence: model and motion (section 4) | [`normalise`], [`motion`], [`sequence`], BVH writing in [`bvh`] |
-//! | model-based tracking (beyond the paper) | [`track`] |
+//! | sequence: model and motion (section 4) | [`sequence`]: the driver, [`sequence::normalise`] (pass 2), [`sequence::motion`] (pass 3), [`sequence::report`] (the sidecar); BVH writing in [`bvh`] |
+//! | model-based tracking (beyond the paper) | [`sequence::track`] (pass 4) |
+//! | generic numerics (assignment, rotations, filters, statistics) | [`algo`] |
 //!
 //! Units: millimetres, right-handed world, Y up unless stated.
 
 #![warn(missing_docs)]
 
+pub mod algo;
 pub mod bvh;
 pub mod calibration;
 pub mod camera;
@@ -33,13 +35,10 @@ pub mod graph;
 pub mod grid;
 pub mod limits;
 pub mod model;
-pub mod motion;
 pub mod naming;
-pub mod normalise;
 pub mod options;
 pub mod ply;
 pub mod progress;
-pub mod report;
 pub mod segment;
 pub mod sequence;
 pub mod shells;
@@ -47,6 +46,5 @@ pub mod skeleton;
 pub mod solver;
 pub mod synth;
 pub mod text;
-pub mod track;
 pub mod viewer;
 pub mod volume;

@@ -36,7 +36,7 @@
 //! where only the arms meet, `Pelvis` where only the legs meet; the root is
 //! `Hips`. Extra joints get a number.
 
-use crate::motion::Motion;
+use crate::sequence::motion::Motion;
 use nalgebra::Vector3;
 
 /// How joints are named.
@@ -97,13 +97,9 @@ fn v3(p: [f64; 3]) -> Vector3<f64> {
     Vector3::from(p)
 }
 
+/// The upper median of `v`; 0 when empty.
 fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        0.0
-    } else {
-        v[v.len() / 2]
-    }
+    crate::algo::stats::quantile(&mut v, 0.5).unwrap_or(0.0)
 }
 
 /// The humanoid limb of each End Site-carrying joint (`[joint] -> limb`),
@@ -496,7 +492,7 @@ pub fn apply(motion: &mut Motion, naming: Naming, thickness: Option<&[f64]>) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::motion::{FrameQuality, MotionJoint};
+    use crate::sequence::motion::{FrameQuality, MotionJoint};
     use nalgebra::UnitQuaternion;
 
     fn joint(name: &str, parent: usize, offset: [f64; 3], end: Option<[f64; 3]>) -> MotionJoint {

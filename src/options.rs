@@ -2,7 +2,7 @@
 //!
 //! Every parameter struct a caller tunes ([`crate::solver::NssParams`],
 //! [`crate::sequence::SequenceParams`], [`crate::carve::CarveParams`],
-//! [`crate::track::live::LiveOptions`]) has one table of its options: the
+//! [`crate::sequence::track::live::LiveOptions`]) has one table of its options: the
 //! key, the values it accepts, a line of help, and how to read and set it.
 //! The C ABI's `voxkin_*_set_option` / `_get_option`, the command line's
 //! flags and the Python binding's keyword arguments all go through that
@@ -178,7 +178,7 @@ pub fn describe_table(table: &str) -> Option<Vec<OptionInfo>> {
         "solver" => Some(describe::<crate::solver::NssParams>()),
         "sequence" => Some(describe::<crate::sequence::SequenceParams>()),
         "carver" => Some(describe::<crate::carve::CarveParams>()),
-        "tracker" => Some(describe::<crate::track::live::LiveOptions>()),
+        "tracker" => Some(describe::<crate::sequence::track::live::LiveOptions>()),
         _ => None,
     }
 }
@@ -259,7 +259,7 @@ mod tests {
         round_trip::<NssParams>();
         round_trip::<crate::sequence::SequenceParams>();
         round_trip::<crate::carve::CarveParams>();
-        round_trip::<crate::track::live::LiveOptions>();
+        round_trip::<crate::sequence::track::live::LiveOptions>();
     }
 
     #[test]

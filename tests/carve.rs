@@ -704,7 +704,7 @@ fn a_carved_volume_carries_its_cameras_through_ply_into_ray_groups() {
     }
     // Every surface voxel is on one ray of each camera that sees it in
     // front: four cameras, about four memberships a voxel.
-    let data = voxkin::track::surface_data(&back, |p| p);
+    let data = voxkin::sequence::track::surface_data(&back, |p| p);
     assert_eq!(data.viewpoints.len(), 4);
     let members = data.rays.members.len();
     assert!(
@@ -714,6 +714,6 @@ fn a_carved_volume_carries_its_cameras_through_ply_into_ray_groups() {
     );
     assert!(data.rays.len() < members, "rays hold several voxels");
     // A scan has no cameras, hence no rays.
-    let scan = voxkin::track::surface_data(&s.scan(0, 20.0).unwrap(), |p| p);
+    let scan = voxkin::sequence::track::surface_data(&s.scan(0, 20.0).unwrap(), |p| p);
     assert!(scan.viewpoints.is_empty() && scan.rays.is_empty());
 }

@@ -49,7 +49,7 @@ fn limb_of_name(name: &str) -> (&'static str, &'static str) {
 /// name of the joint whose End Site is nearest it over the sequence.
 fn limbs(
     s: &Subject,
-    motion: &voxkin::motion::Motion,
+    motion: &voxkin::sequence::motion::Motion,
 ) -> Vec<((String, String), (String, String))> {
     let n = s.frame_count();
     s.leaves()

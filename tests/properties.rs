@@ -9,7 +9,7 @@ use voxkin::carve::{CarveParams, Carver, MaskView};
 use voxkin::geodesic::{dijkstra_reference, geodesic_distances};
 use voxkin::graph::{Connectivity, VoxelGraph};
 use voxkin::grid::VoxelGrid;
-use voxkin::motion::{FrameQuality, Motion, MotionJoint};
+use voxkin::sequence::motion::{FrameQuality, Motion, MotionJoint};
 use voxkin::synth::presets::preset;
 use voxkin::synth::render::RingRig;
 use voxkin::volume::PointVolume;

@@ -218,7 +218,7 @@ fn filtering_smooths_and_raw_stays_available() {
         .map(|t| spec.apply(&s.scan(t, VS).unwrap(), t as u64))
         .collect();
     let sol = solve(&s, &vols);
-    let rough = |m: &voxkin::motion::Motion| -> f64 {
+    let rough = |m: &voxkin::sequence::motion::Motion| -> f64 {
         (1..59)
             .map(|t| {
                 let a = Vector3::from(m.root_positions[t - 1]);
@@ -401,12 +401,12 @@ fn tracking_a_real_walk_beats_the_per_frame_model() {
     let vols: Vec<_> = (0..240).map(|t| s.scan(t, VS).unwrap()).collect();
     let params = SequenceParams {
         fps: s.fps,
-        track: Some(voxkin::track::TrackParams::default()),
+        track: Some(voxkin::sequence::track::TrackParams::default()),
         ..SequenceParams::default()
     };
     let solver = NssParams::default().validate().unwrap();
     let sol = solve_sequence(&vols, &solver, &params).unwrap();
-    let leaf_error = |m: &voxkin::motion::Motion| {
+    let leaf_error = |m: &voxkin::sequence::motion::Motion| {
         let mut e = 0.0;
         for t in 0..240 {
             let truth = s.joint_positions(t);
@@ -436,7 +436,7 @@ fn tracking_a_real_walk_beats_the_per_frame_model() {
 /// file format.
 #[test]
 fn a_saved_body_model_tracks_another_take_and_a_wrong_one_is_refused() {
-    use voxkin::track::ModelFile;
+    use voxkin::sequence::track::ModelFile;
     let s = preset("human_jumping_jacks", 100).unwrap();
     let take_a: Vec<_> = (0..60).map(|t| s.scan(t, VS).unwrap()).collect();
     let acquired = solve(&s, &take_a);
@@ -586,8 +586,8 @@ fn hands_resting_on_the_hips_are_tracked() {
 /// Uses the excerpt in `tests/data` without `../shared`.
 #[test]
 fn arms_never_apart_from_the_body_are_grown_into_the_model() {
+    use voxkin::sequence::track::TrackParams;
     use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
-    use voxkin::track::TrackParams;
     let path = common::data("motions/cmu_16_36_run.bvh").unwrap();
     let bvh = Bvh::read(&path).unwrap();
     let (subject, _) = subject_from_bvh(&bvh, "bvh", BvhUnits::Auto).unwrap();

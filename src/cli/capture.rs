@@ -5,12 +5,12 @@ use super::carve::{carve_all, CarveArgs};
 use super::options::OptionFlags;
 use super::CliError;
 use clap::Args;
+use rayon::prelude::*;
 use std::path::PathBuf;
 use voxkin::bvh::Bvh;
-use voxkin::model::FrameModel;
-use voxkin::sequence::{frame_data, model_and_motion, to_y_up, SequenceParams};
+use voxkin::progress::Progress;
+use voxkin::sequence::{Sequence, SequenceFrame, SequenceParams};
 use voxkin::solver::{FrameSolution, NssParams, SolveError};
-use voxkin::track::fit::FrameData;
 
 #[derive(Args)]
 pub struct CaptureCmd {
@@ -50,7 +50,7 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     // Every parameter and output path is checked before any carving.
     let mut params = cmd.sequence.apply(SequenceParams {
         fps,
-        track: (!cmd.no_track).then(voxkin::track::TrackParams::default),
+        track: (!cmd.no_track).then(voxkin::sequence::track::TrackParams::default),
         ..SequenceParams::default()
     })?;
     if cmd.no_filter {
@@ -91,23 +91,24 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     if results.iter().all(|r| r.is_err()) {
         return Err("no carved frame could be solved (empty or degenerate volumes); check bounds, masks and calibration".into());
     }
-    let models: Vec<Option<FrameModel>> = results
-        .iter()
-        .map(|r| r.as_ref().ok().map(|s| s.model.mapped(|p| to_y_up(up, p))))
-        .collect();
-    let data: Vec<Option<FrameData>> = results
-        .iter()
-        .map(|r| r.as_ref().ok().map(|s| frame_data(&s.volume, up)))
-        .collect();
-    let out = pool.install(|| model_and_motion(&models, &data, &params))?;
+    let mut sequence = Sequence::new(params.clone())?;
+    let out = pool.install(|| -> Result<_, CliError> {
+        sequence.extend(
+            results
+                .par_iter()
+                .enumerate()
+                .map(|(t, r)| SequenceFrame::of(format!("frame_{t:04}"), r))
+                .collect(),
+        )?;
+        Ok(sequence.finish(&Progress::none())?)
+    })?;
     let motion = &out.motion;
     let text = Bvh::from_motion(motion, cmd.units.mm_per_unit()).to_text();
     outputs.write(0, text.as_bytes())?;
-    let names: Vec<String> = (0..n).map(|t| format!("frame_{t:04}")).collect();
-    let report = voxkin::report::sidecar(
-        &super::solve::records(&names, &results),
+    let report = voxkin::sequence::report::sidecar(
+        &sequence.records(),
         &out,
-        &voxkin::report::SidecarMeta {
+        &voxkin::sequence::report::SidecarMeta {
             fps,
             bvh_mm_per_unit: cmd.units.mm_per_unit(),
             rest_pose: params.rest_pose,
@@ -125,7 +126,7 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
             &results,
             up,
             &out,
-            &models,
+            &sequence.frame_models(),
             params.normalise.bandwidth,
         );
         let index = voxkin::figures::write_figures(dir.path(), &figs)?;

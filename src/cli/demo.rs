@@ -18,15 +18,14 @@ use std::time::Instant;
 use voxkin::bvh::Bvh;
 use voxkin::carve::{CarveParams, Carver, MaskView};
 use voxkin::grid::VoxelGrid;
-use voxkin::model::FrameModel;
-use voxkin::sequence::{frame_data, model_and_motion, SequenceParams};
+use voxkin::progress::Progress;
+use voxkin::sequence::track::TrackParams;
+use voxkin::sequence::{Sequence, SequenceFrame, SequenceParams};
 use voxkin::solver::{FrameSolution, NssParams, SolveError};
 use voxkin::synth::evaluate::{evaluate, Evaluation};
 use voxkin::synth::presets::preset;
 use voxkin::synth::render::RingRig;
 use voxkin::synth::{GroundTruth, Subject, TruthFrame, Up};
-use voxkin::track::fit::FrameData;
-use voxkin::track::TrackParams;
 
 /// The demo's subjects: output folder and preset.
 pub const DEMO_SUBJECTS: &[(&str, &str)] = &[
@@ -159,20 +158,21 @@ fn run_subject(
         volumes.par_iter().map(|v| solver.solve(&v.0)).collect();
     seconds.pass1_nss = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let models: Vec<Option<FrameModel>> = results
-        .iter()
-        .map(|r| r.as_ref().ok().map(|s| s.model.clone()))
-        .collect();
-    let data: Vec<Option<FrameData>> = results
-        .par_iter()
-        .map(|r| r.as_ref().ok().map(|s| frame_data(&s.volume, Up::Y)))
-        .collect();
     let params = SequenceParams {
         fps: subject.fps,
         track: Some(TrackParams::default()),
         ..SequenceParams::default()
     };
-    let out = model_and_motion(&models, &data, &params)?;
+    let names: Vec<String> = (0..n).map(|t| format!("frame_{t:04}")).collect();
+    let mut sequence = Sequence::new(params.clone())?;
+    sequence.extend(
+        names
+            .par_iter()
+            .zip(&results)
+            .map(|(name, r)| SequenceFrame::of(name.clone(), r))
+            .collect(),
+    )?;
+    let out = sequence.finish(&Progress::none())?;
     seconds.passes2_4 = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
     let sub = dir.join(folder);
@@ -199,11 +199,10 @@ fn run_subject(
         Some(&curves),
     );
     std::fs::write(sub.join("viewer.html"), page)?;
-    let names: Vec<String> = (0..n).map(|t| format!("frame_{t:04}")).collect();
-    let report = voxkin::report::sidecar(
-        &super::solve::records(&names, &results),
+    let report = voxkin::sequence::report::sidecar(
+        &sequence.records(),
         &out,
-        &voxkin::report::SidecarMeta {
+        &voxkin::sequence::report::SidecarMeta {
             fps: subject.fps,
             bvh_mm_per_unit: Units::M.mm_per_unit(),
             rest_pose: params.rest_pose,
@@ -219,7 +218,7 @@ fn run_subject(
         &results,
         Up::Y,
         &out,
-        &models,
+        &sequence.frame_models(),
         params.normalise.bandwidth,
     );
     let index = voxkin::figures::write_figures(&figdir, &figures)?;

@@ -9,11 +9,10 @@ use std::path::PathBuf;
 use std::time::Instant;
 use voxkin::bvh::Bvh;
 use voxkin::frames::list_frames;
-use voxkin::model::FrameModel;
-use voxkin::sequence::{frame_data, model_and_motion, to_y_up, SequenceParams};
+use voxkin::progress::Progress;
+use voxkin::sequence::track::{ModelFile, TrackParams};
+use voxkin::sequence::{Sequence, SequenceFrame, SequenceParams};
 use voxkin::solver::{FrameSolution, NssParams, SolveError};
-use voxkin::track::fit::FrameData;
-use voxkin::track::{ModelFile, TrackParams};
 
 #[derive(Clone, Copy, ValueEnum)]
 pub enum Units {
@@ -180,24 +179,6 @@ pub fn units_note(units: Units) -> &'static str {
     }
 }
 
-/// The sidecar's records of the CLI's frames.
-pub fn records(
-    names: &[String],
-    results: &[Result<FrameSolution, SolveError>],
-) -> Vec<voxkin::report::FrameRecord> {
-    names
-        .iter()
-        .zip(results)
-        .map(|(name, r)| voxkin::report::FrameRecord {
-            name: name.clone(),
-            result: r
-                .as_ref()
-                .map(voxkin::report::FrameSummary::of)
-                .map_err(|e| e.to_string()),
-        })
-        .collect()
-}
-
 pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
     let (fps, note) = fps_or_assumed(args.fps, recorded_fps(&args.voldir), args.quiet)?;
     args.fps = Some(fps);
@@ -308,18 +289,27 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
         let e = results[0].as_ref().unwrap_err();
         return Err(format!("no frame could be solved; {}: {e}", files[0].display()).into());
     }
-    let frame_models: Vec<Option<FrameModel>> = results
+    let names: Vec<String> = files
         .iter()
-        .map(|r| r.as_ref().ok().map(|s| s.model.mapped(|p| to_y_up(up, p))))
+        .map(|f| {
+            f.file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned()
+        })
         .collect();
-    let data: Vec<Option<FrameData>> = pool.install(|| {
-        results
-            .par_iter()
-            .map(|r| r.as_ref().ok().map(|s| frame_data(&s.volume, up)))
-            .collect()
-    });
     // Passes 2 to 4 on the same workers (`--threads` bounds the whole run).
-    let out = pool.install(|| model_and_motion(&frame_models, &data, &params))?;
+    let mut sequence = Sequence::new(params.clone())?;
+    let out = pool.install(|| -> Result<_, CliError> {
+        sequence.extend(
+            names
+                .par_iter()
+                .zip(&results)
+                .map(|(name, r)| SequenceFrame::of(name.clone(), r))
+                .collect(),
+        )?;
+        Ok(sequence.finish(&Progress::none())?)
+    })?;
     let (model, raw, motion) = (&out.model, &out.raw, &out.motion);
     let (t_norm, t_motion, t_track) =
         (out.timings.normalise, out.timings.motion, out.timings.track);
@@ -340,19 +330,10 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
         let file = ModelFile::new(model, first_size);
         outputs.write(next, &serde_json::to_vec_pretty(&file)?)?;
     }
-    let names: Vec<String> = files
-        .iter()
-        .map(|f| {
-            f.file_name()
-                .unwrap_or_default()
-                .to_string_lossy()
-                .into_owned()
-        })
-        .collect();
-    let report = voxkin::report::sidecar(
-        &super::solve::records(&names, &results),
+    let report = voxkin::sequence::report::sidecar(
+        &sequence.records(),
         &out,
-        &voxkin::report::SidecarMeta {
+        &voxkin::sequence::report::SidecarMeta {
             fps,
             bvh_mm_per_unit: args.units.mm_per_unit(),
             rest_pose: params.rest_pose,
@@ -367,7 +348,7 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
             &results,
             up,
             &out,
-            &frame_models,
+            &sequence.frame_models(),
             params.normalise.bandwidth,
         );
         let index = voxkin::figures::write_figures(dir.path(), &figs)?;

@@ -30,10 +30,8 @@
 use crate::calibration::{load_rig, Rig};
 use crate::carve::{CarveParams, Carver, MaskView};
 use crate::grid::VoxelGrid;
-use crate::model::FrameModel;
 use crate::sequence::SequenceParams;
 use crate::solver::{FrameSolution, NssParams, NssSolver};
-use crate::track::fit::FrameData;
 use crate::volume::PointVolume;
 use std::cell::RefCell;
 use std::ffi::{c_char, CStr};
@@ -111,7 +109,9 @@ impl From<crate::sequence::SequenceError> for Failure {
     fn from(e: crate::sequence::SequenceError) -> Self {
         use crate::sequence::SequenceError as E;
         let status = match &e {
-            E::BadParameter(_) => VOXKIN_STATUS_INVALID_ARGUMENT,
+            E::BadParameter(_) | E::VoxelSizeMismatch { .. } | E::OutOfMemory(_) => {
+                VOXKIN_STATUS_INVALID_ARGUMENT
+            }
             E::Cancelled => VOXKIN_STATUS_CANCELLED,
             E::NoFrames | E::NothingSolved { .. } | E::Normalise(_) => VOXKIN_STATUS_SOLVE,
         };

@@ -4,16 +4,12 @@
 #![allow(non_camel_case_types)]
 
 use super::*;
-use crate::options::Options;
+use crate::sequence::{Sequence, SequenceFrame};
 
 /// The sequence normaliser and motion (one thread at a time).
 pub struct voxkin_sequence {
-    params: SequenceParams,
-    frames: Vec<Option<FrameModel>>,
-    /// Surface voxels of every frame in the input world (for tracking).
-    data: Vec<Option<FrameData>>,
-    /// What the sidecar keeps of each pushed frame.
-    summaries: Vec<crate::report::FrameRecord>,
+    /// The pushed frames and the parameters.
+    inner: Sequence,
     /// The progress callback and its user data (as an address).
     progress: Option<(ProgressCallback, usize)>,
     /// The result of `voxkin_sequence_finish` (cleared by a push or an
@@ -61,17 +57,14 @@ pub unsafe extern "C" fn voxkin_sequence_new(
             ..SequenceParams::default()
         };
         // One rule set for every parameter: the same as set_option's.
-        params.validate().map_err(|e| invalid(e.to_string()))?;
+        let inner = Sequence::new(params).map_err(|e| invalid(e.to_string()))?;
         // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
         // API's contract.
         unsafe {
             put(
                 out,
                 voxkin_sequence {
-                    params,
-                    frames: Vec::new(),
-                    data: Vec::new(),
-                    summaries: Vec::new(),
+                    inner,
                     progress: None,
                     finished: None,
                 },
@@ -111,7 +104,7 @@ pub unsafe extern "C" fn voxkin_sequence_set_option(
         // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
         // API's contract.
         let (k, v) = unsafe { option_args(key, value) }?;
-        s.params.set_option(&k, &v)?;
+        s.inner.set_option(&k, &v)?;
         s.finished = None;
         Ok(())
     })
@@ -134,7 +127,7 @@ pub unsafe extern "C" fn voxkin_sequence_get_option(
         let s = unsafe { seq.as_ref() }.ok_or_else(|| null("seq"))?;
         // SAFETY: `key` is NULL (checked inside) or NUL-terminated and lives during the call.
         let k = unsafe { key_arg(key) }?;
-        let v = s.params.get_option(&k)?;
+        let v = s.inner.get_option(&k)?;
         // SAFETY: `buf` holds `len` bytes or is NULL, `needed` is NULL (checked) or writable.
         unsafe { copy_text(&v, buf, len, needed) }
     })
@@ -154,35 +147,12 @@ pub unsafe extern "C" fn voxkin_sequence_push(
         // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during
         // the call: the C API's contract.
         let f = unsafe { frame.as_ref() };
-        if let (Some(f), Some(first)) = (f, s.data.iter().flatten().next()) {
-            let (e, g) = (first.voxel_size, f.inner.volume.voxel_size());
-            if (e - g).abs() > 1e-9 * e {
-                return Err(invalid(format!(
-                    "frame {}: voxel size {} mm differs from {} mm of the first frame",
-                    s.frames.len(),
-                    crate::text::num(g),
-                    crate::text::num(e)
-                )));
-            }
-        }
-        s.frames
-            .try_reserve(1)
-            .map_err(|_| invalid("out of memory"))?;
-        s.data
-            .try_reserve(1)
-            .map_err(|_| invalid("out of memory"))?;
-        s.summaries
-            .try_reserve(1)
-            .map_err(|_| invalid("out of memory"))?;
-        s.frames.push(f.map(|f| f.inner.model.clone()));
-        s.summaries.push(crate::report::FrameRecord {
-            name: format!("frame_{:04}", s.summaries.len()),
-            result: f
-                .map(|f| crate::report::FrameSummary::of(&f.inner))
-                .ok_or_else(|| "unsolved (pushed as NULL)".to_string()),
-        });
-        s.data
-            .push(f.map(|f| crate::track::surface_data(&f.inner.volume, |p| p)));
+        let name = format!("frame_{:04}", s.inner.len());
+        let pushed = match f {
+            Some(f) => SequenceFrame::solved(name, &f.inner),
+            None => SequenceFrame::unsolved(name, "unsolved (pushed as NULL)"),
+        };
+        s.inner.push(pushed)?;
         s.finished = None;
         Ok(())
     })
@@ -193,53 +163,12 @@ pub unsafe extern "C" fn voxkin_sequence_push(
 pub unsafe extern "C" fn voxkin_sequence_frame_count(seq: *const voxkin_sequence) -> usize {
     // SAFETY: the pointer is NULL or a live voxkin handle (or caller object) not freed during the
     // call: the C API's contract.
-    catch_unwind(|| unsafe { seq.as_ref() }.map_or(0, |s| s.frames.len())).unwrap_or(0)
-}
-
-/// Frame models and surface voxels of a sequence, Y-up.
-type SequenceInputs = (Vec<Option<FrameModel>>, Vec<Option<FrameData>>);
-
-/// The pushed frames' models and surface voxels in the Y-up world; an
-/// error when no frame was solved.
-fn sequence_inputs(s: &voxkin_sequence) -> Result<SequenceInputs, Failure> {
-    if s.frames.iter().all(|f| f.is_none()) {
-        return Err(fail(
-            VOXKIN_STATUS_SOLVE,
-            "the sequence has no solved frame",
-        ));
-    }
-    let up = s.params.up;
-    let frames: Vec<Option<FrameModel>> = s
-        .frames
-        .iter()
-        .map(|f| {
-            f.as_ref()
-                .map(|m| m.mapped(|p| crate::sequence::to_y_up(up, p)))
-        })
-        .collect();
-    let data: Vec<Option<FrameData>> = s
-        .data
-        .iter()
-        .map(|d| {
-            d.as_ref().map(|d| {
-                let map = |p: &nalgebra::Vector3<f64>| -> nalgebra::Vector3<f64> {
-                    crate::sequence::to_y_up(up, (*p).into()).into()
-                };
-                FrameData::new(
-                    d.points.iter().map(map).collect(),
-                    d.voxel_size,
-                    d.viewpoints.iter().map(map).collect(),
-                )
-            })
-        })
-        .collect();
-    Ok((frames, data))
+    catch_unwind(|| unsafe { seq.as_ref() }.map_or(0, |s| s.inner.len())).unwrap_or(0)
 }
 
 /// Runs passes 2–4 on the pushed frames, reporting to the sequence's
 /// progress callback.
 fn passes(s: &voxkin_sequence) -> Result<crate::sequence::ModelAndMotion, Failure> {
-    let (frames, data) = sequence_inputs(s)?;
     let observer = s.progress.map(|(callback, user)| {
         move |stage: &str, done: usize, total: usize| -> bool {
             let stage = std::ffi::CString::new(stage).unwrap_or_default();
@@ -254,9 +183,7 @@ fn passes(s: &voxkin_sequence) -> Result<crate::sequence::ModelAndMotion, Failur
         Some(f) => crate::progress::Progress::new(f),
         None => crate::progress::Progress::none(),
     };
-    Ok(crate::sequence::model_and_motion_observed(
-        &frames, &data, &s.params, &progress,
-    )?)
+    Ok(s.inner.finish(&progress)?)
 }
 
 /// Sets the progress callback of the calls that run passes 2–4
@@ -322,22 +249,17 @@ pub unsafe extern "C" fn voxkin_sequence_write_model(
         // SAFETY: the strings are NULL (checked) or NUL-terminated and live during the call: the C
         // API's contract.
         let p = unsafe { path_arg(path, "path") }?;
-        if s.params.track.is_none() {
+        if s.inner.params().track.is_none() {
             return Err(invalid(
                 "tracking is off (option track): no body model to write",
             ));
         }
         let out = passes(s)?;
         let model = out.body_model().expect("tracking is on");
-        let voxel = s
-            .data
-            .iter()
-            .flatten()
-            .map(|d| d.voxel_size)
-            .next()
-            .unwrap_or(1.0);
-        let bytes = serde_json::to_vec_pretty(&crate::track::ModelFile::new(model, voxel))
-            .map_err(|e| fail(VOXKIN_STATUS_IO, e.to_string()))?;
+        let voxel = s.inner.voxel_size().unwrap_or(1.0);
+        let bytes =
+            serde_json::to_vec_pretty(&crate::sequence::track::ModelFile::new(model, voxel))
+                .map_err(|e| fail(VOXKIN_STATUS_IO, e.to_string()))?;
         crate::fsutil::write_atomic(&p, &bytes)
             .map_err(|e| fail(VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
         Ok(())
@@ -449,20 +371,24 @@ fn sidecar_text(s: &voxkin_sequence, mm_per_unit: f64) -> Result<String, Failure
         )));
     }
     let out = finished(s)?;
-    let meta = crate::report::SidecarMeta {
-        fps: s.params.fps,
+    let meta = crate::sequence::report::SidecarMeta {
+        fps: s.inner.params().fps,
         bvh_mm_per_unit: mm_per_unit,
-        up: s.params.up,
-        cutoff_hz: s.params.cutoff_hz,
-        rest_pose: s.params.rest_pose,
+        up: s.inner.params().up,
+        cutoff_hz: s.inner.params().cutoff_hz,
+        rest_pose: s.inner.params().rest_pose,
         timings: serde_json::json!({
             "pass2_normalise": out.timings.normalise,
             "pass3_motion": out.timings.motion,
             "pass4_track": out.timings.track,
         }),
     };
-    serde_json::to_string_pretty(&crate::report::sidecar(&s.summaries, out, &meta))
-        .map_err(|e| fail(VOXKIN_STATUS_IO, e.to_string()))
+    serde_json::to_string_pretty(&crate::sequence::report::sidecar(
+        &s.inner.records(),
+        out,
+        &meta,
+    ))
+    .map_err(|e| fail(VOXKIN_STATUS_IO, e.to_string()))
 }
 
 /// Joints of the finished motion (0 for NULL or before

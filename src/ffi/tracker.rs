@@ -1,12 +1,12 @@
 //! `voxkin_tracker`: live tracking of an acquired body model, one volume
-//! per call (a capture rig's loop; [`crate::track::live`]).
+//! per call (a capture rig's loop; [`crate::sequence::track::live`]).
 
 #![allow(non_camel_case_types)]
 
 use super::*;
 use crate::options::Options;
-use crate::track::live::LiveOptions;
-use crate::track::live::LiveTracker;
+use crate::sequence::track::live::LiveOptions;
+use crate::sequence::track::live::LiveTracker;
 
 /// A live tracker of one body model (one thread at a time).
 pub struct voxkin_tracker {
@@ -46,9 +46,9 @@ pub unsafe extern "C" fn voxkin_tracker_new(
         let p = unsafe { path_arg(path, "path") }?;
         let text = std::fs::read_to_string(&p)
             .map_err(|e| fail(VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
-        let file = crate::track::ModelFile::parse(&text)
+        let file = crate::sequence::track::ModelFile::parse(&text)
             .map_err(|e| fail(VOXKIN_STATUS_IO, format!("{}: {e}", p.display())))?;
-        let inner = LiveTracker::new(file.model, crate::track::TrackParams::default())
+        let inner = LiveTracker::new(file.model, crate::sequence::track::TrackParams::default())
             .map_err(|e| invalid(format!("{}: {e}", p.display())))?;
         // SAFETY: `out` was checked non-NULL above and points to storage for one pointer: the C
         // API's contract.

@@ -9,8 +9,8 @@
 mod font;
 
 use crate::model::FrameModel;
-use crate::motion::{FrameQuality, Motion};
-use crate::normalise::CommonModel;
+use crate::sequence::motion::{FrameQuality, Motion};
+use crate::sequence::normalise::CommonModel;
 use crate::sequence::{to_y_up, ModelAndMotion};
 use crate::solver::{FrameSolution, SolveError};
 use crate::synth::Up;
@@ -402,7 +402,7 @@ pub fn joint_clustering_figure(
                 .map(|b| (t, b))
         })
         .collect();
-    let cuts = crate::normalise::track_cuts(&seen, frames, tr.is_leaf, tr.mean_length);
+    let cuts = crate::sequence::normalise::track_cuts(&seen, frames, tr.is_leaf, tr.mean_length);
     c.text(
         16.0,
         12.0,

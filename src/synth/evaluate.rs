@@ -11,7 +11,7 @@
 //!   motion's joints and End Sites.
 
 use super::Subject;
-use crate::motion::Motion;
+use crate::sequence::motion::Motion;
 use nalgebra::Vector3;
 use serde::Serialize;
 

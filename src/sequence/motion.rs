@@ -50,8 +50,12 @@
 //! low-pass filter of order 4 (forward-backward, so order 8 in magnitude, no
 //! lag); the raw motion stays available.
 
+use crate::algo::filter::butterworth_filtfilt;
+use crate::algo::lines::pivot_of_lines;
+use crate::algo::rotation::{kabsch, mean_rotation};
+use crate::algo::stats::quantile;
 use crate::model::FrameModel;
-use crate::normalise::{is_star, track_point, CommonModel};
+use crate::sequence::normalise::{is_star, track_point, CommonModel, Track};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -128,25 +132,6 @@ fn joint_frame(
     Matrix3::from_columns(&[x, y, z])
 }
 
-/// Rotation `R` minimising `sum |R a_i - b_i|^2`, biased towards `prior`
-/// (which settles the twist when the `a_i` are collinear).
-pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>], prior: &Matrix3<f64>) -> Matrix3<f64> {
-    let mut h = Matrix3::zeros();
-    let mut scale = 0.0;
-    for (p, q) in a.iter().zip(b) {
-        h += q * p.transpose();
-        scale += p.norm() * q.norm();
-    }
-    h += prior * (1e-3 * scale.max(1e-9));
-    let svd = h.svd(true, true);
-    let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
-    let mut d = Matrix3::identity();
-    if (u * vt).determinant() < 0.0 {
-        d[(2, 2)] = -1.0;
-    }
-    u * d * vt
-}
-
 /// The centroid of `points` (not empty) and the eigen-decomposition of
 /// their scatter matrix.
 fn scatter(points: &[Vector3<f64>]) -> (Vector3<f64>, nalgebra::SymmetricEigen<f64, nalgebra::U3>) {
@@ -168,40 +153,6 @@ fn axis_line(points: &[Vector3<f64>]) -> Option<(Vector3<f64>, Vector3<f64>)> {
     let (m, e) = scatter(points);
     let i = e.eigenvalues.imax();
     (e.eigenvalues[i] > 0.0).then(|| (m, e.eigenvectors.column(i).into()))
-}
-
-/// The point nearest to a set of lines `(point, unit direction)` in the
-/// least-squares sense, `argmin_c sum_t |(I - d_t d_t^T)(c - m_t)|^2 +
-/// lambda n |c - prior|^2`: where a link's axis passes through in every
-/// frame, i.e. the centre it turns about. The small pull to `prior` settles
-/// directions the lines leave open (along the axis when it barely turns).
-/// Returns the point and the RMS distance of the lines from it.
-pub fn pivot_of_lines(
-    lines: &[(Vector3<f64>, Vector3<f64>)],
-    prior: Vector3<f64>,
-    lambda: f64,
-) -> Option<(Vector3<f64>, f64)> {
-    if lines.is_empty() {
-        return None;
-    }
-    let n = lines.len() as f64;
-    let mut a = Matrix3::identity() * (lambda * n);
-    let mut b = prior * (lambda * n);
-    for (m, d) in lines {
-        let p = Matrix3::identity() - d * d.transpose();
-        a += p;
-        b += p * m;
-    }
-    let c = a.cholesky()?.solve(&b);
-    let ms = lines
-        .iter()
-        .map(|(m, d)| {
-            let r = c - m;
-            (r - d * r.dot(d)).norm_squared()
-        })
-        .sum::<f64>()
-        / n;
-    Some((c, ms.sqrt()))
 }
 
 /// A hinged link's axis in one frame is fitted to its curve between these
@@ -334,44 +285,111 @@ fn fit_root_frame(
 
 /// Fits the common model to every frame (pass 3) without filtering.
 ///
-/// `frames[t]` is `None` where the frame could not be solved.
+/// `frames[t]` is `None` where the frame could not be solved. The steps,
+/// in order (private functions, each documented where it is defined):
+/// where star limbs leave the body (`limb_exits`) and the knots that cut
+/// every track into links (`link_knots`); the root's motion
+/// (`fit_root`); the pivots of the limbs hinged on the root body
+/// (`hinge_pivots`, `body_limb_pivots`); the skeleton (`Skeleton::build`);
+/// every joint's observed link per frame (`observe`); the rest pose
+/// (`rest_pose`); the joint rotations (`joint_rotations`).
 pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Motion {
-    let nt = frames.len();
+    let view = TrackView { model, frames };
     let tracks = &model.tracks;
-    let r = model.reference_frame;
-    // Point of track `k` at model fraction `u` in frame `t`.
-    let point = |t: usize, k: usize, u: f64| -> Option<Vector3<f64>> {
-        let fm = frames[t].as_ref()?;
-        let b = model.branch_of[t][k]?;
-        let tr = &tracks[k];
+    let star = is_star(tracks);
+    let exits = limb_exits(&view, star);
+    let knots = link_knots(tracks, &exits);
+    let body = root_body_tracks(tracks, star);
+    let hinged: Vec<usize> = (0..tracks.len())
+        .filter(|&k| {
+            !star
+                && !body.is_empty()
+                && !tracks[k].root_body
+                && tracks[k].parent.is_none_or(|p| tracks[p].root_body)
+        })
+        .collect();
+    let candidates: Vec<Vec<Candidate>> = hinged
+        .iter()
+        .map(|&k| hinge_candidates(&view, k, &knots[k]))
+        .collect();
+    let root = fit_root(&view, &body, &exits, &candidates, star);
+    let mut fused = vec![false; tracks.len()];
+    let mut pivot: Vec<Option<Vector3<f64>>> = vec![None; tracks.len()];
+    for (c, &k) in candidates.iter().zip(&hinged) {
+        if let Some((i, p)) = choose_pivot(c, &root, PIVOT_TOLERANCE) {
+            fused[k] = c[i].link == 1;
+            pivot[k] = Some(p);
+        }
+    }
+    if !star {
+        body_limb_pivots(&view, &root, &knots, &mut pivot);
+    }
+    let skeleton = Skeleton::build(tracks, &knots, &fused);
+    let obs = observe(&view, &skeleton, &pivot, &root);
+    let mut joints = skeleton.joints;
+    let f_ref = rest_pose(&mut joints, &obs, &root, model.reference_frame);
+    let rotations = joint_rotations(&joints, &obs, &f_ref, &root.rot);
+    let mut root_positions: Vec<Option<[f64; 3]>> =
+        root.pos.iter().map(|p| p.map(|v| v.into())).collect();
+    interpolate_positions(&mut root_positions);
+    Motion {
+        joints,
+        fps,
+        root_positions: root_positions
+            .into_iter()
+            .map(|p| p.unwrap_or([0.0; 3]))
+            .collect(),
+        rotations,
+        quality: frame_quality(model, frames),
+    }
+}
+
+/// The frames seen through the common model's tracks.
+struct TrackView<'a> {
+    model: &'a CommonModel,
+    frames: &'a [Option<FrameModel>],
+}
+
+impl TrackView<'_> {
+    /// Number of frames.
+    fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Point of track `k` at model fraction `u` in frame `t`
+    /// ([`track_point`]); `None` where the frame does not see the track.
+    fn point(&self, t: usize, k: usize, u: f64) -> Option<Vector3<f64>> {
+        let fm = self.frames[t].as_ref()?;
+        let b = self.model.branch_of[t][k]?;
+        let tr = &self.model.tracks[k];
         Some(v3(track_point(
             &fm.branches[b].points,
             u,
             tr.is_leaf,
             tr.mean_length,
         )))
-    };
-    let skeleton_root: Vec<Option<Vector3<f64>>> = frames
-        .iter()
-        .map(|f| {
-            f.as_ref()
-                .and_then(|fm| fm.joints.first().map(|j| v3(j.position)))
-        })
-        .collect();
-    // ---- Root: a rigid fit of the root body. Features: the body-fixed end
-    // of the first link of every root-body track (its first joint, or its
-    // branching end). Rotation from the features about their centroid and
-    // their directions from the skeleton root; position = where the fit
-    // carries the reference root (the skeleton root itself slides along the
-    // body as the volume's mean moves).
-    // Where each track leaves the body around its start (model fraction,
-    // mean over the frames that see it): a limb of a star pivots there
-    // (a hip at the rim of a round body), not at the skeleton root.
+    }
+
+    /// Frame `t`'s skeleton root.
+    fn skeleton_root(&self, t: usize) -> Option<Vector3<f64>> {
+        self.frames[t]
+            .as_ref()
+            .and_then(|fm| fm.joints.first().map(|j| v3(j.position)))
+    }
+}
+
+/// Where each root-level limb of a star leaves the body around its start
+/// (model fraction, mean over the frames that see it; 0 for every other
+/// track, and where the exit is not before the limb's last joint): a limb
+/// of a star pivots there (a hip at the rim of a round body), not at the
+/// skeleton root.
+fn limb_exits(view: &TrackView, star: bool) -> Vec<f64> {
+    let (model, tracks) = (view.model, &view.model.tracks);
     let exit_of = |k: usize| -> f64 {
         let tr = &tracks[k];
-        let ex: Vec<f64> = (0..nt)
+        let ex: Vec<f64> = (0..view.len())
             .filter_map(|t| {
-                let br = &frames[t].as_ref()?.branches[model.branch_of[t][k]?];
+                let br = &view.frames[t].as_ref()?.branches[model.branch_of[t][k]?];
                 Some(if tr.is_leaf && tr.mean_length > 0.0 {
                     1.0 - (1.0 - br.exit) * br.length / tr.mean_length
                 } else {
@@ -387,12 +405,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             0.0
         }
     };
-    // A star (limbs around a body without a branch, see `is_star`) has no
-    // root-body tracks: the root turns with the least-squares fit of all
-    // its limbs at their exits, whose swings largely cancel, and stays at
-    // the skeleton root.
-    let star = is_star(tracks);
-    let exits: Vec<f64> = (0..tracks.len())
+    (0..tracks.len())
         .map(|k| {
             if star && tracks[k].parent.is_none() {
                 exit_of(k)
@@ -400,41 +413,17 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
                 0.0
             }
         })
-        .collect();
-    let body_tracks: Vec<usize> = (0..tracks.len())
-        .filter(|&k| {
-            if star {
-                tracks[k].parent.is_none()
-            } else {
-                tracks[k].root_body
-            }
-        })
-        .collect();
-    let body_points = |t: usize| -> Vec<Option<Vector3<f64>>> {
-        body_tracks
-            .iter()
-            .map(|&k| {
-                let first = tracks[k].joints.first().copied().unwrap_or(1.0);
-                // A star's limbs are sampled where they leave the body,
-                // which swings least with them.
-                let exit = exits[k];
-                point(t, k, if exit > 0.0 { exit } else { first })
-            })
-            .collect()
-    };
-    let ref_root = skeleton_root[r].unwrap_or_else(Vector3::zeros);
-    // The root body's points in every frame, once for all the root passes.
-    let body_now: Vec<Vec<Option<Vector3<f64>>>> = (0..nt).map(body_points).collect();
-    let ref_body = &body_now[r];
-    // Knots of each track: its start (or a star limb's exit), the joints
-    // kept, its end.
-    let knots_of: Vec<Vec<f64>> = tracks
+        .collect()
+}
+
+/// Knots of each track (model fractions): its start (or a star limb's
+/// exit, which takes the place of a joint found just beyond it, within the
+/// normaliser's profile window), the joints kept, its end.
+fn link_knots(tracks: &[Track], exits: &[f64]) -> Vec<Vec<f64>> {
+    tracks
         .iter()
-        .enumerate()
-        .map(|(k, tr)| {
-            let start = exits[k];
-            // The pivot at the exit takes the place of a joint found just
-            // beyond it (within the normaliser's profile window).
+        .zip(exits)
+        .map(|(tr, &start)| {
             let mut knots = vec![start];
             knots.extend(
                 tr.joints
@@ -444,77 +433,132 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             knots.push(1.0);
             knots
         })
-        .collect();
-    // ---- Limbs hinged on the root body. The skeleton curve rounds the
-    // corner where a limb leaves the body (an arm's branch joins the spine,
-    // not the shoulder), but the limb's axis passes through the joint it
-    // turns about in every frame: the least-squares meeting point of its
-    // axis lines in the root's frame (`pivot_of_lines`) is that joint. When
-    // the second link's axes meet at one point, the first link (a shoulder
-    // girdle from the spine to the shoulder) is rigid with the body and
-    // adds no joint. The pivots also hold the root's twist about a thin
-    // body's axis, which the body's own points leave free: the root is
-    // refitted with each pivot on its limb's axis lines (point-to-line ICP).
-    let hinged: Vec<usize> = (0..tracks.len())
+        .collect()
+}
+
+/// The tracks whose points carry the root: the root body's, or every
+/// root-level limb of a star (whose swings largely cancel).
+fn root_body_tracks(tracks: &[Track], star: bool) -> Vec<usize> {
+    (0..tracks.len())
         .filter(|&k| {
-            !star
-                && !body_tracks.is_empty()
-                && !tracks[k].root_body
-                && tracks[k].parent.is_none_or(|p| tracks[p].root_body)
+            if star {
+                tracks[k].parent.is_none()
+            } else {
+                tracks[k].root_body
+            }
         })
-        .collect();
-    // Per hinged track, its pivot candidates: the second link, then the first.
-    let candidates: Vec<Vec<Candidate>> = hinged
-        .iter()
-        .map(|&k| {
-            let kn = &knots_of[k];
-            [1, 0]
-                .into_iter()
-                .filter(|&i| i + 1 < kn.len())
-                .map(|i| {
-                    let (a, b) = (kn[i], kn[i + 1]);
-                    let lines = (0..nt)
-                        .map(|t| {
-                            let pts: Option<Vec<Vector3<f64>>> = (0..9)
-                                .map(|g| {
-                                    point(
-                                        t,
-                                        k,
-                                        a + (b - a)
-                                            * (AXIS_FROM + (AXIS_TO - AXIS_FROM) * g as f64 / 8.0),
-                                    )
-                                })
-                                .collect();
-                            axis_line(&pts?)
+        .collect()
+}
+
+/// A hinged track's pivot candidates: its second link, then its first
+/// (those it has), each with its axis line per frame fitted to the curve
+/// between `AXIS_FROM` and `AXIS_TO` of the link.
+fn hinge_candidates(view: &TrackView, k: usize, knots: &[f64]) -> Vec<Candidate> {
+    let nt = view.len();
+    [1, 0]
+        .into_iter()
+        .filter(|&i| i + 1 < knots.len())
+        .map(|i| {
+            let (a, b) = (knots[i], knots[i + 1]);
+            let lines = (0..nt)
+                .map(|t| {
+                    let pts: Option<Vec<Vector3<f64>>> = (0..9)
+                        .map(|g| {
+                            view.point(
+                                t,
+                                k,
+                                a + (b - a) * (AXIS_FROM + (AXIS_TO - AXIS_FROM) * g as f64 / 8.0),
+                            )
                         })
                         .collect();
-                    Candidate {
-                        link: i,
-                        lines,
-                        start: (0..nt).map(|t| point(t, k, a)).collect(),
-                        length: tracks[k].mean_length * (b - a),
-                    }
+                    axis_line(&pts?)
                 })
-                .collect()
+                .collect();
+            Candidate {
+                link: i,
+                lines,
+                start: (0..nt).map(|t| view.point(t, k, a)).collect(),
+                length: view.model.tracks[k].mean_length * (b - a),
+            }
         })
-        .collect();
-    // The candidate a hinged track takes: the second link when its axes
-    // meet within `tolerance` (fraction of its length), else the first.
-    let choose = |cands: &[Candidate],
-                  rot: &[Option<Matrix3<f64>>],
-                  pos: &[Option<Vector3<f64>>],
-                  tolerance: f64|
-     -> Option<(usize, Vector3<f64>)> {
-        cands.iter().enumerate().find_map(|(i, c)| {
-            let (p, rms) = c.pivot(rot, pos, ref_root)?;
-            (rms < tolerance * c.length).then_some((i, p))
-        })
+        .collect()
+}
+
+/// The candidate a hinged track takes, and its pivot in root-rest
+/// coordinates: the first (the second link) whose axes meet within
+/// `tolerance` of its length, RMS.
+fn choose_pivot(
+    cands: &[Candidate],
+    root: &RootMotion,
+    tolerance: f64,
+) -> Option<(usize, Vector3<f64>)> {
+    cands.iter().enumerate().find_map(|(i, c)| {
+        let (p, rms) = c.pivot(&root.rot, &root.pos, root.ref_root)?;
+        (rms < tolerance * c.length).then_some((i, p))
+    })
+}
+
+/// The root's motion: its rotation and position per frame (`None` where
+/// unknown) against the rest pose, whose root is `ref_root` (the reference
+/// frame's skeleton root).
+struct RootMotion {
+    rot: Vec<Option<Matrix3<f64>>>,
+    pos: Vec<Option<Vector3<f64>>>,
+    ref_root: Vector3<f64>,
+}
+
+impl RootMotion {
+    /// Root-rest coordinates of a world point of frame `t`.
+    fn to_rest(&self, t: usize, x: Vector3<f64>) -> Option<Vector3<f64>> {
+        Some(self.ref_root + self.rot[t]?.transpose() * (x - self.pos[t]?))
+    }
+
+    /// The world point of frame `t` at root-rest coordinates `x`.
+    fn to_world(&self, t: usize, x: Vector3<f64>) -> Option<Vector3<f64>> {
+        Some(self.pos[t]? + self.rot[t]? * (x - self.ref_root))
+    }
+}
+
+/// The root's motion: a rigid fit of the root body per frame
+/// ([`fit_root_frame`]). Features: the body-fixed end of the first link of
+/// every root-body track (its first joint, or its branching end; a star's
+/// limbs at their exits). Its position is where the fit carries the
+/// reference root (the skeleton root itself slides along the body as the
+/// volume's mean moves); a star's root stays at the skeleton root. The
+/// body's own points leave the twist about their axis free when they lie
+/// on one line (a spine): then two more passes refit the root with each
+/// hinged limb's pivot of the previous pass on its axis lines
+/// (point-to-line ICP). The reference frame's root turns by nothing.
+fn fit_root(
+    view: &TrackView,
+    body: &[usize],
+    exits: &[f64],
+    candidates: &[Vec<Candidate>],
+    star: bool,
+) -> RootMotion {
+    let nt = view.len();
+    let tracks = &view.model.tracks;
+    let r = view.model.reference_frame;
+    let skeleton_root: Vec<Option<Vector3<f64>>> = (0..nt).map(|t| view.skeleton_root(t)).collect();
+    let body_points = |t: usize| -> Vec<Option<Vector3<f64>>> {
+        body.iter()
+            .map(|&k| {
+                let first = tracks[k].joints.first().copied().unwrap_or(1.0);
+                // A star's limbs are sampled where they leave the body,
+                // which swings least with them.
+                let exit = exits[k];
+                view.point(t, k, if exit > 0.0 { exit } else { first })
+            })
+            .collect()
     };
-    let mut root_rot: Vec<Option<Matrix3<f64>>> = vec![None; nt];
-    let mut root_pos: Vec<Option<Vector3<f64>>> = skeleton_root.clone();
-    // The body's own points leave the twist about their axis free when they
-    // lie on one line (a spine, the root body being its upper and lower
-    // halves); only then do the limbs' pivots turn the root.
+    let ref_root = skeleton_root[r].unwrap_or_else(Vector3::zeros);
+    let body_now: Vec<Vec<Option<Vector3<f64>>>> = (0..nt).map(body_points).collect();
+    let ref_body = &body_now[r];
+    let mut root = RootMotion {
+        rot: vec![None; nt],
+        pos: skeleton_root.clone(),
+        ref_root,
+    };
     let thin_body = {
         let pts: Vec<Vector3<f64>> = ref_body
             .iter()
@@ -526,7 +570,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
         e.sort_by(|a, b| b.total_cmp(a));
         e[1] < THIN_BODY * e[0]
     };
-    let passes = if hinged.is_empty() || !thin_body {
+    let passes = if candidates.is_empty() || !thin_body {
         1
     } else {
         3
@@ -539,15 +583,15 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             candidates
                 .iter()
                 .filter_map(|c| {
-                    let (i, p) = choose(c, &root_rot, &root_pos, 2.5 * PIVOT_TOLERANCE)?;
+                    let (i, p) = choose_pivot(c, &root, 2.5 * PIVOT_TOLERANCE)?;
                     Some((p, &c[i].lines))
                 })
                 .collect()
         };
         let mut prior = Matrix3::identity();
         for t in 0..nt {
-            if body_tracks.is_empty() {
-                root_rot[t] = Some(Matrix3::identity());
+            if body.is_empty() {
+                root.rot[t] = Some(Matrix3::identity());
                 continue;
             }
             let Some(rp) = skeleton_root[t] else { continue };
@@ -558,111 +602,147 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             let Some((rot, pos)) =
                 fit_root_frame(ref_body, &body_now[t], ref_root, rp, &limbs, &prior)
             else {
-                root_pos[t] = None;
+                root.pos[t] = None;
                 continue;
             };
             prior = rot;
-            root_rot[t] = Some(rot);
+            root.rot[t] = Some(rot);
             if !star {
-                root_pos[t] = Some(pos);
+                root.pos[t] = Some(pos);
             }
         }
-        // The rest pose is the reference frame's: its root turns by nothing.
-        if let Some(g) = root_rot[r] {
-            for x in root_rot.iter_mut().flatten() {
+        if let Some(g) = root.rot[r] {
+            for x in root.rot.iter_mut().flatten() {
                 *x *= g.transpose();
             }
         }
     }
-    let mut fused = vec![false; tracks.len()];
-    let mut pivot: Vec<Option<Vector3<f64>>> = vec![None; tracks.len()];
-    for (c, &k) in candidates.iter().zip(&hinged) {
-        if let Some((i, p)) = choose(c, &root_rot, &root_pos, PIVOT_TOLERANCE) {
-            fused[k] = c[i].link == 1;
-            pivot[k] = Some(p);
-        }
-    }
-    // A root-body limb (a leg whose first link, pelvis to hip, is rigid with
-    // the body) has its first joint fixed in the root's frame: its median
-    // position there. On the curve it slides as the branch's length changes
-    // from frame to frame (a leaf track is measured from its tip), which
-    // left the rest offset of one frame and the motion of another.
-    // Root-rest coordinates of a world point of frame `t`, and back.
-    let to_rest = |t: usize, x: Vector3<f64>| -> Option<Vector3<f64>> {
-        Some(ref_root + root_rot[t]?.transpose() * (x - root_pos[t]?))
-    };
-    let from_rest = |t: usize, x: Vector3<f64>| -> Option<Vector3<f64>> {
-        Some(root_pos[t]? + root_rot[t]? * (x - ref_root))
-    };
-    for k in (0..tracks.len()).filter(|&k| !star && tracks[k].root_body && knots_of[k].len() >= 3) {
-        let rest: Vec<Vector3<f64>> = (0..nt)
-            .filter_map(|t| to_rest(t, point(t, k, knots_of[k][1])?))
+    root
+}
+
+/// A root-body limb (a leg whose first link, pelvis to hip, is rigid with
+/// the body) has its first joint fixed in the root's frame: its
+/// component-wise median position there (frames where the track holds
+/// another limb's branch do not pull it). On the curve it slides as the
+/// branch's length changes from frame to frame (a leaf track is measured
+/// from its tip), which left the rest offset of one frame and the motion
+/// of another.
+fn body_limb_pivots(
+    view: &TrackView,
+    root: &RootMotion,
+    knots: &[Vec<f64>],
+    pivot: &mut [Option<Vector3<f64>>],
+) {
+    let tracks = &view.model.tracks;
+    for k in (0..tracks.len()).filter(|&k| tracks[k].root_body && knots[k].len() >= 3) {
+        let rest: Vec<Vector3<f64>> = (0..view.len())
+            .filter_map(|t| root.to_rest(t, view.point(t, k, knots[k][1])?))
             .collect();
         if !rest.is_empty() {
-            // Component-wise median: frames where the track holds another
-            // limb's branch do not pull it.
             pivot[k] = Some(Vector3::from_fn(|a, _| {
                 let mut v: Vec<f64> = rest.iter().map(|x| x[a]).collect();
-                v.sort_by(f64::total_cmp);
-                v[v.len() / 2]
+                quantile(&mut v, 0.5).unwrap_or(0.0)
             }));
         }
     }
-    // ---- Skeleton topology.
-    let mut joints = vec![MotionJoint {
-        name: "root".into(),
-        parent: None,
-        offset: [0.0; 3],
-        end_site: None,
-        track_link: None,
-    }];
-    // Joint of the last link of each track (where children attach), or the root.
-    let mut attach: Vec<usize> = vec![0; tracks.len()];
-    // First joint of each track, if it has one.
-    let mut first_joint: Vec<Option<usize>> = vec![None; tracks.len()];
-    // (joint, track, knot start, knot end)
-    let mut links: Vec<(usize, usize, f64, f64)> = Vec::new();
-    for (k, tr) in tracks.iter().enumerate() {
-        let knots = &knots_of[k];
-        let mut parent = tr.parent.map_or(0, |p| attach[p]);
-        for i in 0..knots.len() - 1 {
-            if i == 0 && (tr.root_body || fused[k]) {
-                continue;
+}
+
+/// The motion's joint tree: a root, then one joint per link of every
+/// track, except a root-body track's first link and a hinged track's
+/// first link fused with the body (rigid with the root).
+struct Skeleton {
+    joints: Vec<MotionJoint>,
+    /// First joint of each track, if it has one.
+    first_joint: Vec<Option<usize>>,
+    /// `(joint, track, knot start, knot end)` of every link.
+    links: Vec<(usize, usize, f64, f64)>,
+}
+
+impl Skeleton {
+    /// The tree, joints named `root` and `b<track>_l<link>`; each track's
+    /// first joint hangs from its parent track's last.
+    fn build(tracks: &[Track], knots: &[Vec<f64>], fused: &[bool]) -> Skeleton {
+        let mut joints = vec![MotionJoint {
+            name: "root".into(),
+            parent: None,
+            offset: [0.0; 3],
+            end_site: None,
+            track_link: None,
+        }];
+        let mut attach: Vec<usize> = vec![0; tracks.len()];
+        let mut first_joint: Vec<Option<usize>> = vec![None; tracks.len()];
+        let mut links: Vec<(usize, usize, f64, f64)> = Vec::new();
+        for (k, tr) in tracks.iter().enumerate() {
+            let knots = &knots[k];
+            let mut parent = tr.parent.map_or(0, |p| attach[p]);
+            for i in 0..knots.len() - 1 {
+                if i == 0 && (tr.root_body || fused[k]) {
+                    continue;
+                }
+                let j = joints.len();
+                joints.push(MotionJoint {
+                    name: format!("b{k}_l{i}"),
+                    parent: Some(parent),
+                    offset: [0.0; 3],
+                    end_site: None,
+                    track_link: Some((k, i)),
+                });
+                links.push((j, k, knots[i], knots[i + 1]));
+                first_joint[k].get_or_insert(j);
+                parent = j;
             }
-            let j = joints.len();
-            joints.push(MotionJoint {
-                name: format!("b{k}_l{i}"),
-                parent: Some(parent),
-                offset: [0.0; 3],
-                end_site: None,
-                track_link: Some((k, i)),
-            });
-            links.push((j, k, knots[i], knots[i + 1]));
-            first_joint[k].get_or_insert(j);
-            parent = j;
+            attach[k] = parent;
         }
-        attach[k] = parent;
+        Skeleton {
+            joints,
+            first_joint,
+            links,
+        }
     }
-    let nj = joints.len();
+}
+
+/// Where every joint's link starts and ends in each frame: on the curve at
+/// its knots, a pivoted first joint at its pivot carried by the root.
+fn observe(
+    view: &TrackView,
+    skeleton: &Skeleton,
+    pivot: &[Option<Vector3<f64>>],
+    root: &RootMotion,
+) -> Observed {
+    let (nt, nj) = (view.len(), skeleton.joints.len());
     let mut obs = Observed {
         start: vec![vec![None; nj]; nt],
         end: vec![vec![None; nj]; nt],
     };
     for t in 0..nt {
-        for &(j, k, a, b) in &links {
-            obs.start[t][j] = point(t, k, a);
-            obs.end[t][j] = point(t, k, b);
+        for &(j, k, a, b) in &skeleton.links {
+            obs.start[t][j] = view.point(t, k, a);
+            obs.end[t][j] = view.point(t, k, b);
         }
         for (k, c) in pivot.iter().enumerate() {
-            if let (Some(c), Some(j)) = (c, first_joint[k]) {
+            if let (Some(c), Some(j)) = (c, skeleton.first_joint[k]) {
                 if obs.start[t][j].is_some() {
-                    obs.start[t][j] = from_rest(t, *c);
+                    obs.start[t][j] = root.to_world(t, *c);
                 }
             }
         }
     }
-    // ---- Rest offsets from the reference frame (falling back to the first
-    // frame that has the joint, carried into the root's rest frame).
+    obs
+}
+
+/// The rest pose: offsets from the reference frame `r` (falling back to
+/// the first frame that has the joint, carried into the root's rest frame)
+/// scaled to each link's mean chord length over the frames that see it,
+/// End Sites on childless joints; returns every joint's rest frame (the
+/// paper's, [`joint_frame`]).
+fn rest_pose(
+    joints: &mut [MotionJoint],
+    obs: &Observed,
+    root: &RootMotion,
+    r: usize,
+) -> Vec<Matrix3<f64>> {
+    let (nt, nj) = (obs.start.len(), joints.len());
+    let ref_root = root.ref_root;
     let first_with = |j: usize| (0..nt).find(|&t| obs.start[t][j].is_some());
     let rest_of = |j: usize, which: &Vec<Vec<Option<Vector3<f64>>>>| -> Vector3<f64> {
         if j == 0 {
@@ -673,7 +753,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
         } else {
             first_with(j).unwrap_or(r)
         };
-        which[t][j].map_or(ref_root, |x| to_rest(t, x).unwrap_or(x))
+        which[t][j].map_or(ref_root, |x| root.to_rest(t, x).unwrap_or(x))
     };
     let rest_start: Vec<Vector3<f64>> = (0..nj).map(|j| rest_of(j, &obs.start)).collect();
     let rest_end: Vec<Vector3<f64>> = (0..nj).map(|j| rest_of(j, &obs.end)).collect();
@@ -683,8 +763,6 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
         has_child[p] = true;
         joints[j].offset = (rest_start[j] - rest_start[p]).into();
     }
-    // Link lengths: the mean chord length of each link over the frames that
-    // see it, along the rest direction.
     for j in 1..nj {
         let chords: Vec<f64> = (0..nt)
             .filter_map(|t| Some((obs.end[t][j]? - obs.start[t][j]?).norm()))
@@ -706,7 +784,6 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             joints[j].end_site = Some((dir * len.max(1.0)).into());
         }
     }
-    // ---- Rest frames.
     let mut f_ref: Vec<Matrix3<f64>> = vec![Matrix3::identity(); nj];
     for j in 1..nj {
         let p = joints[j].parent.unwrap();
@@ -714,7 +791,19 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
         let z = if z.norm() > 1e-9 { z } else { Vector3::y() };
         f_ref[j] = joint_frame(z, f_ref[p].column(0).into(), None);
     }
-    // ---- World and local rotations per frame.
+    f_ref
+}
+
+/// Local rotations `[frame][joint]`: the root's from its fit, each other
+/// joint's `L_t = Q_t(parent)^T Q_t` with `Q_t = F_t F_ref^T` (the module's
+/// joint frames); interpolated (slerp) where a frame does not see it.
+fn joint_rotations(
+    joints: &[MotionJoint],
+    obs: &Observed,
+    f_ref: &[Matrix3<f64>],
+    root_rot: &[Option<Matrix3<f64>>],
+) -> Vec<Vec<UnitQuaternion<f64>>> {
+    let (nt, nj) = (obs.start.len(), joints.len());
     let mut q: Vec<Vec<Matrix3<f64>>> = vec![vec![Matrix3::identity(); nj]; nt];
     let mut f_now: Vec<Vec<Matrix3<f64>>> = vec![vec![Matrix3::identity(); nj]; nt];
     let mut local: Vec<Vec<Option<UnitQuaternion<f64>>>> = vec![vec![None; nj]; nt];
@@ -752,15 +841,20 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
             f_now[t][j] = q[t][j] * f_ref[j];
         }
     }
-    // ---- Root positions (interpolated where unsolved).
-    let mut root_positions: Vec<Option<[f64; 3]>> =
-        root_pos.iter().map(|p| p.map(|v| v.into())).collect();
-    interpolate_positions(&mut root_positions);
-    let quality = (0..nt)
+    local
+        .into_iter()
+        .map(|row| row.into_iter().map(|x| x.unwrap()).collect())
+        .collect()
+}
+
+/// Per frame: the tracks it does not see, its branches no track took, and
+/// whether pass 1 solved it.
+fn frame_quality(model: &CommonModel, frames: &[Option<FrameModel>]) -> Vec<FrameQuality> {
+    (0..frames.len())
         .map(|t| {
             let matched = model.branch_of[t].iter().filter(|b| b.is_some()).count();
             FrameQuality {
-                missing_tracks: (0..tracks.len())
+                missing_tracks: (0..model.tracks.len())
                     .filter(|&k| model.branch_of[t][k].is_none())
                     .collect(),
                 extra_branches: frames[t]
@@ -769,20 +863,7 @@ pub fn fit(model: &CommonModel, frames: &[Option<FrameModel>], fps: f64) -> Moti
                 unsolved: frames[t].is_none(),
             }
         })
-        .collect();
-    Motion {
-        joints,
-        fps,
-        root_positions: root_positions
-            .into_iter()
-            .map(|p| p.unwrap_or([0.0; 3]))
-            .collect(),
-        rotations: local
-            .into_iter()
-            .map(|row| row.into_iter().map(|x| x.unwrap()).collect())
-            .collect(),
-        quality,
-    }
+        .collect()
 }
 
 /// Fills `None` entries of column `j` by slerp between the nearest known
@@ -838,75 +919,6 @@ fn interpolate_positions(p: &mut [Option<[f64; 3]>]) {
     }
 }
 
-/// A second-order IIR section `y = (b0 x + b1 x1 + b2 x2 - a1 y1 - a2 y2)`.
-#[derive(Debug, Clone, Copy)]
-struct Biquad {
-    b: [f64; 3],
-    a: [f64; 2],
-}
-
-impl Biquad {
-    /// Butterworth low-pass section with quality `q` (bilinear transform
-    /// with pre-warping).
-    fn lowpass(cutoff_hz: f64, fs: f64, q: f64) -> Self {
-        let w0 = 2.0 * std::f64::consts::PI * cutoff_hz / fs;
-        let (s, c) = w0.sin_cos();
-        let alpha = s / (2.0 * q);
-        let a0 = 1.0 + alpha;
-        Biquad {
-            b: [(1.0 - c) / 2.0 / a0, (1.0 - c) / a0, (1.0 - c) / 2.0 / a0],
-            a: [-2.0 * c / a0, (1.0 - alpha) / a0],
-        }
-    }
-
-    fn run(&self, x: &mut [f64]) {
-        // Start in steady state for the first sample (DC gain 1).
-        let (mut x1, mut x2, mut y1, mut y2) = (x[0], x[0], x[0], x[0]);
-        for v in x.iter_mut() {
-            let y =
-                self.b[0] * *v + self.b[1] * x1 + self.b[2] * x2 - self.a[0] * y1 - self.a[1] * y2;
-            x2 = x1;
-            x1 = *v;
-            y2 = y1;
-            y1 = y;
-            *v = y;
-        }
-    }
-}
-
-/// Zero-phase 4th-order Butterworth low-pass (two biquads, run forward and
-/// backward over the signal padded by odd reflection). Signals shorter
-/// than 4 samples, or a cut-off at or above Nyquist, pass unchanged.
-pub fn butterworth_filtfilt(x: &[f64], cutoff_hz: f64, fs: f64) -> Vec<f64> {
-    let n = x.len();
-    if n < 4 || !(cutoff_hz > 0.0 && cutoff_hz < 0.5 * fs) {
-        return x.to_vec();
-    }
-    // Q of the two sections of a 4th-order Butterworth.
-    let sections = [
-        Biquad::lowpass(cutoff_hz, fs, 0.541_196_100_146_197),
-        Biquad::lowpass(cutoff_hz, fs, 1.306_562_964_876_376_5),
-    ];
-    let pad = (3 * 4 * 2).min(n - 1);
-    let mut y = Vec::with_capacity(n + 2 * pad);
-    for i in (1..=pad).rev() {
-        y.push(2.0 * x[0] - x[i]);
-    }
-    y.extend_from_slice(x);
-    for i in 1..=pad {
-        y.push(2.0 * x[n - 1] - x[n - 1 - i]);
-    }
-    for s in &sections {
-        s.run(&mut y);
-    }
-    y.reverse();
-    for s in &sections {
-        s.run(&mut y);
-    }
-    y.reverse();
-    y[pad..pad + n].to_vec()
-}
-
 /// The posture a motion's zero rotations show.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum RestPose {
@@ -936,21 +948,6 @@ impl std::fmt::Display for RestPose {
             RestPose::Reference => "reference",
             RestPose::Mean => "mean",
         })
-    }
-}
-
-/// The chordal mean of unit quaternions (sign-aligned to the first).
-fn mean_rotation(qs: impl Iterator<Item = UnitQuaternion<f64>>) -> UnitQuaternion<f64> {
-    let mut sum = nalgebra::Vector4::zeros();
-    let mut first: Option<nalgebra::Vector4<f64>> = None;
-    for q in qs {
-        let v = q.coords;
-        let f = *first.get_or_insert(v);
-        sum += if f.dot(&v) < 0.0 { -v } else { v };
-    }
-    match sum.try_normalize(1e-12) {
-        Some(v) => UnitQuaternion::new_normalize(nalgebra::Quaternion::from(v)),
-        None => UnitQuaternion::identity(),
     }
 }
 
@@ -1210,99 +1207,98 @@ mod tests {
     }
 
     #[test]
-    fn pivot_of_lines_finds_the_centre_the_axes_turn_about() {
-        // A limb swinging 90 degrees in the x-y plane about (200, 1300, 0);
-        // each frame's axis is sampled 100-300 mm out, i.e. it never
-        // reaches the pivot.
-        let c = Vector3::new(200.0, 1300.0, 0.0);
-        let lines: Vec<Line> = (0..10)
-            .map(|i| {
-                let a = (i as f64 * 10.0 - 90.0).to_radians();
-                let d = Vector3::new(a.cos(), a.sin(), 0.0);
-                (c + d * 200.0, d)
-            })
-            .collect();
-        let prior = Vector3::new(0.0, 1400.0, 0.0);
-        let (p, rms) = pivot_of_lines(&lines, prior, 0.0).unwrap();
-        assert!((p - c).norm() < 1e-9 && rms < 1e-9, "{p:?} {rms}");
-        // The small pull moves it little: by lambda / (lambda + 0.18) of the
-        // way to a prior 224 mm off (0.18: the smallest eigenvalue of the
-        // mean projector of axes spread over 90 degrees), about 11 mm.
-        let (p, _) = pivot_of_lines(&lines, prior, PIVOT_PRIOR).unwrap();
-        assert!((p - c).norm() < 12.0, "{p:?}");
-        // Parallel axes leave the position along them to the prior.
-        let d = Vector3::new(0.0, -1.0, 0.0);
-        let par = vec![(Vector3::new(100.0, 500.0, 0.0), d); 5];
-        let (p, rms) = pivot_of_lines(&par, Vector3::new(0.0, 800.0, 30.0), PIVOT_PRIOR).unwrap();
-        assert!((p - Vector3::new(100.0, 800.0, 0.0)).norm() < 3.0, "{p:?}");
-        assert!(rms < 3.0);
-        // Axes that meet nowhere: the RMS distance says so.
-        let skew = vec![
-            (Vector3::new(0.0, 0.0, 0.0), Vector3::x()),
-            (Vector3::new(0.0, 0.0, 100.0), Vector3::y()),
-        ];
-        let (p, rms) = pivot_of_lines(&skew, Vector3::zeros(), 0.0).unwrap();
-        assert!((p - Vector3::new(0.0, 0.0, 50.0)).norm() < 1e-9 && (rms - 50.0).abs() < 1e-9);
-        assert!(pivot_of_lines(&[], prior, PIVOT_PRIOR).is_none());
-    }
-
-    #[test]
-    fn butterworth_passes_slow_and_stops_fast() {
-        let fs = 120.0;
-        let slow: Vec<f64> = (0..600)
-            .map(|i| (2.0 * std::f64::consts::PI * 1.0 * i as f64 / fs).sin())
-            .collect();
-        let fast: Vec<f64> = (0..600)
-            .map(|i| (2.0 * std::f64::consts::PI * 30.0 * i as f64 / fs).sin())
-            .collect();
-        let ys = butterworth_filtfilt(&slow, 6.0, fs);
-        let yf = butterworth_filtfilt(&fast, 6.0, fs);
-        let err = ys
-            .iter()
-            .zip(&slow)
-            .skip(50)
-            .take(500)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
-        assert!(err < 0.01, "1 Hz passes: {err}");
-        let amp = yf
-            .iter()
-            .skip(50)
-            .take(500)
-            .map(|v| v.abs())
-            .fold(0.0, f64::max);
-        assert!(amp < 0.01, "30 Hz is stopped: {amp}");
-        // Zero phase: the filtered slow sine peaks where the input does.
-        let peak_in = (100..220)
-            .max_by(|&a, &b| slow[a].total_cmp(&slow[b]))
-            .unwrap();
-        let peak_out = (100..220).max_by(|&a, &b| ys[a].total_cmp(&ys[b])).unwrap();
-        assert_eq!(peak_in, peak_out);
-        // A constant stays constant.
-        let c = butterworth_filtfilt(&[5.0; 40], 6.0, fs);
-        assert!(c.iter().all(|v| (v - 5.0).abs() < 1e-9));
-    }
-
-    #[test]
-    fn kabsch_recovers_a_rotation_and_joint_frames_are_orthonormal() {
-        let r = Rotation3::from_euler_angles(0.3, -0.7, 1.1).into_inner();
-        let a = vec![
-            Vector3::new(1.0, 0.0, 0.0),
-            Vector3::new(0.0, 2.0, 0.0),
-            Vector3::new(0.5, 0.5, 3.0),
-        ];
-        let b: Vec<_> = a.iter().map(|p| r * p).collect();
-        // The prior only nudges (weight 1e-3): a well-posed fit is near exact.
-        let k = kabsch(&a, &b, &Matrix3::identity());
-        assert!((k - r).norm() < 1e-2, "{}", (k - r).norm());
-        assert!((kabsch(&a, &b, &r) - r).norm() < 1e-9);
-        // Collinear features leave the twist to the prior.
-        let line = vec![Vector3::new(0.0, 1.0, 0.0), Vector3::new(0.0, 2.0, 0.0)];
-        let k = kabsch(&line, &line, &r);
-        assert!((k * Vector3::y() - Vector3::y()).norm() < 1e-2);
+    fn joint_frames_are_orthonormal() {
         let f = joint_frame(Vector3::new(0.2, 1.0, 0.1), Vector3::x(), None);
         assert!((f.transpose() * f - Matrix3::identity()).norm() < 1e-12);
         assert!((f.determinant() - 1.0).abs() < 1e-12);
         assert!((f.column(2) - Vector3::new(0.2, 1.0, 0.1).normalize()).norm() < 1e-12);
+    }
+
+    fn track(parent: Option<usize>, joints: &[f64], root_body: bool) -> Track {
+        Track {
+            parent,
+            is_leaf: true,
+            mean_length: 500.0,
+            mean_links: joints.len() as f64 + 1.0,
+            joints: joints.to_vec(),
+            support: 10,
+            root_body,
+        }
+    }
+
+    #[test]
+    fn knots_cut_tracks_at_their_joints_and_an_exit_absorbs_a_joint_just_beyond() {
+        let tracks = [track(None, &[0.5], false), track(None, &[0.3, 0.7], false)];
+        // The second limb leaves the body at 0.2: its joint at 0.3 lies
+        // within the profile window beyond the exit and goes.
+        let knots = link_knots(&tracks, &[0.0, 0.2]);
+        assert_eq!(knots, vec![vec![0.0, 0.5, 1.0], vec![0.2, 0.7, 1.0]]);
+    }
+
+    #[test]
+    fn the_skeleton_has_a_joint_per_link_but_none_for_links_rigid_with_the_root() {
+        // Two root-level tracks, a trunk in the root body and an arm whose
+        // first link is fused with the body, and a hand track on the arm.
+        let tracks = [
+            track(None, &[0.5], true),
+            track(None, &[0.4], false),
+            track(Some(1), &[], false),
+        ];
+        let knots = link_knots(&tracks, &[0.0; 3]);
+        let sk = Skeleton::build(&tracks, &knots, &[false, true, false]);
+        let names: Vec<&str> = sk.joints.iter().map(|j| j.name.as_str()).collect();
+        assert_eq!(names, ["root", "b0_l1", "b1_l1", "b2_l0"]);
+        let parents: Vec<Option<usize>> = sk.joints.iter().map(|j| j.parent).collect();
+        assert_eq!(parents, [None, Some(0), Some(0), Some(2)]);
+        assert_eq!(sk.first_joint, vec![Some(1), Some(2), Some(3)]);
+        assert_eq!(
+            sk.links,
+            vec![(1, 0, 0.5, 1.0), (2, 1, 0.4, 1.0), (3, 2, 0.0, 1.0)]
+        );
+        // Unfused, the arm's first link is a joint of its own.
+        let sk = Skeleton::build(&tracks, &knots, &[false; 3]);
+        assert_eq!(sk.joints.len(), 5);
+        assert_eq!(sk.joints[2].name, "b1_l0");
+        assert_eq!(
+            sk.joints[4].parent,
+            Some(3),
+            "the hand hangs from the arm's last joint"
+        );
+    }
+
+    #[test]
+    fn frame_quality_names_missing_tracks_and_extra_branches() {
+        let model = CommonModel {
+            tracks: vec![track(None, &[], false), track(None, &[], false)],
+            branch_of: vec![
+                vec![Some(0), Some(1)],
+                vec![Some(2), None],
+                vec![None, None],
+            ],
+            reference_frame: 0,
+        };
+        let frame = |n: usize| {
+            let mut f = FrameModel::default();
+            for _ in 0..n {
+                f.branches.push(crate::model::ModelBranch {
+                    start_joint: 0,
+                    end_joint: 0,
+                    parent_branch: None,
+                    points: vec![[0.0; 3]],
+                    length: 0.0,
+                    cuts: Vec::new(),
+                    segment_joints: Vec::new(),
+                    exit: 0.0,
+                });
+            }
+            f
+        };
+        let q = frame_quality(&model, &[Some(frame(2)), Some(frame(3)), None]);
+        assert!(q[0].missing_tracks.is_empty() && q[0].extra_branches == 0 && !q[0].unsolved);
+        assert_eq!(
+            (q[1].missing_tracks.clone(), q[1].extra_branches),
+            (vec![1], 2)
+        );
+        assert!(q[2].unsolved && q[2].missing_tracks == vec![0, 1]);
     }
 }

@@ -1,21 +1,36 @@
-//! The whole model-and-motion capture of a volume sequence (paper section
-//! 4): pass 1 (per-frame NSS, frames in parallel), pass 2 (normaliser),
-//! pass 3 (motion), then pass 4 (model-based tracking, [`crate::track`]:
-//! the pass-3 model gets shapes and is fitted to every frame's voxels),
-//! with per-stage timings.
+//! The sequence stage (paper section 4 and beyond): passes 2–4 over the
+//! per-frame models of pass 1, driven by [`Sequence`] (push each frame's
+//! pass-1 result, then finish; the CLI, `capture` and the C ABI all use
+//! it), with per-pass timings.
+//!
+//! | step | module |
+//! |---|---|
+//! | pass 2: branch tracks and the common kinematic model | [`mod@normalise`] |
+//! | pass 3: joint frames, rotations, the paper's motion; Butterworth | [`motion`] |
+//! | pass 4: shapes, the robust pose fit, tracking, functional joint centres, limb growth and removal, reusable body models | [`track`] |
+//! | the sidecar report | [`report`] |
+//!
+//! Generic numerics (Hungarian, Kabsch, filters, quantiles) live in
+//! [`crate::algo`].
+
+pub mod motion;
+pub mod normalise;
+pub mod report;
+pub mod track;
 
 use crate::model::FrameModel;
-use crate::motion::{fit, Motion};
 use crate::naming::Naming;
-use crate::normalise::{normalise, CommonModel, NormaliseError, NormaliseParams};
 use crate::progress::Progress;
-use crate::solver::{FrameSolution, NssSolver, SolveError};
-use crate::synth::Up;
-use crate::track::body::BodyModel;
-use crate::track::fit::FrameData;
-use crate::track::{
+use crate::sequence::motion::{fit, Motion};
+use crate::sequence::normalise::{normalise, CommonModel, NormaliseError, NormaliseParams};
+use crate::sequence::report::{FrameRecord, FrameSummary};
+use crate::sequence::track::body::BodyModel;
+use crate::sequence::track::fit::FrameData;
+use crate::sequence::track::{
     acquire_and_track_observed, surface_data, track_with_model_observed, TrackParams, Tracked,
 };
+use crate::solver::{FrameSolution, NssSolver, SolveError};
+use crate::synth::Up;
 use crate::volume::PointVolume;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -29,13 +44,26 @@ pub enum SequenceError {
     #[error("the sequence has no frames")]
     NoFrames,
     /// Every frame failed to solve.
-    #[error("no frame could be solved; first error (frame {frame}): {error}")]
+    #[error("no frame could be solved; first error (frame {frame}): {reason}")]
     NothingSolved {
         /// First failing frame.
         frame: usize,
-        /// Its error.
-        error: SolveError,
+        /// Why it failed.
+        reason: String,
     },
+    /// A pushed frame's voxels are not the size of the first frame's.
+    #[error("frame {frame}: voxel size {} mm differs from {} mm of the first frame", crate::text::num(*got), crate::text::num(*expected))]
+    VoxelSizeMismatch {
+        /// The frame's index.
+        frame: usize,
+        /// Its voxel size (mm).
+        got: f64,
+        /// The first solved frame's (mm).
+        expected: f64,
+    },
+    /// Memory for one more frame could not be reserved.
+    #[error("out of memory for frame {0}")]
+    OutOfMemory(usize),
     /// The normaliser failed.
     #[error(transparent)]
     Normalise(#[from] NormaliseError),
@@ -62,7 +90,7 @@ pub struct SequenceParams {
     /// paper's pass 3.
     pub track: Option<TrackParams>,
     /// A body model acquired from another take (see
-    /// [`crate::track::ModelFile`]): pass 4 tracks it instead of acquiring
+    /// [`crate::sequence::track::ModelFile`]): pass 4 tracks it instead of acquiring
     /// one (needs `track`).
     pub body_model: Option<BodyModel>,
     /// Joint names of the output motion: humanoid when the tree is one
@@ -72,7 +100,7 @@ pub struct SequenceParams {
     /// The posture of the output's zero rotations: the reference frame
     /// (default) or every segment at its mean orientation.
     #[serde(default)]
-    pub rest_pose: crate::motion::RestPose,
+    pub rest_pose: crate::sequence::motion::RestPose,
 }
 
 impl Default for SequenceParams {
@@ -85,7 +113,7 @@ impl Default for SequenceParams {
             track: Some(TrackParams::default()),
             body_model: None,
             naming: Naming::default(),
-            rest_pose: crate::motion::RestPose::default(),
+            rest_pose: crate::sequence::motion::RestPose::default(),
         }
     }
 }
@@ -199,7 +227,7 @@ impl crate::options::Options for SequenceParams {
                         path => {
                             let text = std::fs::read_to_string(path)
                                 .map_err(|e| SetError::Io(format!("{path}: {e}")))?;
-                            let f = crate::track::ModelFile::parse(&text)
+                            let f = crate::sequence::track::ModelFile::parse(&text)
                                 .map_err(|e| SetError::Invalid(format!("{path}: {e}")))?;
                             Some(f.model)
                         }
@@ -459,7 +487,8 @@ pub fn to_y_up(up: Up, p: [f64; 3]) -> [f64; 3] {
 
 /// Runs passes 2–4 on solved frame models (already Y-up) and, for pass
 /// 4, the frames' surface voxels (`data[t]`, Y-up; `None` where a frame
-/// has none).
+/// has none): the engine under [`Sequence::finish`], which most callers
+/// want instead.
 pub fn model_and_motion(
     frame_models: &[Option<FrameModel>],
     data: &[Option<FrameData>],
@@ -559,7 +588,7 @@ pub fn model_and_motion_observed(
         far.into_iter().map(|x| x.1).collect()
     });
     crate::naming::apply(&mut raw, params.naming, thickness.as_deref());
-    if params.rest_pose == crate::motion::RestPose::Mean {
+    if params.rest_pose == crate::sequence::motion::RestPose::Mean {
         raw = raw.with_mean_rest_pose();
     }
     let motion = match params.cutoff_hz {
@@ -597,23 +626,18 @@ pub fn solve_sequence(
     let frames: Vec<Result<FrameSolution, SolveError>> =
         volumes.par_iter().map(|v| solver.solve(v)).collect();
     let per_frame = t0.elapsed().as_secs_f64();
-    if frames.iter().all(|f| f.is_err()) {
-        let error = frames[0].as_ref().unwrap_err().clone();
-        return Err(SequenceError::NothingSolved { frame: 0, error });
-    }
-    let up = params.up;
-    let frame_models: Vec<Option<FrameModel>> = frames
-        .iter()
-        .map(|f| f.as_ref().ok().map(|s| s.model.mapped(|p| to_y_up(up, p))))
-        .collect();
-    let data: Vec<Option<FrameData>> = frames
-        .iter()
-        .map(|f| f.as_ref().ok().map(|s| frame_data(&s.volume, up)))
-        .collect();
-    let out = model_and_motion(&frame_models, &data, params)?;
+    let mut sequence = Sequence::new(params.clone())?;
+    sequence.extend(
+        frames
+            .par_iter()
+            .enumerate()
+            .map(|(t, f)| SequenceFrame::of(format!("frame_{t:04}"), f))
+            .collect(),
+    )?;
+    let out = sequence.finish(&Progress::none())?;
     Ok(SequenceSolution {
+        frame_models: sequence.frame_models(),
         frames,
-        frame_models,
         model: out.model,
         initial: out.initial,
         tracked: out.tracked,
@@ -624,6 +648,206 @@ pub fn solve_sequence(
             ..out.timings
         },
     })
+}
+
+/// One frame for [`Sequence::push`]: what passes 2–4 need of its pass-1
+/// result (the frame model and the surface voxels, in the input world)
+/// and what the sidecar keeps of it. Cheap to build on worker threads.
+#[derive(Debug, Clone)]
+pub struct SequenceFrame {
+    record: FrameRecord,
+    solved: Option<SolvedFrame>,
+}
+
+/// The parts of a solved frame the sequence keeps.
+#[derive(Debug, Clone)]
+struct SolvedFrame {
+    model: FrameModel,
+    /// Surface voxel centres (input world).
+    surface: Vec<[f64; 3]>,
+    /// Camera centres of a carved frame (input world).
+    viewpoints: Vec<[f64; 3]>,
+    voxel_size: f64,
+}
+
+impl SequenceFrame {
+    /// A solved frame named `name` (e.g. its file stem).
+    pub fn solved(name: impl Into<String>, frame: &FrameSolution) -> SequenceFrame {
+        let d = surface_data(&frame.volume, |p| p);
+        SequenceFrame {
+            record: FrameRecord {
+                name: name.into(),
+                result: Ok(FrameSummary::of(frame)),
+            },
+            solved: Some(SolvedFrame {
+                model: frame.model.clone(),
+                surface: d.points.iter().map(|p| (*p).into()).collect(),
+                viewpoints: d.viewpoints.iter().map(|p| (*p).into()).collect(),
+                voxel_size: d.voxel_size,
+            }),
+        }
+    }
+
+    /// A frame pass 1 could not solve, and why: passes 3–4 interpolate
+    /// its pose and flag it.
+    pub fn unsolved(name: impl Into<String>, reason: impl Into<String>) -> SequenceFrame {
+        SequenceFrame {
+            record: FrameRecord {
+                name: name.into(),
+                result: Err(reason.into()),
+            },
+            solved: None,
+        }
+    }
+
+    /// A pass-1 result, solved or not.
+    pub fn of(
+        name: impl Into<String>,
+        result: &Result<FrameSolution, SolveError>,
+    ) -> SequenceFrame {
+        match result {
+            Ok(f) => SequenceFrame::solved(name, f),
+            Err(e) => SequenceFrame::unsolved(name, e.to_string()),
+        }
+    }
+}
+
+/// The sequence stage (passes 2–4) as one driver: push every frame's
+/// pass-1 result in order, then [`finish`](Sequence::finish). The CLI's
+/// `solve` and `capture`, the demo and the C ABI's `voxkin_sequence` all
+/// drive it. Frames are kept in the input world; `finish` maps them to
+/// the Y-up output world by the `up` parameter of that moment. Memory:
+/// each frame's model and surface voxels.
+#[derive(Debug, Clone)]
+pub struct Sequence {
+    params: SequenceParams,
+    frames: Vec<SequenceFrame>,
+}
+
+impl Sequence {
+    /// An empty sequence; `params` are checked ([`SequenceParams::validate`]).
+    pub fn new(params: SequenceParams) -> Result<Sequence, SequenceError> {
+        params.validate()?;
+        Ok(Sequence {
+            params,
+            frames: Vec::new(),
+        })
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &SequenceParams {
+        &self.params
+    }
+
+    /// Sets one parameter by name (the `sequence` option table of
+    /// [`crate::options`]); the sequence is unchanged when it is refused.
+    pub fn set_option(
+        &mut self,
+        key: &str,
+        value: &str,
+    ) -> Result<(), crate::options::OptionError> {
+        use crate::options::Options;
+        self.params.set_option(key, value)
+    }
+
+    /// One parameter's current value as text.
+    pub fn get_option(&self, key: &str) -> Result<String, crate::options::OptionError> {
+        use crate::options::Options;
+        self.params.get_option(key)
+    }
+
+    /// Frames pushed so far.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// No frame pushed yet.
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// Voxel size (mm) of the first solved frame.
+    pub fn voxel_size(&self) -> Option<f64> {
+        self.frames
+            .iter()
+            .find_map(|f| f.solved.as_ref().map(|s| s.voxel_size))
+    }
+
+    /// Appends the next frame. Refused, leaving the sequence unchanged,
+    /// when its voxels are not the size of the first solved frame's.
+    pub fn push(&mut self, frame: SequenceFrame) -> Result<(), SequenceError> {
+        let t = self.frames.len();
+        if let (Some(f), Some(expected)) = (&frame.solved, self.voxel_size()) {
+            if (f.voxel_size - expected).abs() > 1e-9 * expected {
+                return Err(SequenceError::VoxelSizeMismatch {
+                    frame: t,
+                    got: f.voxel_size,
+                    expected,
+                });
+            }
+        }
+        self.frames
+            .try_reserve(1)
+            .map_err(|_| SequenceError::OutOfMemory(t))?;
+        self.frames.push(frame);
+        Ok(())
+    }
+
+    /// Appends frames in order ([`push`](Sequence::push) each); on an
+    /// error the frames before the refused one stay pushed.
+    pub fn extend(&mut self, frames: Vec<SequenceFrame>) -> Result<(), SequenceError> {
+        frames.into_iter().try_for_each(|f| self.push(f))
+    }
+
+    /// What the sidecar records of each pushed frame.
+    pub fn records(&self) -> Vec<FrameRecord> {
+        self.frames.iter().map(|f| f.record.clone()).collect()
+    }
+
+    /// The pushed frames' models in the output (Y-up) world.
+    pub fn frame_models(&self) -> Vec<Option<FrameModel>> {
+        let up = self.params.up;
+        self.frames
+            .iter()
+            .map(|f| {
+                f.solved
+                    .as_ref()
+                    .map(|s| s.model.mapped(|p| to_y_up(up, p)))
+            })
+            .collect()
+    }
+
+    /// Runs passes 2–4 on the frames pushed so far (on the current rayon
+    /// pool), reporting to `progress`. The sequence is kept: more frames
+    /// or other parameters can follow and `finish` run again.
+    pub fn finish(&self, progress: &Progress) -> Result<ModelAndMotion, SequenceError> {
+        if self.frames.is_empty() {
+            return Err(SequenceError::NoFrames);
+        }
+        if self.frames.iter().all(|f| f.solved.is_none()) {
+            let reason = match &self.frames[0].record.result {
+                Err(e) => e.clone(),
+                Ok(_) => unreachable!("frame 0 is unsolved"),
+            };
+            return Err(SequenceError::NothingSolved { frame: 0, reason });
+        }
+        let up = self.params.up;
+        let data: Vec<Option<FrameData>> = self
+            .frames
+            .par_iter()
+            .map(|f| {
+                f.solved.as_ref().map(|s| {
+                    let map = |p: &[f64; 3]| nalgebra::Vector3::from(to_y_up(up, *p));
+                    FrameData::new(
+                        s.surface.iter().map(map).collect(),
+                        s.voxel_size,
+                        s.viewpoints.iter().map(map).collect(),
+                    )
+                })
+            })
+            .collect();
+        model_and_motion_observed(&self.frame_models(), &data, &self.params, progress)
+    }
 }
 
 #[cfg(test)]
@@ -669,5 +893,93 @@ mod tests {
             "2",
             "the default shows"
         );
+    }
+
+    fn waving(frames: usize, voxel_mm: f64) -> Vec<PointVolume> {
+        let s = crate::synth::presets::preset("human_waving", frames).unwrap();
+        (0..frames).map(|t| s.scan(t, voxel_mm).unwrap()).collect()
+    }
+
+    #[test]
+    fn the_driver_pushed_frame_by_frame_gives_the_batch_result() {
+        let vols = waving(16, 20.0);
+        let solver = crate::solver::NssParams::default().validate().unwrap();
+        let params = SequenceParams {
+            naming: Naming::Structural,
+            ..SequenceParams::default()
+        };
+        let batch = solve_sequence(&vols, &solver, &params).unwrap();
+        // Pushed one at a time, one unsolved, an option set after the pushes.
+        let mut seq = Sequence::new(SequenceParams::default()).unwrap();
+        for (t, v) in vols.iter().enumerate() {
+            let name = format!("f{t}");
+            let frame = if t == 5 {
+                SequenceFrame::unsolved(name, "lost")
+            } else {
+                SequenceFrame::solved(name, &solver.solve(v).unwrap())
+            };
+            seq.push(frame).unwrap();
+        }
+        seq.set_option("names", "structural").unwrap();
+        assert_eq!(seq.len(), 16);
+        let out = seq.finish(&Progress::none()).unwrap();
+        let records = seq.records();
+        assert_eq!(records[5].result.as_ref().unwrap_err(), "lost");
+        assert_eq!(records[6].name, "f6");
+        assert!(out.motion.quality[5].unsolved && !out.motion.quality[4].unsolved);
+        assert_eq!(out.motion.joints[0].name, "root");
+        // Every frame pushed solved: the same run as the batch call.
+        let mut full = Sequence::new(params).unwrap();
+        for (t, v) in vols.iter().enumerate() {
+            full.push(SequenceFrame::of(format!("f{t}"), &solver.solve(v)))
+                .unwrap();
+        }
+        let again = full.finish(&Progress::none()).unwrap();
+        let bvh = |m: &Motion| crate::bvh::Bvh::from_motion(m, 1.0).to_text();
+        assert_eq!(bvh(&again.motion), bvh(&batch.motion));
+        assert_eq!(full.frame_models(), batch.frame_models);
+        // finish keeps the frames: it can run again.
+        assert_eq!(
+            bvh(&full.finish(&Progress::none()).unwrap().motion),
+            bvh(&batch.motion)
+        );
+    }
+
+    #[test]
+    fn the_driver_refuses_a_frame_of_another_voxel_size_and_an_empty_finish() {
+        let solver = crate::solver::NssParams::default().validate().unwrap();
+        let mut seq = Sequence::new(SequenceParams::default()).unwrap();
+        assert_eq!(
+            seq.finish(&Progress::none()).unwrap_err(),
+            SequenceError::NoFrames
+        );
+        seq.push(SequenceFrame::unsolved("a", "empty volume"))
+            .unwrap();
+        assert_eq!(
+            seq.finish(&Progress::none()).unwrap_err(),
+            SequenceError::NothingSolved {
+                frame: 0,
+                reason: "empty volume".into()
+            }
+        );
+        let f20 = solver.solve(&waving(1, 20.0)[0]).unwrap();
+        let f30 = solver.solve(&waving(1, 30.0)[0]).unwrap();
+        seq.push(SequenceFrame::solved("b", &f20)).unwrap();
+        let e = seq.push(SequenceFrame::solved("c", &f30)).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "frame 2: voxel size 30 mm differs from 20 mm of the first frame"
+        );
+        assert_eq!(seq.len(), 2, "the refused frame is not kept");
+        assert_eq!(seq.voxel_size(), Some(20.0));
+        // A bad parameter is refused up front.
+        let bad = SequenceParams {
+            cutoff_hz: Some(20.0),
+            ..SequenceParams::default()
+        };
+        assert!(matches!(
+            Sequence::new(bad),
+            Err(SequenceError::BadParameter(_))
+        ));
     }
 }

@@ -541,7 +541,7 @@ pub fn grow_missing_limbs(
         for (i, &(offset, end)) in links.iter().enumerate() {
             let j = model.joints.len();
             let last = i + 1 == links.len();
-            model.joints.push(crate::motion::MotionJoint {
+            model.joints.push(crate::sequence::motion::MotionJoint {
                 name: format!("g{k}_l{i}"),
                 parent: Some(if i == 0 { limb.parent } else { j - 1 }),
                 offset: offset.into(),
@@ -597,7 +597,7 @@ pub fn grow_missing_limbs(
         let k = model.joints.len();
         let track_link = model.joints[p].track_link.map(|(t, i)| (t, i + 1));
         model.joints[p].end_site = None;
-        model.joints.push(crate::motion::MotionJoint {
+        model.joints.push(crate::sequence::motion::MotionJoint {
             name: format!("{}_end", model.joints[p].name),
             parent: Some(p),
             offset: cut.into(),
@@ -910,8 +910,8 @@ pub fn split_bent_links(
                         (d - db * d.dot(&db)).norm()
                     })
                     .collect();
-                let r = super::quantile(&mut reach, 0.98).unwrap_or(0.0)
-                    - super::quantile(&mut radius, 0.5).unwrap_or(0.0);
+                let r = crate::algo::stats::quantile(&mut reach, 0.98).unwrap_or(0.0)
+                    - crate::algo::stats::quantile(&mut radius, 0.5).unwrap_or(0.0);
                 ends.push(p + db * r.max(0.0));
             }
             let (v, b) = (median(var), median(bend));
@@ -934,7 +934,7 @@ pub fn split_bent_links(
         let name = format!("{}_2", model.joints[j].name);
         let track_link = model.joints[j].track_link.map(|(t, i)| (t, i + 1));
         model.joints[j].end_site = None;
-        model.joints.push(crate::motion::MotionJoint {
+        model.joints.push(crate::sequence::motion::MotionJoint {
             name,
             parent: Some(j),
             offset: cut.into(),
@@ -1012,7 +1012,7 @@ fn insert_joint_before(
     old.parent = Some(c);
     model.joints.insert(
         c,
-        crate::motion::MotionJoint {
+        crate::sequence::motion::MotionJoint {
             name,
             parent: Some(p),
             offset: offset.into(),
@@ -1228,9 +1228,9 @@ pub fn split_trunk_links(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::motion::MotionJoint;
-    use crate::track::body::Capsule;
-    use crate::track::surface_data;
+    use crate::sequence::motion::MotionJoint;
+    use crate::sequence::track::body::Capsule;
+    use crate::sequence::track::surface_data;
     use crate::volume::PointVolume;
     use nalgebra::UnitQuaternion;
 

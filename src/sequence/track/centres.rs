@@ -341,7 +341,7 @@ fn shift_joint(model: &mut BodyModel, j: usize, delta: Vector3<f64>) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::motion::MotionJoint;
+    use crate::sequence::motion::MotionJoint;
     use nalgebra::UnitQuaternion;
 
     /// Surface points of a capsule from `a` to `b` of radius `r`.

@@ -1,7 +1,7 @@
 //! The acquired body model: a kinematic tree with a (tapered) capsule on
 //! every link, a pose of it, and its forward kinematics.
 //!
-//! The tree is the BVH skeleton of [`crate::motion::Motion`]: joint `j` sits
+//! The tree is the BVH skeleton of [`crate::sequence::motion::Motion`]: joint `j` sits
 //! at `P_j = P_p + W_p o_j` (`o_j` its rest offset, `W_p` the parent's world
 //! rotation) and turns with `W_j = W_p L_j` (`L_j` its local rotation). A
 //! capsule rides on one joint's frame: its axis runs from `a` to `b` (mm, in
@@ -9,7 +9,7 @@
 //! linearly from `ra` at `a` to `rb` at `b`. Its world axis in a pose is
 //! `P_j + W_j a .. P_j + W_j b`.
 
-use crate::motion::{Motion, MotionJoint};
+use crate::sequence::motion::{Motion, MotionJoint};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 

@@ -46,8 +46,12 @@
 //!    limbs and nothing else at the root) has no root-body branch: every
 //!    limb keeps its joint at the root, placed by the motion pass.
 
+use crate::algo::assignment::hungarian;
+use crate::algo::polyline::{self, point_at};
+use crate::algo::stats::{density_peaks, quantile};
 use crate::model::FrameModel;
 use serde::{Deserialize, Serialize};
+use std::collections::{HashMap, HashSet};
 use thiserror::Error;
 
 /// Errors of the normaliser.
@@ -227,104 +231,6 @@ fn angle(a: [f64; 3], b: [f64; 3]) -> f64 {
 /// frame's mean branch length: a quarter of a branch costs 1.
 const END_SCALE: f64 = 0.25;
 
-/// Minimum-cost assignment of rows to columns (Hungarian algorithm with
-/// potentials, O(n^2 m)); `cost` is `rows x cols` with `rows <= cols`.
-/// Returns the column of each row.
-pub fn hungarian(cost: &[Vec<f64>]) -> Vec<usize> {
-    let n = cost.len();
-    if n == 0 {
-        return Vec::new();
-    }
-    let m = cost[0].len();
-    assert!(n <= m, "hungarian needs rows <= cols");
-    let inf = f64::INFINITY;
-    let mut u = vec![0.0; n + 1];
-    let mut v = vec![0.0; m + 1];
-    let mut p = vec![0usize; m + 1];
-    let mut way = vec![0usize; m + 1];
-    for i in 1..=n {
-        p[0] = i;
-        let mut j0 = 0;
-        let mut minv = vec![inf; m + 1];
-        let mut used = vec![false; m + 1];
-        loop {
-            used[j0] = true;
-            let i0 = p[j0];
-            let mut delta = inf;
-            let mut j1 = 0;
-            for j in 1..=m {
-                if !used[j] {
-                    let cur = cost[i0 - 1][j - 1] - u[i0] - v[j];
-                    if cur < minv[j] {
-                        minv[j] = cur;
-                        way[j] = j0;
-                    }
-                    if minv[j] < delta {
-                        delta = minv[j];
-                        j1 = j;
-                    }
-                }
-            }
-            for j in 0..=m {
-                if used[j] {
-                    u[p[j]] += delta;
-                    v[j] -= delta;
-                } else {
-                    minv[j] -= delta;
-                }
-            }
-            j0 = j1;
-            if p[j0] == 0 {
-                break;
-            }
-        }
-        loop {
-            let j1 = way[j0];
-            p[j0] = p[j1];
-            j0 = j1;
-            if j0 == 0 {
-                break;
-            }
-        }
-    }
-    let mut out = vec![0usize; n];
-    for j in 1..=m {
-        if p[j] != 0 {
-            out[p[j] - 1] = j - 1;
-        }
-    }
-    out
-}
-
-/// Point at arc-length fraction `u` of a polyline.
-pub fn point_at(points: &[[f64; 3]], u: f64) -> [f64; 3] {
-    if points.len() == 1 {
-        return points[0];
-    }
-    let seg: Vec<f64> = points
-        .windows(2)
-        .map(|w| {
-            (0..3)
-                .map(|a| (w[1][a] - w[0][a]).powi(2))
-                .sum::<f64>()
-                .sqrt()
-        })
-        .collect();
-    let total: f64 = seg.iter().sum();
-    if total <= 0.0 {
-        return points[0];
-    }
-    let mut target = u.clamp(0.0, 1.0) * total;
-    for (i, &l) in seg.iter().enumerate() {
-        if target <= l || i == seg.len() - 1 {
-            let f = if l > 0.0 { (target / l).min(1.0) } else { 0.0 };
-            return std::array::from_fn(|a| points[i][a] + f * (points[i + 1][a] - points[i][a]));
-        }
-        target -= l;
-    }
-    points[points.len() - 1]
-}
-
 /// Point of a track's polyline at model fraction `u`. Leaf tracks are
 /// measured from their leaf end, a fixed body point (their start, the root
 /// or a branching node, slides along the body from frame to frame): the
@@ -334,15 +240,7 @@ pub fn track_point(points: &[[f64; 3]], u: f64, leaf: bool, mean_length: f64) ->
     if !leaf || mean_length <= 0.0 {
         return point_at(points, u);
     }
-    let total: f64 = points
-        .windows(2)
-        .map(|w| {
-            (0..3)
-                .map(|a| (w[1][a] - w[0][a]).powi(2))
-                .sum::<f64>()
-                .sqrt()
-        })
-        .sum();
+    let total = polyline::length(points);
     if total <= 0.0 {
         return points[0];
     }
@@ -350,13 +248,11 @@ pub fn track_point(points: &[[f64; 3]], u: f64, leaf: bool, mean_length: f64) ->
     point_at(points, from_start / total)
 }
 
-fn percentile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    let k = ((v.len() - 1) as f64 * q).round() as usize;
-    v[k]
-}
-
-/// Builds the common model of a sequence of frame models.
+/// Builds the common model of a sequence of frame models, by the steps of
+/// the module's documentation (private functions, each with its own
+/// tests): `align` the branches into tracks, `rejoin_broken_tracks`,
+/// `select_tracks` (support and the persistent topology), place each kept
+/// track's joints (`track_joints`), then `mark_root_body`.
 pub fn normalise(
     frames: &[FrameModel],
     params: &NormaliseParams,
@@ -368,24 +264,109 @@ pub fn normalise(
     if frames.iter().all(|f| f.branches.is_empty()) {
         return Err(NormaliseError::NoBranches);
     }
-    // ---- 1. Alignment into tracks.
-    struct Live {
-        desc: Descriptor,
-        is_leaf: bool,
+    let mut alignment = align(frames, params.new_track_cost);
+    rejoin_broken_tracks(frames, &mut alignment, params.new_track_cost);
+    let selection = select_tracks(frames, &alignment, params.min_support)?;
+    let reference_frame = reference_frame(frames, &selection.branch_of);
+    let mut tracks: Vec<Track> = selection
+        .kept
+        .iter()
+        .enumerate()
+        .map(|(ki, &k)| {
+            let seen: Vec<(usize, usize)> = (0..frames.len())
+                .filter_map(|t| selection.branch_of[t][ki].map(|b| (t, b)))
+                .collect();
+            let is_leaf = alignment.live[k].is_leaf;
+            let mean_length = seen
+                .iter()
+                .map(|&(t, b)| frames[t].branches[b].length)
+                .sum::<f64>()
+                / seen.len() as f64;
+            let mean_links = seen
+                .iter()
+                .map(|&(t, b)| frames[t].branches[b].cuts.len() as f64 + 1.0)
+                .sum::<f64>()
+                / seen.len() as f64;
+            Track {
+                parent: selection.parent[ki],
+                is_leaf,
+                mean_length,
+                mean_links,
+                joints: track_joints(&seen, frames, is_leaf, mean_length, params),
+                support: selection.support[k],
+                root_body: false,
+            }
+        })
+        .collect();
+    mark_root_body(
+        &mut tracks,
+        &selection.branch_of,
+        frames,
+        params.min_joint_rotation_deg,
+    );
+    Ok(CommonModel {
+        tracks,
+        branch_of: selection.branch_of,
+        reference_frame,
+    })
+}
+
+/// A track while the frames are aligned: its last seen branch.
+struct LiveTrack {
+    desc: Descriptor,
+    is_leaf: bool,
+}
+
+/// Branch identities after alignment: one entry per track.
+struct Alignment {
+    /// Each track's last observation.
+    live: Vec<LiveTrack>,
+    /// `assign[t][b]`: the track of frame `t`'s branch `b`.
+    assign: Vec<Vec<Option<usize>>>,
+    /// Per track: how often each parent track (`None`: the root) was seen.
+    parent_votes: Vec<HashMap<Option<usize>, usize>>,
+}
+
+impl Alignment {
+    /// Each track's parent by majority of the frames so far (ties to the
+    /// root, then to the lowest track).
+    fn voted_parents(&self) -> Vec<Option<usize>> {
+        self.parent_votes
+            .iter()
+            .map(|v| {
+                v.iter()
+                    .max_by_key(|(p, n)| (**n, std::cmp::Reverse(p.map_or(0, |x| x + 1))))
+                    .and_then(|(p, _)| *p)
+            })
+            .collect()
     }
-    let mut live: Vec<Live> = Vec::new();
-    // Per frame: branch -> track.
-    let mut raw_assign: Vec<Vec<Option<usize>>> = Vec::with_capacity(frames.len());
-    // Per track: how often each parent track (None = root) was seen.
-    let mut parent_votes: Vec<std::collections::HashMap<Option<usize>, usize>> = Vec::new();
+
+    /// `(frame, branch)` of every observation of track `k`.
+    fn observations(&self, k: usize) -> Vec<(usize, usize)> {
+        self.assign
+            .iter()
+            .enumerate()
+            .filter_map(|(t, a)| a.iter().position(|x| *x == Some(k)).map(|b| (t, b)))
+            .collect()
+    }
+}
+
+/// Step 1: the frames' branches put in correspondence, frame after frame,
+/// by the matching cost of the module's documentation. A branch costing
+/// more than `new_track_cost` against every track starts a new one.
+fn align(frames: &[FrameModel], new_track_cost: f64) -> Alignment {
+    let mut al = Alignment {
+        live: Vec::new(),
+        assign: Vec::with_capacity(frames.len()),
+        parent_votes: Vec::new(),
+    };
     for model in frames {
         let nb = model.branches.len();
         let mut track_of: Vec<Option<usize>> = vec![None; nb];
         if nb == 0 {
-            raw_assign.push(track_of);
+            al.assign.push(track_of);
             continue;
         }
-        let scale = (model.branches.iter().map(|b| b.length).sum::<f64>() / nb as f64).max(1e-6);
         let origin = frame_origin(model);
         let descs: Vec<Descriptor> = model
             .branches
@@ -397,78 +378,26 @@ pub fn normalise(
             .iter()
             .map(|b| model.joints[b.end_joint].kind == crate::model::JointKind::Leaf)
             .collect();
-        // Parent track of each live track, by majority so far.
-        let track_parent: Vec<Option<usize>> = parent_votes
-            .iter()
-            .map(|v| {
-                v.iter()
-                    .max_by_key(|(p, n)| (**n, std::cmp::Reverse(p.map_or(0, |x| x + 1))))
-                    .and_then(|(p, _)| *p)
-            })
-            .collect();
-        let geometric = |b: usize, k: usize| {
-            let d = &descs[b];
-            let t = &live[k].desc;
-            // Where the limb's end and its first fifth moved since the
-            // track's last observation, each capped at 1: two limbs leaving
-            // one node the same way (legs crossing in a stride, a leg
-            // gone into the other and an arm hanging beside it) keep their
-            // own identities, while one large move (a fast limb, frames far
-            // apart) costs no more than a changed direction.
-            let moved = |now: [f64; 3], last: [f64; 3]| -> f64 {
-                let d2: f64 = (0..3).map(|a| (now[a] - last[a]).powi(2)).sum();
-                (d2 / (END_SCALE * scale).powi(2)).min(1.0)
-            };
-            paper_cost(d, t, scale) + moved(d.end, t.end) + moved(d.near, t.near)
-        };
-        // Two rounds: geometry alone, then with the parent term computed
-        // from the first round's identities (branch trees can differ
-        // between frames, e.g. limbs leaving one branching node or two).
-        let k_live = live.len();
-        let mut assign: Vec<Option<usize>> = vec![None; nb];
-        for round in 0..2 {
-            let m = k_live + nb;
-            let cost: Vec<Vec<f64>> = (0..nb)
-                .map(|b| {
-                    (0..m)
-                        .map(|j| {
-                            if j >= k_live {
-                                return params.new_track_cost;
-                            }
-                            let mut c = geometric(b, j);
-                            // A limb's end is a leaf; a piece of it that
-                            // ends at a spurious branching is not the limb.
-                            if leaf_branch[b] != live[j].is_leaf {
-                                c += 1.0;
-                            }
-                            if round == 1 {
-                                let pb = model.branches[b].parent_branch.and_then(|p| assign[p]);
-                                if pb != track_parent[j] {
-                                    c += 1.0;
-                                }
-                            }
-                            c
-                        })
-                        .collect()
-                })
-                .collect();
-            let sol = hungarian(&cost);
-            for (b, &j) in sol.iter().enumerate() {
-                assign[b] = (j < k_live && cost[b][j] <= params.new_track_cost).then_some(j);
-            }
-        }
+        let assign = match_branches(
+            model,
+            &descs,
+            &leaf_branch,
+            &al.live,
+            &al.voted_parents(),
+            new_track_cost,
+        );
         for b in 0..nb {
             let (d, is_leaf) = (descs[b], leaf_branch[b]);
             match assign[b] {
                 Some(k) => {
-                    live[k].desc = d;
-                    live[k].is_leaf = is_leaf;
+                    al.live[k].desc = d;
+                    al.live[k].is_leaf = is_leaf;
                     track_of[b] = Some(k);
                 }
                 None => {
-                    track_of[b] = Some(live.len());
-                    live.push(Live { desc: d, is_leaf });
-                    parent_votes.push(std::collections::HashMap::new());
+                    track_of[b] = Some(al.live.len());
+                    al.live.push(LiveTrack { desc: d, is_leaf });
+                    al.parent_votes.push(HashMap::new());
                 }
             }
         }
@@ -476,150 +405,194 @@ pub fn normalise(
         for b in 0..nb {
             let k = track_of[b].unwrap();
             let p = model.branches[b].parent_branch.and_then(|p| track_of[p]);
-            *parent_votes[k].entry(p).or_insert(0) += 1;
+            *al.parent_votes[k].entry(p).or_insert(0) += 1;
         }
-        raw_assign.push(track_of);
+        al.assign.push(track_of);
     }
-    // ---- 1b. Rejoin broken identities: a limb that moved too far between
-    // two frames starts a new track, so one limb can own several tracks
-    // that never appear in the same frame. Two such tracks with the same
-    // parent and leaf-ness merge when their descriptors at the frames where
-    // one ends and the other begins are alike (same cost as the matching,
-    // against twice the new-track threshold); closest pairs first.
-    let frames_of = |k: usize, assign: &[Vec<Option<usize>>]| -> Vec<(usize, usize)> {
-        assign
-            .iter()
-            .enumerate()
-            .filter_map(|(t, a)| a.iter().position(|x| *x == Some(k)).map(|b| (t, b)))
-            .collect()
+    al
+}
+
+/// The track of each of one frame's branches (`None`: a new track), by
+/// minimum-cost assignment against the `live` tracks, whose parents by
+/// vote are `track_parent`. Two rounds: geometry alone, then with the
+/// parent term computed from the first round's identities (branch trees
+/// can differ between frames, e.g. limbs leaving one branching node or
+/// two).
+fn match_branches(
+    model: &FrameModel,
+    descs: &[Descriptor],
+    leaf_branch: &[bool],
+    live: &[LiveTrack],
+    track_parent: &[Option<usize>],
+    new_track_cost: f64,
+) -> Vec<Option<usize>> {
+    let nb = descs.len();
+    let scale = (model.branches.iter().map(|b| b.length).sum::<f64>() / nb as f64).max(1e-6);
+    let geometric = |b: usize, k: usize| {
+        let d = &descs[b];
+        let t = &live[k].desc;
+        // Where the limb's end and its first fifth moved since the
+        // track's last observation, each capped at 1: two limbs leaving
+        // one node the same way (legs crossing in a stride, a leg
+        // gone into the other and an arm hanging beside it) keep their
+        // own identities, while one large move (a fast limb, frames far
+        // apart) costs no more than a changed direction.
+        let moved = |now: [f64; 3], last: [f64; 3]| -> f64 {
+            let d2: f64 = (0..3).map(|a| (now[a] - last[a]).powi(2)).sum();
+            (d2 / (END_SCALE * scale).powi(2)).min(1.0)
+        };
+        paper_cost(d, t, scale) + moved(d.end, t.end) + moved(d.near, t.near)
     };
-    loop {
-        let nt = live.len();
-        let voted: Vec<Option<usize>> = parent_votes
-            .iter()
-            .map(|v| {
-                v.iter()
-                    .max_by_key(|(p, n)| (**n, std::cmp::Reverse(p.map_or(0, |x| x + 1))))
-                    .and_then(|(p, _)| *p)
+    let k_live = live.len();
+    let mut assign: Vec<Option<usize>> = vec![None; nb];
+    for round in 0..2 {
+        let m = k_live + nb;
+        let cost: Vec<Vec<f64>> = (0..nb)
+            .map(|b| {
+                (0..m)
+                    .map(|j| {
+                        if j >= k_live {
+                            return new_track_cost;
+                        }
+                        let mut c = geometric(b, j);
+                        // A limb's end is a leaf; a piece of it that
+                        // ends at a spurious branching is not the limb.
+                        if leaf_branch[b] != live[j].is_leaf {
+                            c += 1.0;
+                        }
+                        if round == 1 {
+                            let pb = model.branches[b].parent_branch.and_then(|p| assign[p]);
+                            if pb != track_parent[j] {
+                                c += 1.0;
+                            }
+                        }
+                        c
+                    })
+                    .collect()
             })
             .collect();
-        let seen: Vec<Vec<(usize, usize)>> = (0..nt).map(|k| frames_of(k, &raw_assign)).collect();
+        let sol = hungarian(&cost);
+        for (b, &j) in sol.iter().enumerate() {
+            assign[b] = (j < k_live && cost[b][j] <= new_track_cost).then_some(j);
+        }
+    }
+    assign
+}
+
+/// Step 1b: rejoins broken identities. A limb that moved too far between
+/// two frames starts a new track, so one limb can own several tracks that
+/// never appear in the same frame. Two such tracks with the same parent
+/// and leaf-ness merge when their branches at the frames where one ends
+/// and the other begins are alike (the paper's cost against twice
+/// `new_track_cost`); closest pairs first.
+fn rejoin_broken_tracks(frames: &[FrameModel], al: &mut Alignment, new_track_cost: f64) {
+    loop {
+        let nt = al.live.len();
+        let voted = al.voted_parents();
+        let seen: Vec<Vec<(usize, usize)>> = (0..nt).map(|k| al.observations(k)).collect();
         let mut best: Option<(f64, usize, usize)> = None;
         for a in 0..nt {
             for b in a + 1..nt {
                 if seen[a].is_empty()
                     || seen[b].is_empty()
                     || voted[a] != voted[b]
-                    || live[a].is_leaf != live[b].is_leaf
+                    || al.live[a].is_leaf != al.live[b].is_leaf
                 {
                     continue;
                 }
-                let ta: std::collections::HashSet<usize> = seen[a].iter().map(|x| x.0).collect();
-                if seen[b].iter().any(|x| ta.contains(&x.0)) {
+                let Some(c) = handover_cost(frames, &seen[a], &seen[b]) else {
                     continue;
-                }
-                // The two observations closest in time.
-                let (mut gap, mut pair) = (usize::MAX, ((0, 0), (0, 0)));
-                for &x in &seen[a] {
-                    for &y in &seen[b] {
-                        let g = x.0.abs_diff(y.0);
-                        if g < gap {
-                            gap = g;
-                            pair = (x, y);
-                        }
-                    }
-                }
-                let ((t1, b1), (t2, b2)) = pair;
-                let d1 = &frames[t1].branches[b1];
-                let d2 = &frames[t2].branches[b2];
-                let (x, y) = (
-                    descriptor(&d1.points, d1.length, frame_origin(&frames[t1])),
-                    descriptor(&d2.points, d2.length, frame_origin(&frames[t2])),
-                );
-                let c = paper_cost(&x, &y, 0.5 * (d1.length + d2.length).max(1e-6));
-                if c <= 2.0 * params.new_track_cost && best.is_none_or(|bst| c < bst.0) {
+                };
+                if c <= 2.0 * new_track_cost && best.is_none_or(|bst| c < bst.0) {
                     best = Some((c, a, b));
                 }
             }
         }
         let Some((_, a, b)) = best else { break };
         // Merge b into a: frames, votes, children.
-        for row in raw_assign.iter_mut() {
+        for row in al.assign.iter_mut() {
             for x in row.iter_mut() {
                 if *x == Some(b) {
                     *x = Some(a);
                 }
             }
         }
-        let votes_b = std::mem::take(&mut parent_votes[b]);
+        let votes_b = std::mem::take(&mut al.parent_votes[b]);
         for (p, n) in votes_b {
-            *parent_votes[a].entry(p).or_insert(0) += n;
+            *al.parent_votes[a].entry(p).or_insert(0) += n;
         }
-        for v in parent_votes.iter_mut() {
+        for v in al.parent_votes.iter_mut() {
             if let Some(n) = v.remove(&Some(b)) {
                 *v.entry(Some(a)).or_insert(0) += n;
             }
         }
     }
-    // ---- 2. Keep supported tracks; each track's parent is its most
-    // frequent parent, moved up past dropped tracks.
-    let nt = live.len();
+}
+
+/// The paper's matching cost between two tracks' observations closest in
+/// time (`(frame, branch)` lists); `None` when they share a frame.
+fn handover_cost(
+    frames: &[FrameModel],
+    seen_a: &[(usize, usize)],
+    seen_b: &[(usize, usize)],
+) -> Option<f64> {
+    let ta: HashSet<usize> = seen_a.iter().map(|x| x.0).collect();
+    if seen_b.iter().any(|x| ta.contains(&x.0)) {
+        return None;
+    }
+    let (mut gap, mut pair) = (usize::MAX, ((0, 0), (0, 0)));
+    for &x in seen_a {
+        for &y in seen_b {
+            let g = x.0.abs_diff(y.0);
+            if g < gap {
+                gap = g;
+                pair = (x, y);
+            }
+        }
+    }
+    let ((t1, b1), (t2, b2)) = pair;
+    let d1 = &frames[t1].branches[b1];
+    let d2 = &frames[t2].branches[b2];
+    let (x, y) = (
+        descriptor(&d1.points, d1.length, frame_origin(&frames[t1])),
+        descriptor(&d2.points, d2.length, frame_origin(&frames[t2])),
+    );
+    Some(paper_cost(&x, &y, 0.5 * (d1.length + d2.length).max(1e-6)))
+}
+
+/// The tracks that enter the model.
+struct Selection {
+    /// Kept tracks (indices into the alignment), parents first.
+    kept: Vec<usize>,
+    /// Each kept track's parent, as an index into `kept`.
+    parent: Vec<Option<usize>>,
+    /// `branch_of[t][i]`: frame `t`'s branch of kept track `i`.
+    branch_of: Vec<Vec<Option<usize>>>,
+    /// Frames each aligned track is seen in.
+    support: Vec<usize>,
+}
+
+/// Step 2: keeps the tracks seen in at least `min_support` of the frames
+/// and, of those, no more leaves than the persistent topology has
+/// ([`persistent_leaf_count`], [`drop_surplus_leaves`]); each track's
+/// parent is its most frequent parent, moved up past dropped tracks.
+fn select_tracks(
+    frames: &[FrameModel],
+    al: &Alignment,
+    min_support: f64,
+) -> Result<Selection, NormaliseError> {
+    let nt = al.live.len();
     let mut support = vec![0usize; nt];
-    for a in &raw_assign {
+    for a in &al.assign {
         for k in a.iter().flatten() {
             support[*k] += 1;
         }
     }
-    let need = ((params.min_support * frames.len() as f64).ceil() as usize).max(1);
+    let need = ((min_support * frames.len() as f64).ceil() as usize).max(1);
     let mut keep: Vec<bool> = (0..nt).map(|k| support[k] >= need).collect();
-    let voted: Vec<Option<usize>> = parent_votes
-        .iter()
-        .map(|v| {
-            v.iter()
-                .max_by_key(|(p, n)| (**n, std::cmp::Reverse(p.map_or(0, |x| x + 1))))
-                .and_then(|(p, _)| *p)
-        })
-        .collect();
-    // The persistent topology: no more leaf tracks than the largest leaf
-    // count that at least `min_support` of the frames show (at least that
-    // many leaves). A branch seen now and then beside the true limbs (a
-    // contact loop, a limb seen twice) goes, the least seen in the frames
-    // showing that many leaves first (then the least seen at all); a limb
-    // hidden against the body in most frames but seen apart in a good share
-    // of them stays.
-    let solved: Vec<usize> = frames
-        .iter()
-        .filter(|f| !f.branches.is_empty())
-        .map(|f| f.leaf_count())
-        .collect();
-    let persistent = (1..=solved.iter().copied().max().unwrap_or(0))
-        .rev()
-        .find(|&c| solved.iter().filter(|&&n| n >= c).count() >= need);
-    if let Some(mode) = persistent {
-        // Support in the frames that show the persistent topology (at least
-        // `mode` leaves): a track seen only while limbs merge into the body
-        // (a trunk and head drawn as one limb while both arms hang against
-        // it) is no limb of the clean frames, however many frames it has.
-        let mut clean_support = vec![0usize; nt];
-        for (f, a) in frames.iter().zip(&raw_assign) {
-            if !f.branches.is_empty() && f.leaf_count() >= mode {
-                for k in a.iter().flatten() {
-                    clean_support[*k] += 1;
-                }
-            }
-        }
-        loop {
-            let has_child = |k: usize| (0..nt).any(|c| keep[c] && c != k && voted[c] == Some(k));
-            let leaves: Vec<usize> = (0..nt).filter(|&k| keep[k] && !has_child(k)).collect();
-            if leaves.len() <= mode.max(1) {
-                break;
-            }
-            let weakest = *leaves
-                .iter()
-                .min_by_key(|&&k| (clean_support[k], support[k]))
-                .unwrap();
-            keep[weakest] = false;
-        }
+    let voted = al.voted_parents();
+    if let Some(mode) = persistent_leaf_count(frames, need) {
+        drop_surplus_leaves(frames, al, &voted, &support, mode, &mut keep);
     }
     let kept_parent = |k: usize| -> Option<usize> {
         let mut p = voted[k];
@@ -633,35 +606,16 @@ pub fn normalise(
         }
         p.filter(|&q| keep[q] && q != k)
     };
-    // Order kept tracks parents first (a parent may have been created later).
-    let mut kept: Vec<usize> = Vec::new();
-    let mut placed = vec![false; nt];
-    let mut progress = true;
-    while progress {
-        progress = false;
-        for k in 0..nt {
-            if keep[k] && !placed[k] && kept_parent(k).is_none_or(|p| placed[p]) {
-                placed[k] = true;
-                kept.push(k);
-                progress = true;
-            }
-        }
-    }
-    // Tracks in a parent cycle (never placed) hang from the root.
-    for k in 0..nt {
-        if keep[k] && !placed[k] {
-            placed[k] = true;
-            kept.push(k);
-        }
+    let kept = parents_first(&keep, kept_parent);
+    if kept.is_empty() {
+        return Err(NormaliseError::NoBranches);
     }
     let mut remap = vec![usize::MAX; nt];
     for (i, &k) in kept.iter().enumerate() {
         remap[k] = i;
     }
-    if kept.is_empty() {
-        return Err(NormaliseError::NoBranches);
-    }
-    let branch_of: Vec<Vec<Option<usize>>> = raw_assign
+    let branch_of: Vec<Vec<Option<usize>>> = al
+        .assign
         .iter()
         .map(|a| {
             let mut row = vec![None; kept.len()];
@@ -675,79 +629,167 @@ pub fn normalise(
             row
         })
         .collect();
-    let reference_frame = reference_frame(frames, &branch_of);
-    // ---- 3. Joints per track.
-    let mut tracks: Vec<Track> = Vec::with_capacity(kept.len());
-    for (ki, &k) in kept.iter().enumerate() {
-        let seen: Vec<(usize, usize)> = (0..frames.len())
-            .filter_map(|t| branch_of[t][ki].map(|b| (t, b)))
-            .collect();
-        let mean_length = seen
-            .iter()
-            .map(|&(t, b)| frames[t].branches[b].length)
-            .sum::<f64>()
-            / seen.len() as f64;
-        let mean_links = seen
-            .iter()
-            .map(|&(t, b)| frames[t].branches[b].cuts.len() as f64 + 1.0)
-            .sum::<f64>()
-            / seen.len() as f64;
-        let leaf = live[k].is_leaf;
-        let cuts = track_cuts(&seen, frames, leaf, mean_length);
-        let candidates = density_peaks(
-            &cuts,
-            params.bandwidth,
-            params.min_peak_mass * seen.len() as f64,
-        );
-        // Profile window: a sixth of the branch, at least three voxel-sized
-        // skeleton steps (estimated from the branch's point spacing).
-        let spacing = seen
-            .iter()
-            .map(|&(t, b)| {
-                frames[t].branches[b].length
-                    / (frames[t].branches[b].points.len().max(2) - 1) as f64
-            })
-            .sum::<f64>()
-            / seen.len() as f64;
-        let window = (2.0 * spacing / mean_length.max(1e-9)).clamp(1.0 / 6.0, 0.3);
-        let joints = rotating_joints(
-            candidates,
-            &seen,
-            frames,
-            params.min_joint_rotation_deg,
-            params.bandwidth,
-            window,
-            leaf,
-            mean_length,
-        );
-        // Profile peaks lag a bend by part of a window; the bend itself
-        // is the curve's corner.
-        let joints = corner_refined(joints, &seen, frames, leaf, mean_length);
-        // Noise turns a curve at random from frame to frame; a joint turns
-        // it smoothly. Two joints the refinement brought within a window
-        // are one.
-        let mut coherent: Vec<f64> = Vec::new();
-        for u in joints {
-            let inc = bend_incoherence(&seen, frames, u, window, leaf, mean_length);
-            if inc.is_some_and(|x| x < MAX_BEND_INCOHERENCE)
-                && coherent.last().is_none_or(|&p| u - p > 0.5 * window)
-            {
-                coherent.push(u);
+    let parent = kept
+        .iter()
+        .enumerate()
+        .map(|(ki, &k)| kept_parent(k).map(|p| remap[p]).filter(|&p| p < ki))
+        .collect();
+    Ok(Selection {
+        kept,
+        parent,
+        branch_of,
+        support,
+    })
+}
+
+/// The persistent topology's leaf count: the largest count that at least
+/// `need` of the solved frames show (at least that many leaves).
+fn persistent_leaf_count(frames: &[FrameModel], need: usize) -> Option<usize> {
+    let solved: Vec<usize> = frames
+        .iter()
+        .filter(|f| !f.branches.is_empty())
+        .map(|f| f.leaf_count())
+        .collect();
+    (1..=solved.iter().copied().max().unwrap_or(0))
+        .rev()
+        .find(|&c| solved.iter().filter(|&&n| n >= c).count() >= need)
+}
+
+/// Drops kept leaf tracks until no more than `mode` (the persistent leaf
+/// count) remain. A branch seen now and then beside the true limbs (a
+/// contact loop, a limb seen twice) goes, the least seen in the frames
+/// showing that many leaves first (then the least seen at all): a track
+/// seen only while limbs merge into the body (a trunk and head drawn as
+/// one limb while both arms hang against it) is no limb of the clean
+/// frames, however many frames it has, while a limb hidden against the
+/// body in most frames but seen apart in a good share of them stays.
+fn drop_surplus_leaves(
+    frames: &[FrameModel],
+    al: &Alignment,
+    voted: &[Option<usize>],
+    support: &[usize],
+    mode: usize,
+    keep: &mut [bool],
+) {
+    let nt = keep.len();
+    let mut clean_support = vec![0usize; nt];
+    for (f, a) in frames.iter().zip(&al.assign) {
+        if !f.branches.is_empty() && f.leaf_count() >= mode {
+            for k in a.iter().flatten() {
+                clean_support[*k] += 1;
             }
         }
-        let joints = coherent;
-        let parent = kept_parent(k).map(|p| remap[p]).filter(|&p| p < ki);
-        tracks.push(Track {
-            parent,
-            is_leaf: live[k].is_leaf,
-            mean_length,
-            mean_links,
-            joints,
-            support: support[k],
-            root_body: false,
-        });
     }
-    // ---- Root body: root-level tracks rigid relative to each other.
+    loop {
+        let has_child = |k: usize| (0..nt).any(|c| keep[c] && c != k && voted[c] == Some(k));
+        let leaves: Vec<usize> = (0..nt).filter(|&k| keep[k] && !has_child(k)).collect();
+        if leaves.len() <= mode.max(1) {
+            break;
+        }
+        let weakest = *leaves
+            .iter()
+            .min_by_key(|&&k| (clean_support[k], support[k]))
+            .unwrap();
+        keep[weakest] = false;
+    }
+}
+
+/// The kept tracks ordered parents first (a parent may have been created
+/// after its child); tracks in a parent cycle come last and hang from the
+/// root.
+fn parents_first(keep: &[bool], parent: impl Fn(usize) -> Option<usize>) -> Vec<usize> {
+    let nt = keep.len();
+    let mut kept: Vec<usize> = Vec::new();
+    let mut placed = vec![false; nt];
+    let mut progress = true;
+    while progress {
+        progress = false;
+        for k in 0..nt {
+            if keep[k] && !placed[k] && parent(k).is_none_or(|p| placed[p]) {
+                placed[k] = true;
+                kept.push(k);
+                progress = true;
+            }
+        }
+    }
+    for k in 0..nt {
+        if keep[k] && !placed[k] {
+            placed[k] = true;
+            kept.push(k);
+        }
+    }
+    kept
+}
+
+/// Step 3: a track's internal joints (fractions of its length) from its
+/// observations `seen` (`(frame, branch)`): peaks of the cut density that
+/// the sequence rotates about ([`rotating_joints`]), moved to the curve's
+/// corner ([`corner_refined`]), kept when their bend is coherent from
+/// frame to frame ([`bend_incoherence`]).
+fn track_joints(
+    seen: &[(usize, usize)],
+    frames: &[FrameModel],
+    leaf: bool,
+    mean_length: f64,
+    params: &NormaliseParams,
+) -> Vec<f64> {
+    let cuts = track_cuts(seen, frames, leaf, mean_length);
+    let candidates = density_peaks(
+        &cuts,
+        params.bandwidth,
+        params.min_peak_mass * seen.len() as f64,
+    );
+    // Profile window: a sixth of the branch, at least three voxel-sized
+    // skeleton steps (estimated from the branch's point spacing).
+    let spacing = seen
+        .iter()
+        .map(|&(t, b)| {
+            frames[t].branches[b].length / (frames[t].branches[b].points.len().max(2) - 1) as f64
+        })
+        .sum::<f64>()
+        / seen.len() as f64;
+    let window = (2.0 * spacing / mean_length.max(1e-9)).clamp(1.0 / 6.0, 0.3);
+    let joints = rotating_joints(
+        candidates,
+        seen,
+        frames,
+        params.min_joint_rotation_deg,
+        params.bandwidth,
+        window,
+        leaf,
+        mean_length,
+    );
+    // Profile peaks lag a bend by part of a window; the bend itself
+    // is the curve's corner.
+    let joints = corner_refined(joints, seen, frames, leaf, mean_length);
+    // Noise turns a curve at random from frame to frame; a joint turns
+    // it smoothly. Two joints the refinement brought within a window
+    // are one.
+    let mut coherent: Vec<f64> = Vec::new();
+    for u in joints {
+        let inc = bend_incoherence(seen, frames, u, window, leaf, mean_length);
+        if inc.is_some_and(|x| x < MAX_BEND_INCOHERENCE)
+            && coherent.last().is_none_or(|&p| u - p > 0.5 * window)
+        {
+            coherent.push(u);
+        }
+    }
+    coherent
+}
+
+/// The root body: the largest group of root-level tracks rigid relative
+/// to each other (their first links' angle varies by less than
+/// `min_rotation_deg`, 10th to 90th percentile; greedy, longest first).
+/// A leaf track without internal joints is one link hinged at the root: it
+/// keeps its joint and never joins. A star has a root body with no
+/// skeleton branch of its own (a thorax, a round body): limbs swinging in
+/// phase only look rigid together, so none joins and each keeps its hip.
+fn mark_root_body(
+    tracks: &mut [Track],
+    branch_of: &[Vec<Option<usize>>],
+    frames: &[FrameModel],
+    min_rotation_deg: f64,
+) {
     let roots: Vec<usize> = (0..tracks.len())
         .filter(|&k| tracks[k].parent.is_none())
         .collect();
@@ -769,13 +811,10 @@ pub fn normalise(
         if ang.len() < 2 {
             return ang.len() == 1;
         }
-        let lo = percentile(&mut ang, 0.1);
-        let hi = percentile(&mut ang, 0.9);
-        hi - lo < params.min_joint_rotation_deg
+        let lo = quantile(&mut ang, 0.1).unwrap_or(0.0);
+        let hi = quantile(&mut ang, 0.9).unwrap_or(0.0);
+        hi - lo < min_rotation_deg
     };
-    // Largest group of mutually rigid root tracks (greedy, longest first).
-    // A leaf track without internal joints is one link hinged at the root:
-    // it must keep its joint, so it never joins the root body.
     let mut order: Vec<usize> = roots
         .iter()
         .copied()
@@ -788,19 +827,11 @@ pub fn normalise(
             body.push(k);
         }
     }
-    // A star has a root body with no skeleton branch of its own (a thorax,
-    // a round body): limbs swinging in phase only look rigid together, so
-    // none joins the root body and each keeps its hip.
-    if !is_star(&tracks) && (body.len() >= 2 || roots.len() == 1) {
+    if !is_star(tracks) && (body.len() >= 2 || roots.len() == 1) {
         for &k in &body {
             tracks[k].root_body = true;
         }
     }
-    Ok(CommonModel {
-        tracks,
-        branch_of,
-        reference_frame,
-    })
 }
 
 /// The frame the common model's geometry is taken from: the one whose
@@ -822,7 +853,7 @@ fn reference_frame(frames: &[FrameModel], branch_of: &[Vec<Option<usize>>]) -> u
             if l.is_empty() {
                 return 0.0;
             }
-            percentile(&mut l, 0.5)
+            quantile(&mut l, 0.5).unwrap_or(0.0)
         })
         .collect();
     let score = |t: usize| -> f64 {
@@ -986,39 +1017,6 @@ pub fn track_cuts(
         .collect()
 }
 
-/// Peaks of a Gaussian kernel density of `samples` on [0, 1] with the given
-/// bandwidth, keeping peaks whose kernel mass (samples within one bandwidth)
-/// is at least `min_mass`.
-pub fn density_peaks(samples: &[f64], bandwidth: f64, min_mass: f64) -> Vec<f64> {
-    if samples.is_empty() {
-        return Vec::new();
-    }
-    const GRID: usize = 400;
-    let dens: Vec<f64> = (0..=GRID)
-        .map(|i| {
-            let x = i as f64 / GRID as f64;
-            samples
-                .iter()
-                .map(|&s| (-0.5 * ((x - s) / bandwidth).powi(2)).exp())
-                .sum()
-        })
-        .collect();
-    let mut peaks = Vec::new();
-    for i in 1..GRID {
-        if dens[i] > dens[i - 1] && dens[i] >= dens[i + 1] {
-            let x = i as f64 / GRID as f64;
-            let mass = samples
-                .iter()
-                .filter(|&&s| (s - x).abs() <= bandwidth)
-                .count() as f64;
-            if mass >= min_mass.max(1.0) && x > 0.02 && x < 0.98 {
-                peaks.push(x);
-            }
-        }
-    }
-    peaks
-}
-
 /// Rotation profile of a track: for fractions `u` on a grid, how much the
 /// direction after `u` turns relative to the direction before it over the
 /// sequence. Per frame, the segment `[u - w, u]` is aligned to its
@@ -1059,7 +1057,7 @@ pub fn rotation_profile(
             .iter()
             .map(|c| c.dot(&mean).clamp(-1.0, 1.0).acos().to_degrees())
             .collect();
-        out.push((u, percentile(&mut ang, 0.9)));
+        out.push((u, quantile(&mut ang, 0.9).unwrap_or(0.0)));
     }
     out
 }
@@ -1125,41 +1123,142 @@ mod tests {
     use super::*;
 
     #[test]
-    fn hungarian_finds_the_optimum() {
-        let c = vec![
-            vec![4.0, 1.0, 3.0],
-            vec![2.0, 0.0, 5.0],
-            vec![3.0, 2.0, 2.0],
+    fn leaf_tracks_are_measured_from_their_leaf_end() {
+        // A 100 mm branch whose track is 80 mm long on average: a leaf's
+        // point at u lies (1 - u) 80 mm before the end, whatever the start.
+        let pts = [[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]];
+        assert_eq!(track_point(&pts, 0.5, true, 80.0), [60.0, 0.0, 0.0]);
+        assert_eq!(track_point(&pts, 1.0, true, 80.0), [100.0, 0.0, 0.0]);
+        // Longer than the branch: clamped to its start.
+        assert_eq!(track_point(&pts, 0.0, true, 150.0), [0.0, 0.0, 0.0]);
+        // Other tracks take the plain arc-length fraction.
+        assert_eq!(track_point(&pts, 0.5, false, 80.0), [50.0, 0.0, 0.0]);
+    }
+
+    /// A frame whose root at the origin has one straight leaf branch to
+    /// each of `ends` (mm), in that order.
+    fn star(ends: &[[f64; 3]]) -> FrameModel {
+        use crate::model::{JointKind, ModelBranch, ModelJoint};
+        let mut m = FrameModel::default();
+        m.joints.push(ModelJoint {
+            position: [0.0; 3],
+            parent: None,
+            kind: JointKind::Root,
+            branch: None,
+        });
+        for (b, e) in ends.iter().enumerate() {
+            m.joints.push(ModelJoint {
+                position: *e,
+                parent: Some(0),
+                kind: JointKind::Leaf,
+                branch: Some(b),
+            });
+            m.branches.push(ModelBranch {
+                start_joint: 0,
+                end_joint: b + 1,
+                parent_branch: None,
+                points: (0..=10).map(|i| e.map(|x| x * i as f64 / 10.0)).collect(),
+                length: polyline::length(&[[0.0; 3], *e]),
+                cuts: Vec::new(),
+                segment_joints: Vec::new(),
+                exit: 0.0,
+            });
+        }
+        m
+    }
+
+    const UP: [f64; 3] = [0.0, 500.0, 0.0];
+    const LEFT: [f64; 3] = [-400.0, -300.0, 0.0];
+    const RIGHT: [f64; 3] = [400.0, -300.0, 0.0];
+
+    #[test]
+    fn alignment_follows_each_limb_whatever_the_branch_order() {
+        let frames = [
+            star(&[UP, LEFT, RIGHT]),
+            star(&[
+                [420.0, -280.0, 10.0],
+                [0.0, 510.0, 0.0],
+                [-390.0, -310.0, 0.0],
+            ]),
         ];
-        let a = hungarian(&c);
-        let total: f64 = a.iter().enumerate().map(|(i, &j)| c[i][j]).sum();
-        assert_eq!(total, 5.0); // 1 + 2 + 2
-                                // Rectangular: 2 rows, 4 columns.
-        let c = vec![vec![9.0, 9.0, 1.0, 9.0], vec![9.0, 2.0, 9.0, 9.0]];
-        assert_eq!(hungarian(&c), vec![2, 1]);
+        let al = align(&frames, 2.0);
+        assert_eq!(al.live.len(), 3);
+        assert_eq!(al.assign[0], vec![Some(0), Some(1), Some(2)]);
+        assert_eq!(al.assign[1], vec![Some(2), Some(0), Some(1)]);
+        assert_eq!(al.voted_parents(), vec![None; 3]);
+        assert_eq!(al.observations(2), vec![(0, 2), (1, 0)]);
     }
 
     #[test]
-    fn density_peaks_find_three_clusters() {
-        let mut s = Vec::new();
-        for k in 0..30 {
-            let j = (k % 7) as f64 * 0.004;
-            s.extend([0.25 + j, 0.5 - j, 0.75 + j]);
-        }
-        s.push(0.9); // one outlier
-        let p = density_peaks(&s, 0.03, 5.0);
-        assert_eq!(p.len(), 3, "{p:?}");
-        assert!(
-            (p[0] - 0.26).abs() < 0.02 && (p[1] - 0.49).abs() < 0.02 && (p[2] - 0.76).abs() < 0.02,
-            "{p:?}"
+    fn a_limb_that_jumps_is_rejoined_into_one_track() {
+        // The up limb swings 90 degrees forward between frames 1 and 2:
+        // too far for the frame-to-frame match, alike enough end to end.
+        let fwd = [0.0, 0.0, 500.0];
+        let frames = [
+            star(&[UP, LEFT]),
+            star(&[UP, LEFT]),
+            star(&[fwd, LEFT]),
+            star(&[fwd, LEFT]),
+        ];
+        let mut al = align(&frames, 2.0);
+        assert_eq!(al.live.len(), 3, "a new track at the jump");
+        assert_eq!(al.assign[2][0], Some(2));
+        rejoin_broken_tracks(&frames, &mut al, 2.0);
+        let limb = al.assign[0][0].unwrap();
+        assert_eq!(al.observations(limb).len(), 4, "{:?}", al.assign);
+        assert!(al.observations(2).is_empty());
+        // A limb turned right round is not the same limb.
+        let back = [0.0, -500.0, 0.0];
+        let frames = [star(&[UP, LEFT]), star(&[back, LEFT])];
+        let mut al = align(&frames, 2.0);
+        rejoin_broken_tracks(&frames, &mut al, 2.0);
+        assert_eq!(al.observations(0).len(), 1);
+        assert_eq!(al.observations(2).len(), 1);
+    }
+
+    #[test]
+    fn a_limb_seen_in_two_places_never_at_once_is_one_leaf() {
+        // The third limb is seen up in frames 0-4 and straight down in
+        // frames 5-9: two tracks, each in half the frames (support enough),
+        // never together and too unlike to rejoin. The frames never show
+        // more than three leaves, so one of the two goes.
+        let down = [0.0, -500.0, 0.0];
+        let frames: Vec<FrameModel> = (0..10)
+            .map(|t| star(&[LEFT, RIGHT, if t < 5 { UP } else { down }]))
+            .collect();
+        let mut al = align(&frames, 2.0);
+        rejoin_broken_tracks(&frames, &mut al, 2.0);
+        assert_eq!(al.live.len(), 4);
+        assert_eq!(persistent_leaf_count(&frames, 3), Some(3));
+        let sel = select_tracks(&frames, &al, 0.3).unwrap();
+        assert_eq!(sel.support, vec![10, 10, 5, 5]);
+        // A tie (support and clean support alike) drops the older track.
+        assert_eq!(sel.kept, vec![0, 1, 3]);
+        assert!(sel.parent.iter().all(Option::is_none));
+        assert_eq!(sel.branch_of[0], vec![Some(0), Some(1), None]);
+        assert_eq!(sel.branch_of[9], vec![Some(0), Some(1), Some(2)]);
+    }
+
+    #[test]
+    fn the_persistent_leaf_count_is_what_enough_frames_show() {
+        let ends = [UP, LEFT, RIGHT];
+        let frames: Vec<FrameModel> = [2, 2, 3, 3, 3, 1, 0]
+            .iter()
+            .map(|&n| star(&ends[..n]))
+            .collect();
+        assert_eq!(persistent_leaf_count(&frames, 3), Some(3));
+        assert_eq!(persistent_leaf_count(&frames, 4), Some(2));
+        assert_eq!(
+            persistent_leaf_count(&frames, 7),
+            None,
+            "the empty frame counts for nothing"
         );
     }
 
     #[test]
-    fn point_at_walks_arc_length() {
-        let pts = [[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 30.0, 0.0]];
-        assert_eq!(point_at(&pts, 0.25), [10.0, 0.0, 0.0]);
-        assert_eq!(point_at(&pts, 1.0), [10.0, 30.0, 0.0]);
-        assert_eq!(point_at(&pts, 0.5), [10.0, 10.0, 0.0]);
+    fn kept_tracks_come_parents_first_and_cycles_last() {
+        let parent = [Some(2), None, Some(1), Some(4), Some(3), None];
+        let keep = [true, true, true, true, true, false];
+        assert_eq!(parents_first(&keep, |k| parent[k]), vec![1, 2, 0, 3, 4]);
     }
 }

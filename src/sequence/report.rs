@@ -5,7 +5,7 @@
 //! (`solve`, `capture`, `demo`) and the C ABI (`voxkin_sequence_sidecar`)
 //! write the same document.
 
-use crate::motion::RestPose;
+use crate::sequence::motion::RestPose;
 use crate::sequence::ModelAndMotion;
 use crate::solver::FrameSolution;
 use crate::synth::Up;

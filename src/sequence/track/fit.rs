@@ -800,7 +800,7 @@ pub fn fit_pose(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::motion::MotionJoint;
+    use crate::sequence::motion::MotionJoint;
 
     /// A bent three-link chain with a capsule per link (optionally
     /// tapered), and points on a grid around it (every 7 mm in a box that holds the chain).

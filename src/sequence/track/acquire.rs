@@ -1,0 +1,549 @@
+//! Pass 4 end to end: acquire a shaped model from the pass-3 motion and track it (steps 1–6 of the module), or track a model acquired from another take.
+
+use super::body::{segment_parameter, BodyModel, Pose};
+use super::fit::{fit_pose, FitParams, FrameData};
+use super::joints::{merge_like, merge_still_joints, rebase};
+use super::shape::{measure_shapes_with, spaced};
+use super::sweep::track_poses_observed;
+use super::{centres, fit, limbs, FrameFit, TrackParams};
+use crate::algo::stats::quantile;
+use crate::progress::Progress;
+use crate::sequence::motion::{FrameQuality, Motion};
+use nalgebra::{UnitQuaternion, Vector3};
+use rayon::prelude::*;
+
+/// The tracked motion of a sequence with its model.
+#[derive(Debug, Clone)]
+pub struct Tracked {
+    /// The body model, after joint merging and shape refinement.
+    pub model: BodyModel,
+    /// The motion (unfiltered) over the model's skeleton.
+    pub motion: Motion,
+    /// Per-frame fit records.
+    pub fits: Vec<FrameFit>,
+}
+
+pub(super) fn motion_of(
+    model: &BodyModel,
+    poses: &[Pose],
+    fps: f64,
+    quality: Vec<FrameQuality>,
+) -> Motion {
+    Motion {
+        joints: model.joints.clone(),
+        fps,
+        root_positions: poses.iter().map(|p| p.root.into()).collect(),
+        rotations: poses.iter().map(|p| p.local.clone()).collect(),
+        quality,
+    }
+}
+
+/// Acquires a shaped model from an initial motion (pass 3) and tracks it
+/// through `data` (pass 4). `anchor` is the frame to start from (the
+/// reference frame of the common model); `trusted[t]` marks the frames
+/// whose initial pose may re-seed the tracker (every track seen).
+pub fn acquire_and_track(
+    initial: &Motion,
+    data: &[Option<&FrameData>],
+    trusted: &[bool],
+    anchor: usize,
+    params: &TrackParams,
+) -> Tracked {
+    acquire_and_track_observed(initial, data, trusted, anchor, params, &Progress::none())
+}
+
+/// [`acquire_and_track`], reporting every tracking sweep to `progress`
+/// (see [`track_poses_observed`]); a cancelled result is to be discarded.
+pub fn acquire_and_track_observed(
+    initial: &Motion,
+    data: &[Option<&FrameData>],
+    trusted: &[bool],
+    anchor: usize,
+    params: &TrackParams,
+    progress: &Progress,
+) -> Tracked {
+    let nt = data.len();
+    let voxel = data
+        .iter()
+        .flatten()
+        .map(|d| d.voxel_size)
+        .next()
+        .unwrap_or(20.0);
+    let model =
+        BodyModel::with_link_pieces(initial.joints.clone(), 2.0 * voxel, params.pieces_per_link);
+    // Every frame's pass-3 pose is a candidate start (the cost decides).
+    let seeds: Vec<Option<Pose>> = (0..nt)
+        .map(|t| data[t].is_some().then(|| BodyModel::pose_of(initial, t)))
+        .collect();
+    let has_data: Vec<bool> = (0..nt).map(|t| data[t].is_some()).collect();
+    let anchor = if data[anchor].is_some() {
+        anchor
+    } else {
+        (0..nt).find(|&t| data[t].is_some()).unwrap_or(0)
+    };
+    let initial_poses: Vec<Pose> = (0..nt).map(|t| BodyModel::pose_of(initial, t)).collect();
+    let mut a = Acquisition {
+        model,
+        poses: initial_poses,
+        seeds,
+        fits: Vec::new(),
+        data,
+        sample: spaced(&has_data, params.shape_frames),
+        anchor,
+        params,
+        progress,
+    };
+    // Step 1: the trusted frames (every track seen) measure the shapes.
+    let ok: Vec<bool> = (0..nt).map(|t| trusted[t] && data[t].is_some()).collect();
+    a.measure_shapes_on(&spaced(&ok, params.shape_frames));
+    if params.refine_shapes || params.merge_below_deg > 0.0 {
+        a.track();
+        // Step 3: limbs the voxels do not need (copies, ghosts) go first,
+        // then the missing ones grow.
+        if params.min_limb_share > 0.0 {
+            limbs::drop_unneeded_limbs(
+                &mut a.model,
+                &mut a.poses,
+                &mut a.seeds,
+                data,
+                &a.sample,
+                params.min_limb_share,
+            );
+        }
+        if params.grow_limbs {
+            a.grow_limbs();
+        }
+        // Limb segments carried rigidly on a trunk get their own joint,
+        // and the sequence is re-tracked so that they swing.
+        let mut split = limbs::split_trunk_links(
+            &mut a.model,
+            &mut a.poses,
+            &mut a.seeds,
+            data,
+            &a.sample,
+            centres::CentreParams::default().min_elongation,
+        );
+        if params.join_branch_points {
+            let voxel = a
+                .sample
+                .iter()
+                .find_map(|&t| data[t].map(|d| d.voxel_size))
+                .unwrap_or(1.0);
+            split += limbs::join_shared_branch_points(
+                &mut a.model,
+                &mut a.poses,
+                &mut a.seeds,
+                voxel,
+                2.0,
+                4.0,
+            );
+        }
+        if split > 0 {
+            a.reshape_and_track();
+        }
+        // Step 4: joints the body never bends at go; every segment's
+        // joint moves to its functional centre; shapes are re-measured.
+        a.merge_still_joints();
+        a.measure_shapes();
+        if params.functional_centres
+            && centres::move_to_functional_centres(
+                &mut a.model,
+                &a.poses,
+                data,
+                &a.sample,
+                &centres::CentreParams::default(),
+            ) > 0
+        {
+            a.measure_shapes();
+        }
+    }
+    a.track();
+    if params.split_bends || params.split_lone_limbs {
+        // Links that bend get the joint the model missed; re-track.
+        if limbs::split_bent_links(
+            &mut a.model,
+            &mut a.poses,
+            &mut a.seeds,
+            data,
+            &a.sample,
+            !params.split_bends,
+        ) > 0
+        {
+            a.reshape_and_track();
+        }
+    }
+    // Step 5: limbs the first round could not see: pieces that attach to
+    // a limb grown or tracked only now (a forearm folded on an arm that
+    // the first track lacked); re-track.
+    if params.grow_limbs && params.regrow_limbs && a.grow_limbs() > 0 {
+        a.reshape_and_track();
+    }
+    a.finish(initial.fps)
+}
+
+/// Pass 4's state between its steps: the model being acquired, the
+/// current poses, tracking starts and fits.
+struct Acquisition<'a> {
+    model: BodyModel,
+    poses: Vec<Pose>,
+    /// Each frame's pass-3 pose, a tracking start (`None`: no voxels).
+    seeds: Vec<Option<Pose>>,
+    fits: Vec<FrameFit>,
+    data: &'a [Option<&'a FrameData>],
+    /// The frames shapes and limbs are measured on (evenly spaced).
+    sample: Vec<usize>,
+    anchor: usize,
+    params: &'a TrackParams,
+    progress: &'a Progress<'a>,
+}
+
+impl Acquisition<'_> {
+    /// Measures every capsule on `frames` posed by the current poses.
+    fn measure_shapes_on(&mut self, frames: &[usize]) {
+        let p = self.params;
+        measure_shapes_with(
+            &mut self.model,
+            self.data,
+            &self.poses,
+            frames,
+            false,
+            p.persistent_share,
+            p.fit.ray_tolerance_voxels,
+        );
+    }
+
+    /// Measures every capsule on the sample frames.
+    fn measure_shapes(&mut self) {
+        let sample = std::mem::take(&mut self.sample);
+        self.measure_shapes_on(&sample);
+        self.sample = sample;
+    }
+
+    /// Tracks the sequence with the current model.
+    fn track(&mut self) {
+        (self.poses, self.fits) = track_poses_observed(
+            &self.model,
+            self.data,
+            &self.seeds,
+            self.anchor,
+            &self.params.fit,
+            self.progress,
+        );
+    }
+
+    /// After a change of the tree: shapes re-measured, sequence re-tracked.
+    fn reshape_and_track(&mut self) {
+        self.measure_shapes();
+        self.track();
+    }
+
+    /// Grows the limbs a copy of the model with its capsules held on their
+    /// bones leaves voxels for ([`limbs::grow_missing_limbs`]); returns how
+    /// many grew.
+    fn grow_limbs(&mut self) -> usize {
+        let p = self.params;
+        let mut probe = self.model.clone();
+        measure_shapes_with(
+            &mut probe,
+            self.data,
+            &self.poses,
+            &self.sample,
+            true,
+            p.persistent_share,
+            p.fit.ray_tolerance_voxels,
+        );
+        limbs::grow_missing_limbs(
+            &probe,
+            &mut self.model,
+            &mut self.poses,
+            &mut self.seeds,
+            self.data,
+            &self.sample,
+            &limbs::GrowParams::default(),
+        )
+    }
+
+    /// Merges the joints that never swing by `merge_below_deg`
+    /// ([`merge_still_joints`]), the tracking starts alike.
+    fn merge_still_joints(&mut self) {
+        let before = self.model.joints.clone();
+        merge_still_joints(
+            &mut self.model,
+            &mut self.poses,
+            self.params.merge_below_deg,
+        );
+        if self.model.joint_count() != before.len() {
+            let mut init: Vec<Pose> = self.seeds.iter().flatten().cloned().collect();
+            merge_like(&before, &self.model, &mut init);
+            let mut init = init.into_iter();
+            for s in self.seeds.iter_mut().flatten() {
+                *s = init.next().expect("one merged pose per seed");
+            }
+        }
+    }
+
+    /// Step 6 and the output: poses refitted on the persistent shapes
+    /// ([`refine_on_persistent_shapes`]), the rest pose rebased on the
+    /// anchor, joints in depth-first (BVH) order, quality flags.
+    fn finish(mut self, fps: f64) -> Tracked {
+        refine_on_persistent_shapes(
+            &mut self.model,
+            self.data,
+            &mut self.poses,
+            &mut self.fits,
+            self.params,
+            self.progress,
+        );
+        let (mut model, mut poses) = (self.model, self.poses);
+        rebase(&mut model, &mut poses, self.anchor);
+        // Grown limbs were appended: the BVH's joint order from here on.
+        let order = model.into_depth_first();
+        for p in poses.iter_mut() {
+            *p = p.reordered(&order);
+        }
+        let missing = unsupported_tracks(&model, self.data, &poses, 0.25);
+        let quality = (0..poses.len())
+            .map(|t| FrameQuality {
+                unsolved: self.fits[t].no_data,
+                missing_tracks: missing[t].clone(),
+                ..FrameQuality::default()
+            })
+            .collect();
+        let motion = motion_of(&model, &poses, fps, quality);
+        Tracked {
+            model,
+            motion,
+            fits: self.fits,
+        }
+    }
+}
+
+/// The last step of acquisition: shapes are measured once more, only on
+/// the voxels where the body persists
+/// ([`TrackParams::refine_persistent_share`] of the sampled frames, see
+/// [`measure_shapes_with`]), so that a limb's sweep past a segment (a
+/// hand past a foot, a forearm past the head) neither widens the
+/// segment's capsules nor stretches a leaf beyond its tip. Every frame's
+/// pose is then fitted again on them from its own tracked pose, the
+/// temporal prior pulling towards it, so no limb can jump to another's
+/// voxels (`fits` get the new cost and coverage), and the leaves take the
+/// new End Sites. The model keeps its full capsules (what naming tells the
+/// head from the arms by, and what `--model-out` saves). Does nothing at
+/// share 0.
+pub fn refine_on_persistent_shapes(
+    model: &mut BodyModel,
+    data: &[Option<&FrameData>],
+    poses: &mut [Pose],
+    fits: &mut [FrameFit],
+    params: &TrackParams,
+    progress: &Progress,
+) {
+    let share = params.refine_persistent_share;
+    let nt = data.len();
+    if share <= 0.0 || progress.cancelled() {
+        return;
+    }
+    let all: Vec<bool> = data.iter().map(Option::is_some).collect();
+    let sample = spaced(&all, params.shape_frames);
+    let mut shaped = model.clone();
+    measure_shapes_with(
+        &mut shaped,
+        data,
+        poses,
+        &sample,
+        false,
+        share,
+        params.fit.ray_tolerance_voxels,
+    );
+    let chains = shaped.chains();
+    // One more sweep of the "track" stage (the C ABI's progress contract).
+    progress.begin("track", nt);
+    let refined: Vec<Option<fit::FitResult>> = (0..nt)
+        .into_par_iter()
+        .map(|t| {
+            let d = data[t].filter(|_| !progress.cancelled())?;
+            let r = fit_pose(&shaped, &chains, d, &poses[t], Some(&poses[t]), &params.fit);
+            progress.tick("track", nt);
+            Some(r)
+        })
+        .collect();
+    progress.end("track", nt);
+    for (t, r) in refined.into_iter().enumerate() {
+        if let Some(r) = r {
+            poses[t] = r.pose;
+            fits[t].cost = r.cost;
+            fits[t].coverage = r.coverage;
+        }
+    }
+    for (j, s) in model.joints.iter_mut().zip(&shaped.joints) {
+        if j.end_site.is_some() {
+            j.end_site = s.end_site;
+        }
+    }
+}
+
+/// Fits `model` to one frame with no previous pose: from its rest posture
+/// placed on the voxels' centroid and turned about the up (Y) axis in
+/// steps of 45 degrees, the fit of lowest cost, fitted again from its
+/// result while that lowers the cost (up to three times; the first fit
+/// starts far from the pose and stops at its iteration limit).
+pub fn acquire_pose(
+    model: &BodyModel,
+    chains: &[Vec<usize>],
+    d: &FrameData,
+    params: &FitParams,
+) -> fit::FitResult {
+    let centroid = d.points.iter().sum::<Vector3<f64>>() / d.points.len().max(1) as f64;
+    let rest = Pose::rest(model.joint_count(), Vector3::zeros());
+    let w = model.world(&rest);
+    let axes = model.capsule_axes(&w);
+    let body_centre = axes
+        .iter()
+        .map(|(a, b)| (a + b) * 0.5)
+        .sum::<Vector3<f64>>()
+        / axes.len().max(1) as f64;
+    let mut best: Option<fit::FitResult> = None;
+    for k in 0..8 {
+        let yaw = UnitQuaternion::from_axis_angle(
+            &Vector3::y_axis(),
+            k as f64 * std::f64::consts::FRAC_PI_4,
+        );
+        let mut start = rest.clone();
+        start.local[0] = yaw;
+        start.root = centroid - yaw * body_centre;
+        let r = fit_pose(model, chains, d, &start, None, params);
+        if best.as_ref().is_none_or(|b| r.cost < b.cost) {
+            best = Some(r);
+        }
+    }
+    let mut r = best.expect("eight starts");
+    for _ in 0..3 {
+        let next = fit_pose(model, chains, d, &r.pose, None, params);
+        if next.cost >= r.cost * (1.0 - 1e-3) {
+            break;
+        }
+        r = next;
+    }
+    r
+}
+
+/// Tracks a given model (acquired from another take) through `data`: the
+/// first frame with voxels is fitted from the model's rest posture placed
+/// on the voxels' centroid and turned about the up (Y) axis in steps of
+/// 45 degrees, keeping the lowest cost; the others are tracked forward
+/// and backward from it. Fails with a message when the model explains
+/// less than half of the take's surface voxels (another subject, another
+/// unit, a wrong file).
+pub fn track_with_model(
+    model: &BodyModel,
+    data: &[Option<&FrameData>],
+    fps: f64,
+    params: &TrackParams,
+) -> Result<Tracked, String> {
+    track_with_model_observed(model, data, fps, params, &Progress::none())
+}
+
+/// [`track_with_model`], reporting the sweep to `progress`.
+pub fn track_with_model_observed(
+    model: &BodyModel,
+    data: &[Option<&FrameData>],
+    fps: f64,
+    params: &TrackParams,
+    progress: &Progress,
+) -> Result<Tracked, String> {
+    model.validate()?;
+    let nt = data.len();
+    let Some(anchor) = (0..nt).find(|&t| data[t].is_some()) else {
+        return Err("the take has no voxels to track".into());
+    };
+    let d = data[anchor].expect("anchor has data");
+    let first = acquire_pose(model, &model.chains(), d, &params.fit);
+    let mut seeds: Vec<Option<Pose>> = vec![None; nt];
+    seeds[anchor] = Some(first.pose);
+    let (poses, fits) = track_poses_observed(model, data, &seeds, anchor, &params.fit, progress);
+    let with_data: Vec<&FrameFit> = fits.iter().filter(|f| !f.no_data).collect();
+    let coverage =
+        with_data.iter().map(|f| f.coverage).sum::<f64>() / with_data.len().max(1) as f64;
+    if coverage < 0.5 {
+        return Err(format!(
+            "the model explains only {:.0}% of the take's surface voxels (at least 50% expected): another subject, unit or up axis?",
+            100.0 * coverage
+        ));
+    }
+    let missing = unsupported_tracks(model, data, &poses, 0.25);
+    let quality = (0..nt)
+        .map(|t| FrameQuality {
+            unsolved: fits[t].no_data,
+            missing_tracks: missing[t].clone(),
+            ..FrameQuality::default()
+        })
+        .collect();
+    Ok(Tracked {
+        model: model.clone(),
+        motion: motion_of(model, &poses, fps, quality),
+        fits,
+    })
+}
+
+/// Per frame, the tracks (branch identities of the joints carrying the
+/// capsules) whose capsules explain fewer than `share` of the surface
+/// voxels they explain in their median frame: the limb is not in the
+/// voxels (hidden, cut away) and its pose there is the tracker's
+/// prediction. A voxel counts for the capsule whose surface is nearest,
+/// within one voxel. Capsules on the root belong to no track.
+pub fn unsupported_tracks(
+    model: &BodyModel,
+    data: &[Option<&FrameData>],
+    poses: &[Pose],
+    share: f64,
+) -> Vec<Vec<usize>> {
+    let nt = data.len();
+    let tracks: Vec<Option<usize>> = model
+        .capsules
+        .iter()
+        .map(|c| model.joints[c.joint].track_link.map(|(k, _)| k))
+        .collect();
+    let nk = tracks.iter().flatten().max().map_or(0, |k| k + 1);
+    let mut counts = vec![vec![0usize; nk]; nt];
+    for t in 0..nt {
+        let Some(d) = data[t] else { continue };
+        let world = model.world(&poses[t]);
+        let axes = model.capsule_axes(&world);
+        for x in &d.points {
+            let mut best = (f64::INFINITY, 0usize);
+            for (i, ((a, b), c)) in axes.iter().zip(&model.capsules).enumerate() {
+                let ab = b - a;
+                let s = segment_parameter(x, a, &ab, ab.norm_squared());
+                let sd = ((x - (a + ab * s)).norm() - (c.ra + (c.rb - c.ra) * s)).abs();
+                if sd < best.0 {
+                    best = (sd, i);
+                }
+            }
+            if best.0 <= d.voxel_size {
+                if let Some(k) = tracks[best.1] {
+                    counts[t][k] += 1;
+                }
+            }
+        }
+    }
+    let mut out = vec![Vec::new(); nt];
+    #[allow(clippy::needless_range_loop)]
+    for k in 0..nk {
+        let mut c: Vec<f64> = (0..nt)
+            .filter(|&t| data[t].is_some())
+            .map(|t| counts[t][k] as f64)
+            .collect();
+        let Some(median) = quantile(&mut c, 0.5) else {
+            continue;
+        };
+        if median <= 0.0 {
+            continue;
+        }
+        for ((o, d), row) in out.iter_mut().zip(data).zip(&counts) {
+            if d.is_none() || (row[k] as f64) < share * median {
+                o.push(k);
+            }
+        }
+    }
+    out
+}

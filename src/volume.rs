@@ -50,6 +50,10 @@ pub struct PointVolume {
     viewpoints: Vec<[f64; 3]>,
 }
 
+/// [`PointVolume::surface_mask`] uses a dense bitmap of the bounding box up
+/// to this many cells per voxel (a body fills a tenth of its box or more).
+pub const SURFACE_BITMAP_CELLS_PER_VOXEL: i64 = 512;
+
 fn sort_key(v: &[i32; 3]) -> (i32, i32, i32) {
     (v[2], v[1], v[0])
 }
@@ -285,6 +289,76 @@ impl PointVolume {
         &self.viewpoints
     }
 
+    /// Per voxel (in [`PointVolume::voxels`] order): whether one of its six
+    /// face neighbours is empty, i.e. it lies on the surface.
+    ///
+    /// Looks neighbours up in a dense occupancy bitmap of the bounding box
+    /// (padded by one cell) when that box holds at most
+    /// [`SURFACE_BITMAP_CELLS_PER_VOXEL`] cells per voxel, O(1) each;
+    /// otherwise (a few voxels far apart) by binary search.
+    pub fn surface_mask(&self) -> Vec<bool> {
+        const N6: [[i32; 3]; 6] = [
+            [1, 0, 0],
+            [-1, 0, 0],
+            [0, 1, 0],
+            [0, -1, 0],
+            [0, 0, 1],
+            [0, 0, -1],
+        ];
+        let Some((lo, hi)) = self.index_bounds() else {
+            return Vec::new();
+        };
+        // Padded extents; i64 so that a box spanning the whole i32 lattice
+        // neither overflows nor allocates.
+        let ext: [i64; 3] = std::array::from_fn(|a| hi[a] as i64 - lo[a] as i64 + 3);
+        let cells = ext.iter().try_fold(1i64, |acc, &e| acc.checked_mul(e));
+        let limit = (self.len() as i64).saturating_mul(SURFACE_BITMAP_CELLS_PER_VOXEL);
+        match cells {
+            Some(cells) if cells <= limit => {
+                let (ex, exy) = (ext[0], ext[0] * ext[1]);
+                let cell = |v: &[i32; 3]| -> usize {
+                    let x = v[0] as i64 - lo[0] as i64 + 1;
+                    let y = v[1] as i64 - lo[1] as i64 + 1;
+                    let z = v[2] as i64 - lo[2] as i64 + 1;
+                    (x + ex * y + exy * z) as usize
+                };
+                let mut occupied = vec![0u64; (cells as usize).div_ceil(64)];
+                for v in &self.voxels {
+                    let c = cell(v);
+                    occupied[c / 64] |= 1 << (c % 64);
+                }
+                let strides = [1i64, ex, exy];
+                self.voxels
+                    .iter()
+                    .map(|v| {
+                        let c = cell(v) as i64;
+                        N6.iter().any(|d| {
+                            let n = (c
+                                + d[0] as i64 * strides[0]
+                                + d[1] as i64 * strides[1]
+                                + d[2] as i64 * strides[2])
+                                as usize;
+                            occupied[n / 64] & (1 << (n % 64)) == 0
+                        })
+                    })
+                    .collect()
+            }
+            _ => self
+                .voxels
+                .iter()
+                .map(|v| {
+                    N6.iter().any(|d| {
+                        let n = std::array::from_fn(|a| v[a].checked_add(d[a]));
+                        match n {
+                            [Some(x), Some(y), Some(z)] => self.find([x, y, z]).is_none(),
+                            _ => true,
+                        }
+                    })
+                })
+                .collect(),
+        }
+    }
+
     /// Index of voxel `v` in [`PointVolume::voxels`], if occupied (binary search).
     pub fn find(&self, v: [i32; 3]) -> Option<usize> {
         self.voxels
@@ -311,6 +385,74 @@ mod tests {
         assert!(c.contains(&[10.0, 10.0, 10.0]));
         assert!(c.contains(&[30.0, 10.0, 10.0]));
         assert!(c.contains(&[10.0, -10.0, 10.0]));
+    }
+
+    /// Brute force: a voxel with an empty 6-neighbour, by binary search.
+    fn surface_by_search(v: &PointVolume) -> Vec<bool> {
+        v.voxels()
+            .iter()
+            .map(|p| {
+                [
+                    [1, 0, 0],
+                    [-1, 0, 0],
+                    [0, 1, 0],
+                    [0, -1, 0],
+                    [0, 0, 1],
+                    [0, 0, -1],
+                ]
+                .iter()
+                .any(|d: &[i32; 3]| {
+                    let n: [Option<i32>; 3] = std::array::from_fn(|a| p[a].checked_add(d[a]));
+                    match n {
+                        [Some(x), Some(y), Some(z)] => v.find([x, y, z]).is_none(),
+                        _ => true,
+                    }
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_surface_of_a_solid_cube_is_its_shell() {
+        let cube = |hollow: bool| -> PointVolume {
+            let vox: Vec<[i32; 3]> = (0..125)
+                .map(|i| [i % 5 - 2, (i / 5) % 5 + 7, i / 25 - 9])
+                .filter(|v| !(hollow && *v == [0, 9, -7]))
+                .collect();
+            PointVolume::from_indices([0.0; 3], 10.0, vox).unwrap()
+        };
+        // Solid 5^3: the 3^3 core is interior.
+        let v = cube(false);
+        let mask = v.surface_mask();
+        assert_eq!(mask, surface_by_search(&v));
+        assert_eq!(mask.iter().filter(|&&m| !m).count(), 27);
+        assert!(mask[v.find([-2, 8, -8]).unwrap()]);
+        assert!(!mask[v.find([-1, 8, -8]).unwrap()]);
+        // A cavity at the centre puts its six neighbours on the surface.
+        let v = cube(true);
+        let mask = v.surface_mask();
+        assert_eq!(mask, surface_by_search(&v));
+        assert_eq!(mask.iter().filter(|&&m| !m).count(), 26 - 6);
+        assert!(mask[v.find([1, 9, -7]).unwrap()]);
+    }
+
+    #[test]
+    fn the_surface_of_sparse_and_extreme_volumes_is_found_without_a_bitmap() {
+        // Voxels far apart (the box would be 2^60 cells) and at the lattice's
+        // limits: the binary-search path, no overflow.
+        let vox = vec![
+            [i32::MIN, 0, 0],
+            [i32::MIN + 1, 0, 0],
+            [i32::MAX, i32::MAX, i32::MAX],
+            [0, 0, 0],
+        ];
+        let v = PointVolume::from_indices([0.0; 3], 10.0, vox).unwrap();
+        assert_eq!(v.surface_mask(), vec![true; 4]);
+        assert_eq!(v.surface_mask(), surface_by_search(&v));
+        assert!(PointVolume::from_indices([0.0; 3], 10.0, vec![])
+            .unwrap()
+            .surface_mask()
+            .is_empty());
     }
 
     #[test]

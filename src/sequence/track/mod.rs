@@ -270,25 +270,12 @@ pub struct FrameFit {
 /// The surface voxels (an empty 6-neighbour) of `volume`, their centres
 /// mapped by `map` (e.g. to a Y-up world).
 pub fn surface_data(volume: &PointVolume, map: impl Fn([f64; 3]) -> [f64; 3]) -> FrameData {
-    const N6: [[i32; 3]; 6] = [
-        [1, 0, 0],
-        [-1, 0, 0],
-        [0, 1, 0],
-        [0, -1, 0],
-        [0, 0, 1],
-        [0, 0, -1],
-    ];
     let points = volume
         .voxels()
         .iter()
-        .filter(|v| {
-            N6.iter().any(|d| {
-                volume
-                    .find([v[0] + d[0], v[1] + d[1], v[2] + d[2]])
-                    .is_none()
-            })
-        })
-        .map(|&v| Vector3::from(map(volume.centre_of(v))))
+        .zip(volume.surface_mask())
+        .filter(|(_, surface)| *surface)
+        .map(|(&v, _)| Vector3::from(map(volume.centre_of(v))))
         .collect();
     FrameData::new(
         points,

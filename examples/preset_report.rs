@@ -5,7 +5,9 @@
 //! 20 mm (or the first argument), clean and with `--noise default` seeds
 //! 1–3, the full sequence pipeline (tracking on). Per run it prints the
 //! model's joint count against the truth's (joints with children, the root
-//! included), the worst end effector's mean error (the mean over frames of
+//! included; and how many of them the motion bends by more than 20
+//! degrees, the root counted: a joint that never bends is invisible in the
+//! voxels), the worst end effector's mean error (the mean over frames of
 //! the distance from the true leaf to the nearest End Site) and the worst
 //! moving joint's (true joints whose local rotation varies by more than 20
 //! degrees, to the nearest BVH joint), in voxels. The goals are an exact
@@ -50,6 +52,30 @@ fn worst_leaf(s: &Subject, m: &Motion) -> (String, f64) {
         .unwrap_or_default()
 }
 
+/// Largest rotation (degrees) of true joint `j` against its parent,
+/// relative to the first frame.
+fn swing_deg(s: &Subject, j: usize) -> f64 {
+    let Some(p) = s.joints[j].parent else {
+        return 0.0;
+    };
+    let rel = |t: usize| s.poses[t][p].rotation.inverse() * s.poses[t][j].rotation;
+    (0..s.frame_count())
+        .map(|t| rel(t).angle_to(&rel(0)).to_degrees())
+        .fold(0.0, f64::max)
+}
+
+/// The true joints the motion articulates: the root and every joint with
+/// children that swings by more than 20 degrees (a joint that never bends
+/// cannot be seen in the voxels).
+fn articulated(s: &Subject) -> usize {
+    let children = s.children();
+    (0..s.joints.len())
+        .filter(|&j| {
+            !children[j].is_empty() && (s.joints[j].parent.is_none() || swing_deg(s, j) > 20.0)
+        })
+        .count()
+}
+
 /// The same for true joints whose local rotation varies by more than 20
 /// degrees, to the nearest model joint (mm), worst joint.
 fn worst_moving(s: &Subject, m: &Motion) -> (String, f64) {
@@ -57,15 +83,10 @@ fn worst_moving(s: &Subject, m: &Motion) -> (String, f64) {
     let children = s.children();
     let mut worst = (String::from("-"), 0.0);
     for (j, tj) in s.joints.iter().enumerate() {
-        let Some(p) = tj.parent else { continue };
-        if children[j].is_empty() {
+        if tj.parent.is_none() || children[j].is_empty() {
             continue;
         }
-        let rel = |t: usize| s.poses[t][p].rotation.inverse() * s.poses[t][j].rotation;
-        let swing = (0..n)
-            .map(|t| rel(t).angle_to(&rel(0)).to_degrees())
-            .fold(0.0, f64::max);
-        if swing <= 20.0 {
+        if swing_deg(s, j) <= 20.0 {
             continue;
         }
         let d = (0..n)
@@ -128,11 +149,12 @@ fn main() {
             let (joint, je) = worst_moving(&s, &sol.motion);
             let ok = sol.motion.joints.len() == truth && le <= vs && je <= 1.5 * vs;
             format!(
-                "{:<22} {:<13} joints {:>2} ({:>2})  worst leaf {:>5.2} ({leaf})  worst moving joint {:>5.2} ({joint}){}",
+                "{:<22} {:<13} joints {:>2} ({:>2}, {:>2} bend)  worst leaf {:>5.2} ({leaf})  worst moving joint {:>5.2} ({joint}){}",
                 names[p],
                 noises[k].0,
                 sol.motion.joints.len(),
                 truth,
+                articulated(&s),
                 le / vs,
                 je / vs,
                 if ok { "" } else { "  MISSES" }

@@ -394,6 +394,13 @@ impl Candidates {
     /// Lists again unless every capsule of `ax` is within `margin / 2` of
     /// where it was listed.
     fn refresh(&mut self, ax: &[Axis], points: &[Vector3<f64>]) {
+        self.refresh_knowing(ax, points, None)
+    }
+
+    /// [`Candidates::refresh`], given each point's nearest capsule at `ax`
+    /// when known (`nearest[i]`, as [`nearest`] finds it in scan order).
+    fn refresh_knowing(&mut self, ax: &[Axis], points: &[Vector3<f64>], known: Option<&[u16]>) {
+        let known = known.filter(|k| k.len() == points.len());
         let valid = self.ends.len() == ax.len()
             && self.start.len() == points.len() + 1
             && ax.iter().zip(&self.ends).all(|(c, (a0, b0))| {
@@ -413,8 +420,11 @@ impl Candidates {
             (x - (c.a + c.ab * s)).norm()
         };
         let mut hint = 0;
-        for x in points {
-            let (_, h, _) = nearest(x, ax, hint);
+        for (i, x) in points.iter().enumerate() {
+            let h = match known {
+                Some(k) => k[i] as usize,
+                None => nearest(x, ax, hint).1,
+            };
             hint = h;
             self.list.push(h as u16);
             let c = &ax[h];
@@ -495,22 +505,41 @@ pub fn data_cost(
     sigma_voxels: f64,
     ray_tolerance: Option<f64>,
 ) -> (f64, f64) {
+    let (cost, coverage, _) =
+        data_cost_with_nearest(model, world, data, sigma_voxels, ray_tolerance);
+    (cost, coverage)
+}
+
+/// [`data_cost`] and every point's nearest capsule (empty without
+/// capsules), which a fit from the same pose can start from
+/// ([`fit_pose_knowing`]) instead of finding them again.
+pub fn data_cost_with_nearest(
+    model: &BodyModel,
+    world: &WorldPose,
+    data: &FrameData,
+    sigma_voxels: f64,
+    ray_tolerance: Option<f64>,
+) -> (f64, f64, Vec<u16>) {
     let ax = axes(model, world);
     if ax.is_empty() {
-        return (0.0, 0.0);
+        return (0.0, 0.0, Vec::new());
     }
+    debug_assert!(ax.len() <= usize::from(u16::MAX));
     let inv = 1.0 / data.voxel_size;
     let mut hint = 0;
+    let mut near = Vec::with_capacity(data.points.len());
     let r: Vec<f64> = data
         .points
         .iter()
         .map(|x| {
             let (d, c, _) = nearest(x, &ax, hint);
             hint = c;
+            near.push(c as u16);
             d * inv
         })
         .collect();
-    cost_and_coverage(&r, data, sigma_voxels, ray_tolerance)
+    let (cost, coverage) = cost_and_coverage(&r, data, sigma_voxels, ray_tolerance);
+    (cost, coverage, near)
 }
 
 /// Robust cost per term and the share of terms within one voxel of the
@@ -756,6 +785,21 @@ pub fn fit_pose(
     prior: Option<&Pose>,
     params: &FitParams,
 ) -> FitResult {
+    fit_pose_knowing(model, chains, data, start, prior, params, None)
+}
+
+/// [`fit_pose`], given every point's nearest capsule at `start` when known
+/// (from [`data_cost_with_nearest`] at the same pose): the same result,
+/// one search over the capsules fewer.
+pub fn fit_pose_knowing(
+    model: &BodyModel,
+    chains: &[Vec<usize>],
+    data: &FrameData,
+    start: &Pose,
+    prior: Option<&Pose>,
+    params: &FitParams,
+    start_nearest: Option<&[u16]>,
+) -> FitResult {
     let mut pose = start.clone();
     let mut iterations = 0;
     if data.points.is_empty() || model.capsules.is_empty() {
@@ -775,6 +819,9 @@ pub fn fit_pose(
         };
     }
     let mut cands = Candidates::new(candidate_margin(model, &pose, data.voxel_size));
+    if let Some(known) = start_nearest {
+        cands.refresh_knowing(&axes(model, &model.world(&pose)), &data.points, Some(known));
+    }
     let (mut h, mut b, mut cost) = linearise(model, chains, &pose, data, prior, params, &mut cands);
     let mut mu = 1e-4;
     while iterations < params.max_iterations {
@@ -1074,6 +1121,49 @@ mod tests {
             ..model.clone()
         };
         assert_eq!(candidate_margin(&empty, &pose, 10.0), 20.0);
+    }
+
+    #[test]
+    fn a_fit_knowing_its_start_nearest_capsules_is_the_same_fit() {
+        let (model, chains, data, pose) = chain(true);
+        let params = FitParams::default();
+        // Start away from the fitted pose so that the fit iterates.
+        let mut start = pose.clone();
+        start.root += Vector3::new(9.0, -6.0, 4.0);
+        start.local[1] = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2) * start.local[1];
+        let (cost, coverage, near) = data_cost_with_nearest(
+            &model,
+            &model.world(&start),
+            &data,
+            params.sigma_voxels,
+            params.ray_tolerance_voxels,
+        );
+        assert_eq!(
+            (cost, coverage),
+            data_cost(
+                &model,
+                &model.world(&start),
+                &data,
+                params.sigma_voxels,
+                params.ray_tolerance_voxels
+            )
+        );
+        assert_eq!(near.len(), data.points.len());
+        let plain = fit_pose(&model, &chains, &data, &start, Some(&start), &params);
+        let knowing = fit_pose_knowing(
+            &model,
+            &chains,
+            &data,
+            &start,
+            Some(&start),
+            &params,
+            Some(&near),
+        );
+        assert!(plain.iterations > 1);
+        assert_eq!(plain.iterations, knowing.iterations);
+        assert_eq!(plain.cost, knowing.cost);
+        assert_eq!(plain.pose.root, knowing.pose.root);
+        assert_eq!(plain.pose.local, knowing.pose.local);
     }
 
     #[test]

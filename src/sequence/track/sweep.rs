@@ -1,7 +1,7 @@
 //! The tracking sweep (step 2): every frame fitted from several starts, forward and backward from the anchor frame.
 
 use super::body::{BodyModel, Pose};
-use super::fit::{data_cost, fit_pose, FitParams, FrameData};
+use super::fit::{data_cost, data_cost_with_nearest, fit_pose_knowing, FitParams, FrameData};
 use super::{fit, FrameFit};
 use crate::progress::Progress;
 use nalgebra::Vector3;
@@ -93,19 +93,43 @@ pub fn track_poses_observed(
         }
         // Fit the two starts that already explain the voxels best (on two
         // threads when there are two cores).
-        let mut ranked: Vec<(f64, Pose, bool)> = starts
+        // Ranking finds every voxel's nearest capsule at each start; the
+        // fits from the two best begin with those.
+        let mut ranked: Vec<(f64, Pose, bool, Vec<u16>)> = starts
             .into_par_iter()
-            .map(|(s, r)| (pose_cost(model, &s, d, params), s, r))
+            .map(|(s, r)| {
+                let (cost, _, near) = data_cost_with_nearest(
+                    model,
+                    &model.world(&s),
+                    d,
+                    params.sigma_voxels,
+                    params.ray_tolerance_voxels,
+                );
+                (cost, s, r, near)
+            })
             .collect();
         ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
         ranked.truncate(2);
-        let fit_from = |s: &Pose| fit_pose(model, &chains, d, s, prediction.as_ref(), params);
+        let fit_from = |s: &Pose, near: &[u16]| {
+            fit_pose_knowing(
+                model,
+                &chains,
+                d,
+                s,
+                prediction.as_ref(),
+                params,
+                Some(near),
+            )
+        };
         let results: Vec<(fit::FitResult, bool)> = match ranked.as_slice() {
-            [(_, a, ra), (_, b, rb)] => {
-                let (x, y) = rayon::join(|| fit_from(a), || fit_from(b));
+            [(_, a, ra, na), (_, b, rb, nb)] => {
+                let (x, y) = rayon::join(|| fit_from(a, na), || fit_from(b, nb));
                 vec![(x, *ra), (y, *rb)]
             }
-            _ => ranked.iter().map(|(_, s, r)| (fit_from(s), *r)).collect(),
+            _ => ranked
+                .iter()
+                .map(|(_, s, r, n)| (fit_from(s, n), *r))
+                .collect(),
         };
         let mut best: Option<(fit::FitResult, bool)> = None;
         for (r, reseed) in results {

@@ -375,6 +375,36 @@ fn solve_writes_bvh_and_sidecar() {
 }
 
 #[test]
+fn solve_writes_the_same_motion_with_and_without_figures() {
+    // Without --figures the workers keep only what passes 2-4 need of each
+    // frame; with them, the whole solutions: the motion must not differ.
+    let d = tempfile::tempdir().unwrap();
+    let seq = d.path().join("seq");
+    synth(&seq, "human_waving", "12", &["--noise", "default"]);
+    let solve = |name: &str, extra: &[&str]| -> Vec<u8> {
+        let bvh = d.path().join(name);
+        let mut args = vec![
+            "solve",
+            seq.to_str().unwrap(),
+            "--out",
+            bvh.to_str().unwrap(),
+            "--fps",
+            "30",
+            "--quiet",
+        ];
+        args.extend_from_slice(extra);
+        let (ok, _, err) = run(&args);
+        assert!(ok, "{err}");
+        std::fs::read(&bvh).unwrap()
+    };
+    let figs = d.path().join("figs");
+    let plain = solve("plain.bvh", &[]);
+    let with = solve("figs.bvh", &["--figures", figs.to_str().unwrap()]);
+    assert!(figs.join("index.json").is_file());
+    assert_eq!(plain, with);
+}
+
+#[test]
 fn solve_bad_input_leaves_no_bvh() {
     let d = tempfile::tempdir().unwrap();
     let out = d.path().join("m.bvh");

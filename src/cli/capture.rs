@@ -5,7 +5,6 @@ use super::carve::{carve_all, CarveArgs};
 use super::options::OptionFlags;
 use super::CliError;
 use clap::Args;
-use rayon::prelude::*;
 use std::path::PathBuf;
 use voxkin::bvh::Bvh;
 use voxkin::progress::Progress;
@@ -80,26 +79,29 @@ pub fn run(cmd: CaptureCmd) -> Result<(), CliError> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(voxkin::limits::check_threads(cmd.carve.threads)?)
         .build()?;
+    // Each carved frame is solved and only what passes 2-4 need is kept
+    // (the frame model and surface voxels); whole solutions only for
+    // --figures.
+    let keep_solutions = figures.is_some();
+    let mut frames: Vec<SequenceFrame> = Vec::new();
     let mut results: Vec<Result<FrameSolution, SolveError>> = Vec::new();
     let n = pool.install(|| {
         carve_all(&cmd.carve, |_, vol| {
-            results.push(solver.solve(&vol));
+            let r = solver.solve(&vol);
+            frames.push(SequenceFrame::of(format!("frame_{:04}", frames.len()), &r));
+            if keep_solutions {
+                results.push(r);
+            }
             Ok(())
         })
     })?;
     let t_pass1 = t_start.elapsed().as_secs_f64();
-    if results.iter().all(|r| r.is_err()) {
+    if frames.iter().all(|f| f.record().result.is_err()) {
         return Err("no carved frame could be solved (empty or degenerate volumes); check bounds, masks and calibration".into());
     }
     let mut sequence = Sequence::new(params.clone())?;
     let out = pool.install(|| -> Result<_, CliError> {
-        sequence.extend(
-            results
-                .par_iter()
-                .enumerate()
-                .map(|(t, r)| SequenceFrame::of(format!("frame_{t:04}"), r))
-                .collect(),
-        )?;
+        sequence.extend(frames)?;
         Ok(sequence.finish(&Progress::none())?)
     })?;
     let motion = &out.motion;

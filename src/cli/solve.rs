@@ -261,12 +261,26 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
         .num_threads(threads)
         .build()?;
     let pb = progress(files.len() as u64, args.quiet, "solve");
-    // Pass 1, streaming: each worker reads and solves its frame.
+    // Pass 1, streaming: each worker reads and solves its frame and keeps
+    // only what passes 2-4 need (the frame model and surface voxels); the
+    // whole solutions stay only for --figures.
     let first_size = voxkin::ply::read_volume_allow_empty(&files[0], args.voxel_size)?.voxel_size();
-    let results: Vec<Result<FrameSolution, SolveError>> = pool.install(|| {
+    let names: Vec<String> = files
+        .iter()
+        .map(|f| {
+            f.file_name()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    let keep_solutions = figures.is_some();
+    type Solved = (SequenceFrame, Option<Result<FrameSolution, SolveError>>);
+    let solved: Vec<Solved> = pool.install(|| {
         files
             .par_iter()
-            .map(|f| -> Result<Result<FrameSolution, SolveError>, CliError> {
+            .zip(&names)
+            .map(|(f, name)| -> Result<Solved, CliError> {
                 let v = voxkin::ply::read_volume_allow_empty(f, args.voxel_size)?;
                 if (v.voxel_size() - first_size).abs() > 1e-9 * first_size {
                     return Err(format!(
@@ -279,35 +293,32 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
                 }
                 let r = solver.solve(&v);
                 pb.inc(1);
-                Ok(r)
+                Ok((
+                    SequenceFrame::of(name.clone(), &r),
+                    keep_solutions.then_some(r),
+                ))
             })
             .collect::<Result<Vec<_>, CliError>>()
     })?;
     pb.finish_and_clear();
     let t_pass1 = t_start.elapsed().as_secs_f64();
-    if results.iter().all(|r| r.is_err()) {
-        let e = results[0].as_ref().unwrap_err();
+    let (frames, results): (Vec<SequenceFrame>, Vec<_>) = solved.into_iter().unzip();
+    let results: Vec<Result<FrameSolution, SolveError>> = results.into_iter().flatten().collect();
+    let unsolved = frames.iter().filter(|f| f.record().result.is_err()).count();
+    if unsolved == frames.len() {
+        let e = frames[0]
+            .record()
+            .result
+            .as_ref()
+            .err()
+            .cloned()
+            .unwrap_or_default();
         return Err(format!("no frame could be solved; {}: {e}", files[0].display()).into());
     }
-    let names: Vec<String> = files
-        .iter()
-        .map(|f| {
-            f.file_name()
-                .unwrap_or_default()
-                .to_string_lossy()
-                .into_owned()
-        })
-        .collect();
     // Passes 2 to 4 on the same workers (`--threads` bounds the whole run).
     let mut sequence = Sequence::new(params.clone())?;
     let out = pool.install(|| -> Result<_, CliError> {
-        sequence.extend(
-            names
-                .par_iter()
-                .zip(&results)
-                .map(|(name, r)| SequenceFrame::of(name.clone(), r))
-                .collect(),
-        )?;
+        sequence.extend(frames)?;
         Ok(sequence.finish(&Progress::none())?)
     })?;
     let (model, raw, motion) = (&out.model, &out.raw, &out.motion);
@@ -363,7 +374,6 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
             .map_err(|e| format!("{}: {e}", target.display()))?;
     }
     if !args.quiet {
-        let unsolved = results.iter().filter(|r| r.is_err()).count();
         let interp = motion
             .quality
             .iter()

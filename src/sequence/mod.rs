@@ -710,6 +710,12 @@ impl SequenceFrame {
             Err(e) => SequenceFrame::unsolved(name, e.to_string()),
         }
     }
+
+    /// What the sidecar records of the frame: its name, and its summary
+    /// or why pass 1 could not solve it.
+    pub fn record(&self) -> &FrameRecord {
+        &self.record
+    }
 }
 
 /// The sequence stage (passes 2–4) as one driver: push every frame's

@@ -12,6 +12,14 @@
 //! with children, the root included); the summary also counts the clips
 //! whose End Sites are as many as the truth's leaves.
 //!
+//! **Noise floor.** The pipeline's discrete choices (which start a frame
+//! keeps, which limbs grow, where a leaf ends) make its output sensitive
+//! at the rounding level: a change of the pose fit's normal matrix by one
+//! ulp (a symmetric instead of a full rank-one update) moved the summary
+//! from mean leaf error 2.17 / End Sites right in 37 / joint count within
+//! one in 28 to 2.22 / 34 / 29 (December 2026). Differences of that size
+//! are noise; judge a change by more than that, and on every clip.
+//!
 //! `cargo run --release --example real_motion_report [DIR] [VOXEL_MM]`
 use nalgebra::Vector3;
 use rayon::prelude::*;

@@ -2,12 +2,15 @@
 //! about over the sequence.
 //!
 //! A limb segment's axis passes through the joint it hangs from, so in the
-//! parent's frame the segment's axis lines of all frames meet at that
+//! frame of a body part rigid with its parent the segment's axis lines of all frames meet at that
 //! joint, wherever the model first put it. Per sampled frame, the surface
 //! voxels nearest the segment's capsules (its joint regions, the first 25 %
 //! and the last 15 % of its length, left out) give an axis line independent of the
 //! joint: centroid `o_t` and principal direction `d_t`, carried into the
-//! parent's rest frame. The centre is the least-squares meeting point of
+//! rest frame of the joint's nearest trustworthy ancestor (the root, or an
+//! elongated segment: not a short link such as a pelvis drawn from the
+//! waist to the crotch, whose tracked rotation follows whatever voxels it
+//! holds; the trunk carries the hips rigidly). The centre is the least-squares meeting point of
 //! those lines with a Tikhonov pull towards the current joint `x0`,
 //!
 //! `x = argmin Σ_t |(I − d_t d_tᵀ)(x − o_t)|² + λ |x − x0|²`,
@@ -56,7 +59,8 @@ impl Default for CentreParams {
     }
 }
 
-/// An axis line of one segment in one frame, in its parent's rest frame.
+/// An axis line of one segment in one frame, in the rest frame of its
+/// joint's reference (see `centre_round`).
 struct Line {
     origin: Vector3<f64>,
     dir: Vector3<f64>,
@@ -179,24 +183,36 @@ fn centre_round(
             bone >= params.min_elongation * 2.0 * r.max(0.5 * voxel)
         })
         .collect();
-    // A joint may move when its segment is elongated and its parent's
-    // frame is trustworthy: the root's (the trunk), or an elongated
-    // segment's. A short link between them (a shoulder girdle) turns with
-    // whatever voxels it holds, so lines carried into its frame scatter.
-    // A limb of one link (a leaf hanging from a fork or the root) may hide
-    // a joint the model lacks (a straight-ish arm's elbow); its axis lines
-    // then miss its root, so it stays.
+    // A joint's axis lines are carried into the frame of its nearest
+    // trustworthy ancestor: the root's (the trunk), or an elongated
+    // segment's. A short link between them (a pelvis drawn from the waist
+    // to the crotch, a shoulder girdle) turns with whatever voxels it
+    // holds, so lines carried into its frame scatter; where it does turn
+    // against that ancestor, the lines do not meet there either and the
+    // joint stays (the spread test below).
+    let reference: Vec<Option<usize>> = (0..nj)
+        .map(|j| {
+            let mut a = model.joints[j].parent?;
+            while let Some(g) = model.joints[a].parent {
+                if elongated[a] {
+                    break;
+                }
+                a = g;
+            }
+            Some(a)
+        })
+        .collect();
+    // A joint may move when its segment is elongated. A limb of one link
+    // (a leaf hanging from a fork or the root) may hide a joint the model
+    // lacks (a straight-ish arm's elbow); its axis lines then miss its
+    // root, so it stays.
     let lone_leaf = |j: usize, p: usize| {
         children[j].is_empty() && (model.joints[p].parent.is_none() || children[p].len() > 1)
     };
     let movable: Vec<bool> = (0..nj)
         .map(|j| match model.joints[j].parent {
             None => false,
-            Some(p) => {
-                elongated[j]
-                    && !lone_leaf(j, p)
-                    && (model.joints[p].parent.is_none() || elongated[p])
-            }
+            Some(p) => elongated[j] && !lone_leaf(j, p),
         })
         .collect();
     // Rest places at the round's start: the lines below are measured from
@@ -254,7 +270,7 @@ fn centre_round(
             let Some((c, dir)) = principal_line(&inner) else {
                 continue;
             };
-            let p = model.joints[j].parent.expect("movable joints have parents");
+            let p = reference[j].expect("movable joints have parents");
             let inv = world.rotations[p].inverse();
             lines[j].push(Line {
                 origin: inv * (c - world.positions[p]),
@@ -270,8 +286,9 @@ fn centre_round(
         if !movable[j] || frozen[j] {
             continue;
         }
-        // In the parent's rest frame, from its place at the round's start.
-        let from = rest[model.joints[j].parent.expect("movable joints have parents")];
+        // In the reference's rest frame, from its place at the round's
+        // start (rest rotations are the identity: the frames are parallel).
+        let from = rest[reference[j].expect("movable joints have parents")];
         let x0 = start[j] - from;
         let mut give_up = |model: &mut BodyModel| {
             frozen[j] = true;
@@ -529,6 +546,73 @@ mod tests {
             "wrist moved from {:?} to {:?}",
             before[3],
             after[3]
+        );
+    }
+
+    /// A thigh hanging from a short pelvis link (the trunk drawn from the
+    /// waist to the crotch, where the legs part) swings about a hip 60 mm
+    /// (three voxels) to the side of the crotch, where the model puts its
+    /// joint. The pelvis link's tracked rotation wobbles from frame to
+    /// frame (a short link turns with whatever voxels it holds), so in its
+    /// frame the thigh's axis lines scatter; in the trunk's, to which the
+    /// pelvis is rigid, they meet at the hip, and the joint moves there.
+    #[test]
+    fn a_thigh_below_a_short_pelvis_link_moves_to_its_hip() {
+        let voxel = 20.0;
+        let (crotch, hip, thigh) = (
+            Vector3::new(0.0, -100.0, 0.0),
+            Vector3::new(60.0, -100.0, 0.0),
+            400.0,
+        );
+        let joints = vec![
+            joint("trunk", None, [0.0; 3], None),
+            joint("pelvis", Some(0), [0.0; 3], None),
+            joint("thigh", Some(1), crotch.into(), Some([0.0, -thigh, 0.0])),
+        ];
+        let mut model = BodyModel::with_link_capsules(joints, 45.0);
+        // The thigh's capsule as its shape measurement leaves it: on the
+        // thigh's voxels, to the side of the joint.
+        for c in model.capsules.iter_mut().filter(|c| c.joint == 2) {
+            let side = hip - crotch;
+            c.a = side.into();
+            c.b = (side + Vector3::new(0.0, -thigh, 0.0)).into();
+            (c.ra, c.rb) = (55.0, 55.0);
+        }
+        let n = 30;
+        let root = Vector3::new(0.0, 1000.0, 0.0);
+        let (mut frames, mut poses) = (Vec::new(), Vec::new());
+        for t in 0..n {
+            let s = t as f64;
+            // Flexion and abduction of the thigh about the hip.
+            let swing = UnitQuaternion::from_euler_angles(
+                0.5 * (0.4 * s).sin(),
+                0.0,
+                0.25 * (0.9 * s).cos(),
+            );
+            // The pelvis link's tracked rotation: 8 degrees of wobble.
+            let wobble = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.14 * (2.3 * s).sin());
+            let top = root + hip;
+            let knee = top + swing * Vector3::new(0.0, -thigh, 0.0);
+            let mut pts = capsule_surface(root, root + Vector3::new(0.0, 400.0, 0.0), 110.0, voxel);
+            pts.extend(capsule_surface(top, knee, 55.0, voxel));
+            frames.push(FrameData {
+                points: pts,
+                voxel_size: voxel,
+                viewpoints: Vec::new(),
+                rays: Default::default(),
+            });
+            poses.push(Pose {
+                root,
+                local: vec![UnitQuaternion::identity(), wobble, wobble.inverse() * swing],
+            });
+        }
+        let data: Vec<Option<&FrameData>> = frames.iter().map(Some).collect();
+        let sample: Vec<usize> = (0..n).collect();
+        move_to_functional_centres(&mut model, &poses, &data, &sample, &CentreParams::default());
+        let at = rest_positions(&model)[2];
+        assert!(
+            (at - hip).norm() < 0.5 * voxel,
+            "thigh joint at {at:?}, hip at {hip:?}"
         );
     }
 

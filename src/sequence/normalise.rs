@@ -657,12 +657,14 @@ fn persistent_leaf_count(frames: &[FrameModel], need: usize) -> Option<usize> {
 
 /// Drops kept leaf tracks until no more than `mode` (the persistent leaf
 /// count) remain. A branch seen now and then beside the true limbs (a
-/// contact loop, a limb seen twice) goes, the least seen in the frames
-/// showing that many leaves first (then the least seen at all): a track
-/// seen only while limbs merge into the body (a trunk and head drawn as
-/// one limb while both arms hang against it) is no limb of the clean
-/// frames, however many frames it has, while a limb hidden against the
-/// body in most frames but seen apart in a good share of them stays.
+/// contact loop, a limb seen twice) goes, the least seen in the clean
+/// frames first (then the least seen at all): the frames showing that many
+/// leaves, each at its usual length ([`steady_frames`]). A track seen only
+/// while limbs merge into the body (a trunk and head drawn as one limb
+/// while both arms hang against it, or rest their hands on the hips and
+/// close loops cut at changing places) is no limb of the clean frames,
+/// however many frames it has, while a limb hidden against the body in
+/// most frames but seen apart in a good share of them stays.
 fn drop_surplus_leaves(
     frames: &[FrameModel],
     al: &Alignment,
@@ -672,9 +674,10 @@ fn drop_surplus_leaves(
     keep: &mut [bool],
 ) {
     let nt = keep.len();
+    let steady = steady_frames(frames, al, keep);
     let mut clean_support = vec![0usize; nt];
-    for (f, a) in frames.iter().zip(&al.assign) {
-        if !f.branches.is_empty() && f.leaf_count() >= mode {
+    for ((f, a), &steady) in frames.iter().zip(&al.assign).zip(&steady) {
+        if steady && !f.branches.is_empty() && f.leaf_count() >= mode {
             for k in a.iter().flatten() {
                 clean_support[*k] += 1;
             }
@@ -692,6 +695,48 @@ fn drop_surplus_leaves(
             .unwrap();
         keep[weakest] = false;
     }
+}
+
+/// A branch whose length differs from its track's median by more than
+/// this (natural log of the ratio: about 28 % longer or 22 % shorter)
+/// makes its frame unsteady ([`steady_frames`]).
+const STEADY_LOG_LENGTH: f64 = 0.25;
+
+/// Whether each frame shows every branch on a kept track at about its
+/// track's median length over the sequence (within
+/// [`STEADY_LOG_LENGTH`]). Limbs are rigid, so such a frame shows them
+/// apart; where a limb touches the body, its branch ends where the
+/// contact loop happens to be cut (an arm resting on the hip: 370 to 730
+/// mm from frame to frame, for a 450 mm median), and the frame is not
+/// clean. (With a tolerance of 0.18 the humanoid naming of the real
+/// motions fails on one more file of ten.)
+fn steady_frames(frames: &[FrameModel], al: &Alignment, keep: &[bool]) -> Vec<bool> {
+    let nt = keep.len();
+    let mut lengths: Vec<Vec<f64>> = vec![Vec::new(); nt];
+    for (f, a) in frames.iter().zip(&al.assign) {
+        for (b, k) in a.iter().enumerate() {
+            if let Some(k) = *k {
+                lengths[k].push(f.branches[b].length);
+            }
+        }
+    }
+    let median: Vec<f64> = lengths
+        .iter_mut()
+        .map(|l| quantile(l, 0.5).unwrap_or(0.0))
+        .collect();
+    frames
+        .iter()
+        .zip(&al.assign)
+        .map(|(f, a)| {
+            a.iter().enumerate().all(|(b, k)| match *k {
+                Some(k) if keep[k] => {
+                    let l = f.branches[b].length;
+                    l > 0.0 && median[k] > 0.0 && (l / median[k]).ln().abs() <= STEADY_LOG_LENGTH
+                }
+                _ => true,
+            })
+        })
+        .collect()
 }
 
 /// The kept tracks ordered parents first (a parent may have been created
@@ -1237,6 +1282,51 @@ mod tests {
         assert!(sel.parent.iter().all(Option::is_none));
         assert_eq!(sel.branch_of[0], vec![Some(0), Some(1), None]);
         assert_eq!(sel.branch_of[9], vec![Some(0), Some(1), Some(2)]);
+    }
+
+    #[test]
+    fn a_limb_seen_at_its_usual_length_outranks_one_cut_anywhere() {
+        // The third limb is seen up, 500 mm long, in frames 0-3, and down
+        // in frames 4-9 at 300 to 680 mm (an arm in a contact loop, cut
+        // where the loop opens). Both have support enough; the frames
+        // never show more than three leaves, so one goes: the down one,
+        // seen in more frames but at its usual length in few.
+        let down_lengths = [300.0, 650.0, 320.0, 680.0, 350.0, 620.0];
+        let frames: Vec<FrameModel> = (0..10)
+            .map(|t| {
+                let third = if t < 4 {
+                    UP
+                } else {
+                    [0.0, -down_lengths[t - 4], 0.0]
+                };
+                star(&[LEFT, RIGHT, third])
+            })
+            .collect();
+        let mut al = align(&frames, 2.0);
+        rejoin_broken_tracks(&frames, &mut al, 2.0);
+        let up = al.assign[0][2].unwrap();
+        let down = al.assign[4][2].unwrap();
+        assert_ne!(up, down);
+        assert!(
+            (5..10).all(|t| al.assign[t][2] == Some(down)),
+            "{:?}",
+            al.assign
+        );
+        // Steady: the up frames, and the down frames within a quarter (in
+        // log) of the down track's median (620 mm): 650 and 680 mm.
+        let steady = steady_frames(&frames, &al, &vec![true; al.live.len()]);
+        let want = [
+            true, true, true, true, false, true, false, true, false, true,
+        ];
+        assert_eq!(steady, want);
+        let sel = select_tracks(&frames, &al, 0.3).unwrap();
+        assert_eq!(sel.support[up], 4);
+        assert_eq!(sel.support[down], 6);
+        assert!(
+            sel.kept.contains(&up) && !sel.kept.contains(&down),
+            "{:?}",
+            sel.kept
+        );
     }
 
     #[test]

@@ -27,7 +27,11 @@
 //!    branch costing more than [`NormaliseParams::new_track_cost`] against
 //!    every track starts a new one.
 //! 2. **Joints.** Tracks seen in fewer than `min_support` of the frames are
-//!    dropped (ghost and noise branches). Per track, the cut positions of
+//!    dropped (ghost and noise branches), and leaf tracks beyond the
+//!    persistent leaf count go, the least seen in clean frames first: frames
+//!    that show that many leaves, each at about its track's median length
+//!    (a limb in a contact loop is cut at a different place in each frame,
+//!    see `steady_frames`). Per track, the cut positions of
 //!    all frames (fractions of the branch length, paper figure 3) form a
 //!    1-D sample; a Gaussian kernel density estimate places candidate
 //!    joints at its peaks.

@@ -10,7 +10,10 @@
 //! rest frame of the joint's nearest trustworthy ancestor (the root, or an
 //! elongated segment: not a short link such as a pelvis drawn from the
 //! waist to the crotch, whose tracked rotation follows whatever voxels it
-//! holds; the trunk carries the hips rigidly). The centre is the least-squares meeting point of
+//! holds; the trunk carries the hips rigidly), or, where the lines do not
+//! meet there, of a nearer ancestor (a trunk tracked as one rigid part
+//! while the spine bends wobbles about the pelvis; the pelvis link then
+//! carries the hips). The centre is the least-squares meeting point of
 //! those lines with a Tikhonov pull towards the current joint `x0`,
 //!
 //! `x = argmin Σ_t |(I − d_t d_tᵀ)(x − o_t)|² + λ |x − x0|²`,
@@ -101,6 +104,18 @@ fn meeting_point(lines: &[Line], x0: Vector3<f64>, lambda: f64) -> Option<Vector
     a.cholesky().map(|c| c.solve(&b))
 }
 
+/// Root-mean-square distance of `p` from `lines`.
+fn rms(lines: &[Line], p: Vector3<f64>) -> f64 {
+    (lines
+        .iter()
+        .map(|l| {
+            ((Matrix3::identity() - l.dir * l.dir.transpose()) * (p - l.origin)).norm_squared()
+        })
+        .sum::<f64>()
+        / lines.len().max(1) as f64)
+        .sqrt()
+}
+
 /// Moves every joint whose link is an elongated segment to its functional
 /// centre (module docs), measured on the tracked `poses` of `frames`.
 /// The moved joint's children, End Site and capsules keep their rest
@@ -183,23 +198,25 @@ fn centre_round(
             bone >= params.min_elongation * 2.0 * r.max(0.5 * voxel)
         })
         .collect();
-    // A joint's axis lines are carried into the frame of its nearest
-    // trustworthy ancestor: the root's (the trunk), or an elongated
-    // segment's. A short link between them (a pelvis drawn from the waist
-    // to the crotch, a shoulder girdle) turns with whatever voxels it
-    // holds, so lines carried into its frame scatter; where it does turn
-    // against that ancestor, the lines do not meet there either and the
-    // joint stays (the spread test below).
-    let reference: Vec<Option<usize>> = (0..nj)
+    // A joint's centre is fixed in the frame of the body part rigid with
+    // its parent bone: its parent's, unless that is a short link which
+    // turns with whatever voxels it holds (a pelvis drawn from the waist
+    // to the crotch, a shoulder girdle), where the frame of an ancestor
+    // carries it better. The candidates are the ancestors from the parent
+    // up to the nearest trustworthy one (the root, or an elongated
+    // segment); the lines decide between them below.
+    let candidates: Vec<Vec<usize>> = (0..nj)
         .map(|j| {
-            let mut a = model.joints[j].parent?;
-            while let Some(g) = model.joints[a].parent {
-                if elongated[a] {
+            let mut out = Vec::new();
+            let mut a = model.joints[j].parent;
+            while let Some(q) = a {
+                out.push(q);
+                if elongated[q] {
                     break;
                 }
-                a = g;
+                a = model.joints[q].parent;
             }
-            Some(a)
+            out
         })
         .collect();
     // A joint may move when its segment is elongated. A limb of one link
@@ -221,7 +238,11 @@ fn centre_round(
     if !movable.iter().any(|&m| m) {
         return 0;
     }
-    let mut lines: Vec<Vec<Line>> = (0..nj).map(|_| Vec::new()).collect();
+    // Per joint and candidate reference, one axis line per frame.
+    let mut lines: Vec<Vec<Vec<Line>>> = candidates
+        .iter()
+        .map(|c| c.iter().map(|_| Vec::new()).collect())
+        .collect();
     let mut members: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); nj];
     for &t in frames {
         let Some(d) = data[t] else { continue };
@@ -270,12 +291,13 @@ fn centre_round(
             let Some((c, dir)) = principal_line(&inner) else {
                 continue;
             };
-            let p = reference[j].expect("movable joints have parents");
-            let inv = world.rotations[p].inverse();
-            lines[j].push(Line {
-                origin: inv * (c - world.positions[p]),
-                dir: (inv * dir).normalize(),
-            });
+            for (k, &p) in candidates[j].iter().enumerate() {
+                let inv = world.rotations[p].inverse();
+                lines[j][k].push(Line {
+                    origin: inv * (c - world.positions[p]),
+                    dir: (inv * dir).normalize(),
+                });
+            }
         }
     }
     let lambda_per_line = (10f64.to_radians()).sin().powi(2);
@@ -286,10 +308,6 @@ fn centre_round(
         if !movable[j] || frozen[j] {
             continue;
         }
-        // In the reference's rest frame, from its place at the round's
-        // start (rest rotations are the identity: the frames are parallel).
-        let from = rest[reference[j].expect("movable joints have parents")];
-        let x0 = start[j] - from;
         let mut give_up = |model: &mut BodyModel| {
             frozen[j] = true;
             let back = start[j] - rest[j];
@@ -297,35 +315,34 @@ fn centre_round(
                 shift_joint(model, j, back);
             }
         };
-        if lines[j].len() < needed {
+        if lines[j].first().is_none_or(|l| l.len() < needed) {
             give_up(model);
             continue;
         }
-        let lambda = lambda_per_line * lines[j].len() as f64;
-        let Some(mut x) = meeting_point(&lines[j], x0, lambda) else {
-            continue;
-        };
+        // Per candidate reference, in its rest frame from its place at the
+        // round's start (rest rotations are the identity: the frames are
+        // parallel), the pulled meeting point within the trust region. The
+        // trustworthy ancestor's frame comes first; a nearer one only when
+        // the lines do not meet there (a trunk tracked as one rigid part
+        // while the spine bends: the pelvis link then carries the hip).
+        let lambda = lambda_per_line * lines[j][0].len() as f64;
         let cap = params.max_shift_voxels * voxel;
-        if (x - x0).norm() > cap {
-            x = x0 + (x - x0) * (cap / (x - x0).norm());
-        }
-        let rms = |p: Vector3<f64>| {
-            (lines[j]
-                .iter()
-                .map(|l| {
-                    ((Matrix3::identity() - l.dir * l.dir.transpose()) * (p - l.origin))
-                        .norm_squared()
-                })
-                .sum::<f64>()
-                / lines[j].len() as f64)
-                .sqrt()
-        };
-        if rms(x) > params.max_rms_voxels * voxel {
-            // The segment's axis lines do not meet: not a limb turning
-            // about this joint.
+        let meeting = (0..candidates[j].len()).rev().find_map(|k| {
+            let x0 = start[j] - rest[candidates[j][k]];
+            let mut x = meeting_point(&lines[j][k], x0, lambda)?;
+            if (x - x0).norm() > cap {
+                x = x0 + (x - x0) * (cap / (x - x0).norm());
+            }
+            (rms(&lines[j][k], x) <= params.max_rms_voxels * voxel).then_some((k, x))
+        });
+        let Some((k, x)) = meeting else {
+            // The segment's axis lines do not meet (within the trust
+            // region) in any candidate frame: not a limb turning about
+            // this joint.
             give_up(model);
             continue;
-        }
+        };
+        let from = rest[candidates[j][k]];
         let delta = from + x - rest[j];
         if !delta.iter().all(|v| v.is_finite()) || delta.norm() < 0.05 * voxel {
             continue;
@@ -604,6 +621,70 @@ mod tests {
             poses.push(Pose {
                 root,
                 local: vec![UnitQuaternion::identity(), wobble, wobble.inverse() * swing],
+            });
+        }
+        let data: Vec<Option<&FrameData>> = frames.iter().map(Some).collect();
+        let sample: Vec<usize> = (0..n).collect();
+        move_to_functional_centres(&mut model, &poses, &data, &sample, &CentreParams::default());
+        let at = rest_positions(&model)[2];
+        assert!(
+            (at - hip).norm() < 0.5 * voxel,
+            "thigh joint at {at:?}, hip at {hip:?}"
+        );
+    }
+
+    /// The other case of a short link: a trunk tracked as one rigid part
+    /// while the spine bends, so that its rotation wobbles about the
+    /// pelvis, and a pelvis link that holds still. The thigh's lines
+    /// scatter in the trunk's frame and meet in the pelvis link's, where
+    /// the hip is fixed: the joint moves there (in the trunk's frame
+    /// alone it stayed at the crotch, 60 mm off).
+    #[test]
+    fn a_thigh_below_a_wobbling_trunk_moves_to_its_hip_in_the_pelvis_frame() {
+        let voxel = 20.0;
+        let (crotch, hip, thigh) = (
+            Vector3::new(0.0, -100.0, 0.0),
+            Vector3::new(60.0, -100.0, 0.0),
+            400.0,
+        );
+        let joints = vec![
+            joint("trunk", None, [0.0; 3], None),
+            joint("pelvis", Some(0), [0.0; 3], None),
+            joint("thigh", Some(1), crotch.into(), Some([0.0, -thigh, 0.0])),
+        ];
+        let mut model = BodyModel::with_link_capsules(joints, 45.0);
+        for c in model.capsules.iter_mut().filter(|c| c.joint == 2) {
+            let side = hip - crotch;
+            c.a = side.into();
+            c.b = (side + Vector3::new(0.0, -thigh, 0.0)).into();
+            (c.ra, c.rb) = (55.0, 55.0);
+        }
+        let n = 30;
+        let root = Vector3::new(0.0, 1000.0, 0.0);
+        let (mut frames, mut poses) = (Vec::new(), Vec::new());
+        for t in 0..n {
+            let s = t as f64;
+            let swing = UnitQuaternion::from_euler_angles(
+                0.5 * (0.4 * s).sin(),
+                0.0,
+                0.25 * (0.9 * s).cos(),
+            );
+            // The trunk's tracked rotation: 20 degrees of wobble about
+            // the waist; the pelvis link turns back by as much.
+            let wobble = UnitQuaternion::from_euler_angles(0.35 * (2.3 * s).sin(), 0.0, 0.0);
+            let top = root + hip;
+            let knee = top + swing * Vector3::new(0.0, -thigh, 0.0);
+            let mut pts = capsule_surface(root, root + Vector3::new(0.0, 400.0, 0.0), 110.0, voxel);
+            pts.extend(capsule_surface(top, knee, 55.0, voxel));
+            frames.push(FrameData {
+                points: pts,
+                voxel_size: voxel,
+                viewpoints: Vec::new(),
+                rays: Default::default(),
+            });
+            poses.push(Pose {
+                root,
+                local: vec![wobble, wobble.inverse(), swing],
             });
         }
         let data: Vec<Option<&FrameData>> = frames.iter().map(Some).collect();

@@ -4,8 +4,13 @@
 //! CRLF, LF and mixed line endings), any channel subset and order per joint,
 //! `End Site` blocks, `Frame Time` written as `.0083333`.
 //!
-//! Conventions (those of the format as Blender, MotionBuilder and bvhio read
-//! it): a joint's local transform is `T(offset + position channels) * R`,
+//! Conventions: a joint's local transform is `T(offset + position
+//! channels) * R`, or `T(position channels) * R` on a joint whose position
+//! values stay at its offset rather than at zero (the translation channels
+//! that Blender's and MotionBuilder's exports write on every joint, and
+//! which Blender's importer reads as the joint's translation; see
+//! [`BvhJoint::positions_replace_offset`]; a root at offset zero reads alike
+//! either way),
 //! where `R` is the product of the rotation channels *in the order listed*,
 //! e.g. `Zrotation Xrotation Yrotation` gives `R = Rz(z) * Rx(x) * Ry(y)`
 //! (intrinsic rotations applied to column vectors), angles in degrees. A
@@ -95,6 +100,13 @@ pub struct BvhJoint {
     pub end_site: Option<[f64; 3]>,
     /// Index of this joint's first channel in a motion row.
     pub channel_start: usize,
+    /// Whether the joint's position channels give its translation from the
+    /// parent (they replace `offset`, as Blender and MotionBuilder write
+    /// them on every joint) rather than a displacement added to `offset`.
+    /// Decided per joint from the motion when the file is read: the
+    /// translation is the reading under which the values stay nearer the
+    /// offset ([`Bvh::parse`]).
+    pub positions_replace_offset: bool,
 }
 
 /// A parsed BVH file.
@@ -262,6 +274,7 @@ impl Bvh {
                     channel_start: channel_count,
                     channels,
                     end_site: None,
+                    positions_replace_offset: false,
                 });
                 channel_count += joints[idx].channels.len();
                 stack.push(Some(idx));
@@ -401,6 +414,42 @@ impl Bvh {
                 "MOTION holds {rows} of {frame_count} frames (truncated)"
             )));
         }
+        // Position channels on a joint are read one of two ways in files in
+        // the wild: as the joint's translation from its parent (Blender's
+        // and MotionBuilder's exports put them on every joint, their values
+        // at the offset plus any motion), or as a displacement added to the
+        // offset (zeros at rest). Per joint, the reading under which the
+        // values stay nearer the offset, on average over the frames, is
+        // the one the file was written with (a root whose offset is zero
+        // reads alike either way).
+        for j in joints.iter_mut() {
+            let comps: Vec<(usize, usize)> = j
+                .channels
+                .iter()
+                .enumerate()
+                .filter_map(|(k, c)| match c {
+                    Channel::Xposition => Some((k, 0)),
+                    Channel::Yposition => Some((k, 1)),
+                    Channel::Zposition => Some((k, 2)),
+                    _ => None,
+                })
+                .collect();
+            if comps.is_empty() || frame_count == 0 {
+                continue;
+            }
+            let (mut as_translation, mut as_displacement) = (0.0, 0.0);
+            for f in 0..frame_count {
+                let row = &motion[f * channel_count + j.channel_start..];
+                let (mut dt, mut dd) = (0.0, 0.0);
+                for &(k, axis) in &comps {
+                    dt += (row[k] - j.offset[axis]).powi(2);
+                    dd += row[k].powi(2);
+                }
+                as_translation += dt.sqrt();
+                as_displacement += dd.sqrt();
+            }
+            j.positions_replace_offset = as_translation < as_displacement;
+        }
         Ok(Bvh {
             joints,
             frame_time,
@@ -425,17 +474,23 @@ impl Bvh {
         self.joints.iter().position(|j| j.name == name)
     }
 
-    /// Local transform of joint `j` in frame `f`: `T(offset + p) * R`.
+    /// Local transform of joint `j` in frame `f`: `T(offset + p) * R`, or
+    /// `T(p) * R` where the position channels replace the offset.
     pub fn local_transform(&self, j: usize, f: usize) -> Isometry3<f64> {
         let joint = &self.joints[j];
         let row = &self.frame(f)[joint.channel_start..joint.channel_start + joint.channels.len()];
         let mut t = Vector3::from(joint.offset);
         let mut r = UnitQuaternion::identity();
+        let keep = if joint.positions_replace_offset {
+            0.0
+        } else {
+            1.0
+        };
         for (c, &v) in joint.channels.iter().zip(row) {
             match c {
-                Channel::Xposition => t.x += v,
-                Channel::Yposition => t.y += v,
-                Channel::Zposition => t.z += v,
+                Channel::Xposition => t.x = keep * t.x + v,
+                Channel::Yposition => t.y = keep * t.y + v,
+                Channel::Zposition => t.z = keep * t.z + v,
                 Channel::Xrotation => {
                     r *= UnitQuaternion::from_axis_angle(&Vector3::x_axis(), v.to_radians())
                 }
@@ -557,6 +612,7 @@ impl Bvh {
                 channels: channels.clone(),
                 end_site,
                 channel_start,
+                positions_replace_offset: false,
             });
             channel_start += channels.len();
         }
@@ -678,6 +734,41 @@ mod tests {
         assert!((elbow - Vector3::new(-10.0, 0.0, 0.0)).norm() < 1e-9);
         let end = w[1] * nalgebra::Point3::from(Vector3::new(0.0, 5.0, 0.0));
         assert!((end.coords - Vector3::new(-10.0, 5.0, 0.0)).norm() < 1e-9);
+    }
+
+    /// Position channels on every joint, as Blender and MotionBuilder
+    /// write them (the child's values at its offset, moving by 1 in frame
+    /// 1), read as the joint's translation; the same file with the values
+    /// written as displacements (zeros at rest) reads the same.
+    #[test]
+    fn position_channels_on_every_joint_read_as_translation_or_displacement() {
+        let file = |child: [&str; 2]| {
+            format!(
+                "HIERARCHY\nROOT base\n{{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n\
+                 \tJOINT elbow\n\t{{\n\t\tOFFSET 0 10 0\n\t\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n\
+                 \t\tEnd Site\n\t\t{{\n\t\t\tOFFSET 0 5 0\n\t\t}}\n\t}}\n}}\n\
+                 MOTION\nFrames: 2\nFrame Time: .0333333\n1 2 3 0 0 0 {} 0 0 0\n1 2 3 0 0 0 {} 0 0 0\n",
+                child[0], child[1]
+            )
+        };
+        for (text, replaces) in [
+            (file(["0 10 0", "1 10 0"]), true),
+            (file(["0 0 0", "1 0 0"]), false),
+        ] {
+            let b = Bvh::parse(Path::new("arm.bvh"), &text).unwrap();
+            assert_eq!(b.joints[1].positions_replace_offset, replaces);
+            assert!(!b.joints[0].positions_replace_offset);
+            let p = b.world_positions(0);
+            assert!(
+                (Vector3::from(p[1]) - Vector3::new(1.0, 12.0, 3.0)).norm() < 1e-12,
+                "{p:?}"
+            );
+            let p = b.world_positions(1);
+            assert!(
+                (Vector3::from(p[1]) - Vector3::new(2.0, 12.0, 3.0)).norm() < 1e-12,
+                "{p:?}"
+            );
+        }
     }
 
     #[test]

@@ -1,8 +1,9 @@
 //! Biovision BVH motion files: reader and forward kinematics.
 //!
 //! The reader accepts what real files contain: any whitespace (tabs, spaces,
-//! CRLF, LF and mixed line endings), any channel subset and order per joint,
-//! `End Site` blocks, `Frame Time` written as `.0083333`.
+//! CRLF, LF and mixed line endings, a UTF-8 byte-order mark), any channel
+//! subset and order per joint, `End Site` blocks, `Frame Time` written as
+//! `.0083333`, `Frames:40` without a space.
 //!
 //! Conventions: a joint's local transform is `T(offset + position
 //! channels) * R`, or `T(position channels) * R` on a joint whose position
@@ -189,6 +190,25 @@ impl<'a> Tokens<'a> {
         }
         Ok(v)
     }
+    /// The number after `label` (`Frames:`), written as the next word or
+    /// run on to the label (`Frames:40`).
+    fn labelled_number(&mut self, label: &str, what: &str) -> Result<f64, BvhError> {
+        let w = self.next(&format!("'{label}'"))?;
+        let rest = match w.get(..label.len()) {
+            Some(head) if head.eq_ignore_ascii_case(label) => &w[label.len()..],
+            _ => return Err(self.err(format!("expected '{label}', found '{w}'"))),
+        };
+        if rest.is_empty() {
+            return self.number(what);
+        }
+        let v: f64 = rest
+            .parse()
+            .map_err(|_| self.err(format!("{what}: '{rest}' is not a number")))?;
+        if !v.is_finite() {
+            return Err(self.err(format!("{what}: '{rest}' is not finite")));
+        }
+        Ok(v)
+    }
     fn vec3(&mut self, what: &str) -> Result<[f64; 3], BvhError> {
         Ok([self.number(what)?, self.number(what)?, self.number(what)?])
     }
@@ -230,6 +250,8 @@ impl Bvh {
 
     /// Parses BVH text; `path` only names the source in errors.
     pub fn parse(path: &Path, text: &str) -> Result<Self, BvhError> {
+        // A byte-order mark, as Windows tools write one.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
         let mut t = Tokens {
             path,
             words: Words { text, pos: 0 },
@@ -317,14 +339,12 @@ impl Bvh {
         if !w.eq_ignore_ascii_case("MOTION") {
             return Err(t.err(format!("expected 'MOTION', found '{w}'")));
         }
-        t.expect("Frames:")?;
-        let frames = t.number("frame count")?;
+        let frames = t.labelled_number("Frames:", "frame count")?;
         if !(frames >= 0.0 && frames.fract() == 0.0) {
             return Err(t.err(format!("frame count {frames} is not a whole number")));
         }
         t.expect("Frame")?;
-        t.expect("Time:")?;
-        let frame_time = t.number("Frame Time")?;
+        let frame_time = t.labelled_number("Time:", "Frame Time")?;
         // 1 µs to 10000 s a frame: what a capture can mean, and what the
         // writer's 8 decimals keep.
         if !(1e-6..=1e4).contains(&frame_time) {
@@ -769,6 +789,25 @@ mod tests {
                 "{p:?}"
             );
         }
+    }
+
+    /// A byte-order mark and labels run on to their numbers, as some
+    /// Windows tools write them, read as the plain file.
+    #[test]
+    fn a_byte_order_mark_and_run_on_labels_read_as_the_plain_file() {
+        let plain = Bvh::parse(Path::new("arm.bvh"), TWO_LINK).unwrap();
+        let odd = format!(
+            "\u{feff}{}",
+            TWO_LINK
+                .replace("Frames: 2", "Frames:2")
+                .replace("Frame Time: .0333333", "Frame Time:.0333333")
+        );
+        assert_eq!(Bvh::parse(Path::new("arm.bvh"), &odd).unwrap(), plain);
+        let bad = TWO_LINK.replace("Frames: 2", "Frames:two");
+        let e = Bvh::parse(Path::new("arm.bvh"), &bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("frame count: 'two' is not a number"), "{e}");
     }
 
     #[test]

@@ -188,6 +188,15 @@ pub fn subject_from_bvh(
     terminals.sort_by(|&a, &b| rest[b].y.total_cmp(&rest[a].y));
     let head = terminals[0];
     let feet = [terminals[3], terminals[4]];
+    // BVH is Y-up: a rest pose standing along another axis (a Z-up export)
+    // would pick a hand for the head and scale the body by its depth.
+    let up = rest[head] - 0.5 * (rest[feet[0]] + rest[feet[1]]);
+    if up.y.is_nan() || up.y <= 0.7 * up.norm() {
+        return Err(err(format!(
+            "the rest pose does not stand along +Y (its highest limb end minus its two lowest is ({:.1}, {:.1}, {:.1}) file units); BVH is Y-up: is the file Z-up?",
+            up.x, up.y, up.z
+        )));
+    }
     let mut height = rest[head].y - rest[feet[0]].y.min(rest[feet[1]].y);
     let head_has_end = joints[head].parent.is_some() && bvh_joint[head].is_none();
     if !head_has_end {
@@ -306,4 +315,55 @@ pub fn subject_from_bvh(
             bvh_joint,
         },
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    /// A small humanoid: hips, a spine to the head, two arms from the
+    /// spine, two legs with the feet forward (cm, Y-up); `map` turns every
+    /// offset.
+    fn humanoid(map: impl Fn([f64; 3]) -> [f64; 3]) -> Bvh {
+        let o = |v: [f64; 3]| {
+            let m = map(v);
+            format!("OFFSET {} {} {}", m[0], m[1], m[2])
+        };
+        let limb = |name: &str, root: [f64; 3], a: [f64; 3], b: [f64; 3]| {
+            format!(
+                "JOINT {name}1 {{ {} CHANNELS 3 Zrotation Xrotation Yrotation JOINT {name}2 {{ {} CHANNELS 3 Zrotation Xrotation Yrotation End Site {{ {} }} }} }}",
+                o(root), o(a), o(b)
+            )
+        };
+        let text = format!(
+            "HIERARCHY ROOT hips {{ OFFSET 0 0 0 CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation \
+             JOINT spine {{ {} CHANNELS 3 Zrotation Xrotation Yrotation \
+             JOINT neck {{ {} CHANNELS 3 Zrotation Xrotation Yrotation End Site {{ {} }} }} {} {} }} {} {} }} \
+             MOTION Frames: 1 Frame Time: 0.04 {}",
+            o([0.0, 25.0, 0.0]),
+            o([0.0, 30.0, 0.0]),
+            o([0.0, 20.0, 0.0]),
+            limb("larm", [18.0, 25.0, 0.0], [28.0, 0.0, 0.0], [25.0, 0.0, 0.0]),
+            limb("rarm", [-18.0, 25.0, 0.0], [-28.0, 0.0, 0.0], [-25.0, 0.0, 0.0]),
+            limb("lleg", [9.0, -5.0, 0.0], [0.0, -42.0, 0.0], [0.0, -40.0, 12.0]),
+            limb("rleg", [-9.0, -5.0, 0.0], [0.0, -42.0, 0.0], [0.0, -40.0, 12.0]),
+            ["0"; 6 + 3 * 10].join(" ")
+        );
+        Bvh::parse(Path::new("humanoid.bvh"), &text).unwrap()
+    }
+
+    #[test]
+    fn a_z_up_file_is_refused_with_a_message_and_its_y_up_twin_builds() {
+        let y_up = humanoid(|v| v);
+        let (subject, mapping) = subject_from_bvh(&y_up, "y_up", BvhUnits::Auto).unwrap();
+        assert_eq!(mapping.mm_per_unit, 10.0);
+        assert!(subject.frame_count() == 1);
+        // The same body turned +90 degrees about X: up is +Z.
+        let z_up = humanoid(|[x, y, z]| [x, -z, y]);
+        let e = subject_from_bvh(&z_up, "z_up", BvhUnits::Auto)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("is the file Z-up?"), "{e}");
+    }
 }

@@ -559,6 +559,41 @@ impl Bvh {
         }
         out
     }
+
+    /// The same motion in a Y-up world, from a Z-up file: the world turned
+    /// by `C`, a quarter turn about X taking +Z to +Y (`C (x, y, z) = (x, z,
+    /// -y)`). Every transform becomes `C W C^T`: offsets and End Sites are
+    /// turned, and each channel is relabelled in place, so the order of a
+    /// joint's rotations is kept (`C Rz(a) C^T = Ry(a)`, `C Ry(a) C^T =
+    /// Rz(-a)`, `C Rx(a) C^T = Rx(a)`; `Yposition` becomes a negated
+    /// `Zposition`, `Zposition` a `Yposition`).
+    pub fn z_up_to_y_up(&self) -> Bvh {
+        let turn = |v: [f64; 3]| [v[0], v[2], -v[1]];
+        let mut out = self.clone();
+        let channel_count = self.joints.iter().map(|j| j.channels.len()).sum::<usize>();
+        for j in out.joints.iter_mut() {
+            j.offset = turn(j.offset);
+            j.end_site = j.end_site.map(turn);
+            for (k, c) in j.channels.iter_mut().enumerate() {
+                let (label, negate) = match c {
+                    Channel::Xposition => (Channel::Xposition, false),
+                    Channel::Yposition => (Channel::Zposition, true),
+                    Channel::Zposition => (Channel::Yposition, false),
+                    Channel::Xrotation => (Channel::Xrotation, false),
+                    Channel::Yrotation => (Channel::Zrotation, true),
+                    Channel::Zrotation => (Channel::Yrotation, false),
+                };
+                *c = label;
+                if negate {
+                    for f in 0..out.frame_count {
+                        let v = &mut out.motion[f * channel_count + j.channel_start + k];
+                        *v = -*v;
+                    }
+                }
+            }
+        }
+        out
+    }
 }
 
 /// Writing: a [`crate::sequence::motion::Motion`] as BVH.

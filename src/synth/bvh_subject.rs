@@ -76,11 +76,22 @@ pub struct BvhMapping {
     pub bvh_joint: Vec<Option<usize>>,
 }
 
-/// Builds a capsule human driven by `bvh`.
+/// Builds a capsule human driven by `bvh`. BVH is Y-up; a file whose rest
+/// pose stands along +Z instead (a Z-up export) is turned to Y-up first
+/// ([`Bvh::z_up_to_y_up`]), so the subject and its truth are Y-up.
 pub fn subject_from_bvh(
     bvh: &Bvh,
     name: &str,
     units: BvhUnits,
+) -> Result<(Subject, BvhMapping), SynthError> {
+    subject_from_oriented_bvh(bvh, name, units, true)
+}
+
+fn subject_from_oriented_bvh(
+    bvh: &Bvh,
+    name: &str,
+    units: BvhUnits,
+    may_turn: bool,
 ) -> Result<(Subject, BvhMapping), SynthError> {
     let nb = bvh.joints.len();
     let err = |m: String| SynthError::BvhMapping(format!("{name}: {m}"));
@@ -188,12 +199,19 @@ pub fn subject_from_bvh(
     terminals.sort_by(|&a, &b| rest[b].y.total_cmp(&rest[a].y));
     let head = terminals[0];
     let feet = [terminals[3], terminals[4]];
-    // BVH is Y-up: a rest pose standing along another axis (a Z-up export)
-    // would pick a hand for the head and scale the body by its depth.
+    // BVH is Y-up: a rest pose standing along another axis would pick a
+    // hand for the head and scale the body by its depth. One standing along
+    // +Z (a Z-up export) is turned; any other is refused.
     let up = rest[head] - 0.5 * (rest[feet[0]] + rest[feet[1]]);
     if up.y.is_nan() || up.y <= 0.7 * up.norm() {
+        let mut by_z = terminals.clone();
+        by_z.sort_by(|&a, &b| rest[b].z.total_cmp(&rest[a].z));
+        let up_z = rest[by_z[0]] - 0.5 * (rest[by_z[3]] + rest[by_z[4]]);
+        if may_turn && up_z.z > 0.7 * up_z.norm() {
+            return subject_from_oriented_bvh(&bvh.z_up_to_y_up(), name, units, false);
+        }
         return Err(err(format!(
-            "the rest pose does not stand along +Y (its highest limb end minus its two lowest is ({:.1}, {:.1}, {:.1}) file units); BVH is Y-up: is the file Z-up?",
+            "the rest pose stands neither along +Y nor along +Z (its highest limb end minus its two lowest is ({:.1}, {:.1}, {:.1}) file units); BVH is Y-up",
             up.x, up.y, up.z
         )));
     }
@@ -354,16 +372,40 @@ mod tests {
     }
 
     #[test]
-    fn a_z_up_file_is_refused_with_a_message_and_its_y_up_twin_builds() {
+    fn a_z_up_file_builds_its_y_up_twin() {
         let y_up = humanoid(|v| v);
         let (subject, mapping) = subject_from_bvh(&y_up, "y_up", BvhUnits::Auto).unwrap();
         assert_eq!(mapping.mm_per_unit, 10.0);
-        assert!(subject.frame_count() == 1);
-        // The same body turned +90 degrees about X: up is +Z.
+        // The same body turned a quarter about X: up is +Z.
         let z_up = humanoid(|[x, y, z]| [x, -z, y]);
-        let e = subject_from_bvh(&z_up, "z_up", BvhUnits::Auto)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("is the file Z-up?"), "{e}");
+        let (turned, m2) = subject_from_bvh(&z_up, "z_up", BvhUnits::Auto).unwrap();
+        assert_eq!(m2.mm_per_unit, 10.0);
+        let (a, b) = (subject.joint_positions(0), turned.joint_positions(0));
+        assert_eq!(a.len(), b.len());
+        for (p, q) in a.iter().zip(&b) {
+            assert!(
+                (Vector3::from(*p) - Vector3::from(*q)).norm() < 1e-9,
+                "{p:?} vs {q:?}"
+            );
+        }
+    }
+
+    /// The turn is the world's: every joint of the turned file, in every
+    /// frame of a motion on all channels, is where the original's is, turned
+    /// (`C (x, y, z) = (x, z, -y)`).
+    #[test]
+    fn turning_a_z_up_file_turns_its_forward_kinematics() {
+        let mut b = humanoid(|v| v);
+        let n = b.motion.len();
+        b.motion = (0..n).map(|i| ((i * 37 % 11) as f64 - 5.0) * 7.0).collect();
+        let turned = b.z_up_to_y_up();
+        let (p, q) = (b.world_positions(0), turned.world_positions(0));
+        for (p, q) in p.iter().zip(&q) {
+            let want = Vector3::new(p[0], p[2], -p[1]);
+            assert!(
+                (want - Vector3::from(*q)).norm() < 1e-9,
+                "{want:?} vs {q:?}"
+            );
+        }
     }
 }

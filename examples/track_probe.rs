@@ -1,6 +1,7 @@
 //! Per-frame view of the tracking pass on one clip of a real BVH motion
 //! driving the capsule human: leaf error of pass 3 and of pass 4, the fit
-//! cost and coverage, re-seeds.
+//! cost and coverage, re-seeds. `VK_POS=t`, `VK_CAPS=t` and `VK_ARM=t`
+//! print the joints, the capsules or the arm's voxels of frame `t`.
 //!
 //! `cargo run --release --example track_probe FILE.bvh [START_FRACTION] [STEP] [FRAMES] [VOXEL_MM]`
 use nalgebra::Vector3;
@@ -82,6 +83,22 @@ fn main() {
     }
     if let Some(t) = std::env::var("VK_POS").ok().and_then(|v| v.parse().ok()) {
         dump_positions(&s, &sol.raw, t);
+    }
+    // With `VK_CAPS=t`: every capsule of the tracked model posed at frame
+    // `t` (axis ends in mm, radii), to see which flesh each one holds.
+    if let Some(t) = std::env::var("VK_CAPS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+    {
+        use voxkin::sequence::track::body::BodyModel;
+        let pose = BodyModel::pose_of(&tr.motion, t);
+        let world = tr.model.world(&pose);
+        for ((a, b), c) in tr.model.capsule_axes(&world).iter().zip(&tr.model.capsules) {
+            println!(
+                "  capsule {:>12}: {:5.0} {:5.0} {:5.0} -> {:5.0} {:5.0} {:5.0} r {:3.0} {:3.0}",
+                tr.model.joints[c.joint].name, a[0], a[1], a[2], b[0], b[1], b[2], c.ra, c.rb
+            );
+        }
     }
     if let Some(t) = std::env::var("VK_ARM").ok().and_then(|v| v.parse().ok()) {
         dump_arm(&s, tr, t, vs);

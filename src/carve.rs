@@ -201,9 +201,9 @@ impl crate::options::Options for CarveParams {
                 cli: true,
                 get: |p| p.min_seen.to_string(),
                 set: |p, v| {
-    p.min_seen = whole(v, 1)?;
-    Ok(())
-},
+                    p.min_seen = whole(v, 1)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "exhaustive",
@@ -212,9 +212,9 @@ impl crate::options::Options for CarveParams {
                 cli: true,
                 get: |p| on_off(!p.coarse_to_fine),
                 set: |p, v| {
-    p.coarse_to_fine = !switch(v)?;
-    Ok(())
-},
+                    p.coarse_to_fine = !switch(v)?;
+                    Ok(())
+                },
             },
         ];
         T

@@ -166,9 +166,9 @@ impl crate::options::Options for NssParams {
                 cli: true,
                 get: |p| p.shells.to_string(),
                 set: |p, v| {
-    p.shells = whole(v, 1)?;
-    Ok(())
-},
+                    p.shells = whole(v, 1)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "landmarks",
@@ -177,9 +177,9 @@ impl crate::options::Options for NssParams {
                 cli: true,
                 get: |p| p.isomap.to_string(),
                 set: |p, v| {
-    p.isomap = parsed(v)?;
-    Ok(())
-},
+                    p.isomap = parsed(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "neighbours",
@@ -188,9 +188,9 @@ impl crate::options::Options for NssParams {
                 cli: true,
                 get: |p| p.connectivity.to_string(),
                 set: |p, v| {
-    p.connectivity = parsed(v)?;
-    Ok(())
-},
+                    p.connectivity = parsed(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "min_branch_shells",
@@ -199,9 +199,9 @@ impl crate::options::Options for NssParams {
                 cli: true,
                 get: |p| p.min_branch_shells.to_string(),
                 set: |p, v| {
-    p.min_branch_shells = whole(v, 0)?;
-    Ok(())
-},
+                    p.min_branch_shells = whole(v, 0)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "min_branch_voxels",
@@ -210,9 +210,9 @@ impl crate::options::Options for NssParams {
                 cli: true,
                 get: |p| p.min_branch_voxels.to_string(),
                 set: |p, v| {
-    p.min_branch_voxels = whole(v, 0)?;
-    Ok(())
-},
+                    p.min_branch_voxels = whole(v, 0)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "skew_threshold",
@@ -221,9 +221,9 @@ impl crate::options::Options for NssParams {
                 cli: true,
                 get: |p| show(p.skew_threshold),
                 set: |p, v| {
-    p.skew_threshold = number(v)?;
-    Ok(())
-},
+                    p.skew_threshold = number(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "bridge_gap_voxels",
@@ -232,9 +232,9 @@ impl crate::options::Options for NssParams {
                 cli: true,
                 get: |p| show(p.bridge_gap_voxels),
                 set: |p, v| {
-    p.bridge_gap_voxels = number(v)?;
-    Ok(())
-},
+                    p.bridge_gap_voxels = number(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "limb_bridge_gap_voxels",
@@ -243,9 +243,9 @@ impl crate::options::Options for NssParams {
                 cli: true,
                 get: |p| show(p.limb_bridge_gap_voxels),
                 set: |p, v| {
-    p.limb_bridge_gap_voxels = number(v)?;
-    Ok(())
-},
+                    p.limb_bridge_gap_voxels = number(v)?;
+                    Ok(())
+                },
             },
         ];
         T

@@ -11,6 +11,12 @@ pub mod view;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use std::io::IsTerminal;
+use std::path::Path;
+use voxkin::fsutil::{OutputDir, OutputFiles};
+use voxkin::model::FrameModel;
+use voxkin::sequence::ModelAndMotion;
+use voxkin::solver::{FrameSolution, SolveError};
+use voxkin::synth::Up;
 
 /// A boxed error with a human-readable message.
 pub type CliError = Box<dyn std::error::Error + Send + Sync>;
@@ -79,4 +85,37 @@ pub fn progress(len: u64, quiet: bool, what: &str) -> ProgressBar {
     );
     pb.set_message(what.to_string());
     pb
+}
+
+/// The last step of `solve` and `capture`: the figures (when asked for)
+/// written into their staging folder, then the outputs committed, then the
+/// figures' folder (`target`, `--figures`) moved into place, so that no
+/// output appears before every one is complete. `command` names the
+/// sub-command in the figures' commit message.
+#[allow(clippy::too_many_arguments)]
+pub fn commit_sequence_outputs(
+    outputs: OutputFiles,
+    figures: Option<OutputDir>,
+    target: Option<&Path>,
+    command: &str,
+    results: &[Result<FrameSolution, SolveError>],
+    up: Up,
+    out: &ModelAndMotion,
+    frame_models: &[Option<FrameModel>],
+    bandwidth: f64,
+) -> Result<(), CliError> {
+    if let Some(dir) = &figures {
+        let figs = voxkin::figures::sequence_figures(results, up, out, frame_models, bandwidth);
+        let index = voxkin::figures::write_figures(dir.path(), &figs)?;
+        voxkin::fsutil::write_atomic(
+            &dir.path().join("index.json"),
+            &serde_json::to_vec_pretty(&index)?,
+        )?;
+    }
+    outputs.commit()?;
+    if let (Some(dir), Some(target)) = (figures, target) {
+        dir.commit(&format!("{command} --figures"))
+            .map_err(|e| format!("{}: {e}", target.display()))?;
+    }
+    Ok(())
 }

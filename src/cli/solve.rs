@@ -354,25 +354,17 @@ pub fn run(mut args: SolveArgs) -> Result<(), CliError> {
         },
     );
     outputs.write(1, &serde_json::to_vec_pretty(&report)?)?;
-    if let Some(dir) = &figures {
-        let figs = voxkin::figures::sequence_figures(
-            &results,
-            up,
-            &out,
-            &sequence.frame_models(),
-            params.normalise.bandwidth,
-        );
-        let index = voxkin::figures::write_figures(dir.path(), &figs)?;
-        voxkin::fsutil::write_atomic(
-            &dir.path().join("index.json"),
-            &serde_json::to_vec_pretty(&index)?,
-        )?;
-    }
-    outputs.commit()?;
-    if let (Some(dir), Some(target)) = (figures, &args.figures) {
-        dir.commit("solve --figures")
-            .map_err(|e| format!("{}: {e}", target.display()))?;
-    }
+    super::commit_sequence_outputs(
+        outputs,
+        figures,
+        args.figures.as_deref(),
+        "solve",
+        &results,
+        up,
+        &out,
+        &sequence.frame_models(),
+        params.normalise.bandwidth,
+    )?;
     if !args.quiet {
         let interp = motion
             .quality

@@ -167,9 +167,9 @@ impl crate::options::Options for SequenceParams {
                 cli: false,
                 get: |p| show(p.fps),
                 set: |p, v| {
-    p.fps = number(v)?;
-    Ok(())
-},
+                    p.fps = number(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "cutoff_hz",
@@ -196,9 +196,9 @@ impl crate::options::Options for SequenceParams {
                 cli: true,
                 get: |p| p.up.to_string(),
                 set: |p, v| {
-    p.up = parsed(v)?;
-    Ok(())
-},
+                    p.up = parsed(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "track",
@@ -242,9 +242,9 @@ impl crate::options::Options for SequenceParams {
                 cli: true,
                 get: |p| p.naming.to_string(),
                 set: |p, v| {
-    p.naming = parsed(v)?;
-    Ok(())
-},
+                    p.naming = parsed(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "rest_pose",
@@ -253,9 +253,9 @@ impl crate::options::Options for SequenceParams {
                 cli: true,
                 get: |p| p.rest_pose.to_string(),
                 set: |p, v| {
-    p.rest_pose = parsed(v)?;
-    Ok(())
-},
+                    p.rest_pose = parsed(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "new_track_cost",
@@ -264,9 +264,9 @@ impl crate::options::Options for SequenceParams {
                 cli: true,
                 get: |p| show(p.normalise.new_track_cost),
                 set: |p, v| {
-    p.normalise.new_track_cost = number(v)?;
-    Ok(())
-},
+                    p.normalise.new_track_cost = number(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "min_support",
@@ -275,9 +275,9 @@ impl crate::options::Options for SequenceParams {
                 cli: true,
                 get: |p| show(p.normalise.min_support),
                 set: |p, v| {
-    p.normalise.min_support = number(v)?;
-    Ok(())
-},
+                    p.normalise.min_support = number(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "bandwidth",
@@ -286,9 +286,9 @@ impl crate::options::Options for SequenceParams {
                 cli: true,
                 get: |p| show(p.normalise.bandwidth),
                 set: |p, v| {
-    p.normalise.bandwidth = number(v)?;
-    Ok(())
-},
+                    p.normalise.bandwidth = number(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "min_peak_mass",
@@ -297,9 +297,9 @@ impl crate::options::Options for SequenceParams {
                 cli: true,
                 get: |p| show(p.normalise.min_peak_mass),
                 set: |p, v| {
-    p.normalise.min_peak_mass = number(v)?;
-    Ok(())
-},
+                    p.normalise.min_peak_mass = number(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "min_joint_rotation_deg",
@@ -308,9 +308,9 @@ impl crate::options::Options for SequenceParams {
                 cli: true,
                 get: |p| show(p.normalise.min_joint_rotation_deg),
                 set: |p, v| {
-    p.normalise.min_joint_rotation_deg = number(v)?;
-    Ok(())
-},
+                    p.normalise.min_joint_rotation_deg = number(v)?;
+                    Ok(())
+                },
             },
             OptionSpec {
                 key: "track_sigma",

@@ -74,6 +74,26 @@ pub struct MotionJoint {
     pub track_link: Option<(usize, usize)>,
 }
 
+impl MotionJoint {
+    /// A joint named `name` hanging from `parent` at `offset` (mm, rest
+    /// axes), with an End Site at `end_site` (mm from the joint) or none,
+    /// and no track: a joint of a model built by hand.
+    pub fn new(
+        name: &str,
+        parent: Option<usize>,
+        offset: [f64; 3],
+        end_site: Option<[f64; 3]>,
+    ) -> MotionJoint {
+        MotionJoint {
+            name: name.into(),
+            parent,
+            offset,
+            end_site,
+            track_link: None,
+        }
+    }
+}
+
 /// Quality flags of one frame.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
 pub struct FrameQuality {

@@ -321,26 +321,11 @@ pub fn segment_parameter(x: &Vector3<f64>, a: &Vector3<f64>, ab: &Vector3<f64>, 
 mod tests {
     use super::*;
 
-    fn joint(
-        name: &str,
-        parent: Option<usize>,
-        offset: [f64; 3],
-        end: Option<[f64; 3]>,
-    ) -> MotionJoint {
-        MotionJoint {
-            name: name.into(),
-            parent,
-            offset,
-            end_site: end,
-            track_link: None,
-        }
-    }
-
     #[test]
     fn forward_kinematics_of_a_bent_chain() {
         let joints = vec![
-            joint("root", None, [0.0; 3], None),
-            joint("a", Some(0), [100.0, 0.0, 0.0], Some([0.0, 50.0, 0.0])),
+            MotionJoint::new("root", None, [0.0; 3], None),
+            MotionJoint::new("a", Some(0), [100.0, 0.0, 0.0], Some([0.0, 50.0, 0.0])),
         ];
         let model = BodyModel::with_link_capsules(joints, 10.0);
         assert_eq!(model.capsules.len(), 2);
@@ -363,8 +348,8 @@ mod tests {
     fn validate_names_the_fault() {
         let mut model = BodyModel::with_link_capsules(
             vec![
-                joint("root", None, [0.0; 3], None),
-                joint("a", Some(0), [100.0, 0.0, 0.0], None),
+                MotionJoint::new("root", None, [0.0; 3], None),
+                MotionJoint::new("a", Some(0), [100.0, 0.0, 0.0], None),
             ],
             10.0,
         );
@@ -380,11 +365,11 @@ mod tests {
         // root -> a -> a2 (End Site), root -> b (End Site), and a grown
         // piece on a listed last: depth-first is root, a, a2, c, b.
         let joints = vec![
-            joint("root", None, [0.0; 3], None),
-            joint("a", Some(0), [100.0, 0.0, 0.0], None),
-            joint("b", Some(0), [-100.0, 0.0, 0.0], Some([-50.0, 0.0, 0.0])),
-            joint("a2", Some(1), [100.0, 0.0, 0.0], Some([50.0, 0.0, 0.0])),
-            joint("c", Some(1), [0.0, 80.0, 0.0], Some([0.0, 30.0, 0.0])),
+            MotionJoint::new("root", None, [0.0; 3], None),
+            MotionJoint::new("a", Some(0), [100.0, 0.0, 0.0], None),
+            MotionJoint::new("b", Some(0), [-100.0, 0.0, 0.0], Some([-50.0, 0.0, 0.0])),
+            MotionJoint::new("a2", Some(1), [100.0, 0.0, 0.0], Some([50.0, 0.0, 0.0])),
+            MotionJoint::new("c", Some(1), [0.0, 80.0, 0.0], Some([0.0, 30.0, 0.0])),
         ];
         let mut model = BodyModel::with_link_capsules(joints, 10.0);
         let r = |deg: f64| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), deg.to_radians());

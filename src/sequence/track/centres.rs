@@ -401,21 +401,6 @@ mod tests {
         out
     }
 
-    fn joint(
-        name: &str,
-        parent: Option<usize>,
-        offset: [f64; 3],
-        end: Option<[f64; 3]>,
-    ) -> MotionJoint {
-        MotionJoint {
-            name: name.into(),
-            parent,
-            offset,
-            end_site: end,
-            track_link: None,
-        }
-    }
-
     /// A two-link arm whose elbow truly sits 300 mm below the shoulder,
     /// bending 0–90 degrees, while the model puts the elbow 60 mm (three
     /// voxels) too low: the functional centre brings it back within half a
@@ -427,9 +412,9 @@ mod tests {
         let err = 60.0;
         // The trunk (root) carries the shoulder; the elbow hangs from it.
         let joints = vec![
-            joint("trunk", None, [0.0; 3], None),
-            joint("shoulder", Some(0), [0.0; 3], None),
-            joint(
+            MotionJoint::new("trunk", None, [0.0; 3], None),
+            MotionJoint::new("shoulder", Some(0), [0.0; 3], None),
+            MotionJoint::new(
                 "elbow",
                 Some(1),
                 [0.0, -(upper + err), 0.0],
@@ -501,10 +486,10 @@ mod tests {
         let (upper, fore, hand) = (300.0, 260.0, 200.0);
         let err = 60.0;
         let joints = vec![
-            joint("trunk", None, [0.0; 3], None),
-            joint("shoulder", Some(0), [0.0; 3], None),
-            joint("elbow", Some(1), [0.0, -(upper + err), 0.0], None),
-            joint(
+            MotionJoint::new("trunk", None, [0.0; 3], None),
+            MotionJoint::new("shoulder", Some(0), [0.0; 3], None),
+            MotionJoint::new("elbow", Some(1), [0.0, -(upper + err), 0.0], None),
+            MotionJoint::new(
                 "wrist",
                 Some(2),
                 [0.0, -(fore - err), 0.0],
@@ -582,9 +567,9 @@ mod tests {
             400.0,
         );
         let joints = vec![
-            joint("trunk", None, [0.0; 3], None),
-            joint("pelvis", Some(0), [0.0; 3], None),
-            joint("thigh", Some(1), crotch.into(), Some([0.0, -thigh, 0.0])),
+            MotionJoint::new("trunk", None, [0.0; 3], None),
+            MotionJoint::new("pelvis", Some(0), [0.0; 3], None),
+            MotionJoint::new("thigh", Some(1), crotch.into(), Some([0.0, -thigh, 0.0])),
         ];
         let mut model = BodyModel::with_link_capsules(joints, 45.0);
         // The thigh's capsule as its shape measurement leaves it: on the
@@ -648,9 +633,9 @@ mod tests {
             400.0,
         );
         let joints = vec![
-            joint("trunk", None, [0.0; 3], None),
-            joint("pelvis", Some(0), [0.0; 3], None),
-            joint("thigh", Some(1), crotch.into(), Some([0.0, -thigh, 0.0])),
+            MotionJoint::new("trunk", None, [0.0; 3], None),
+            MotionJoint::new("pelvis", Some(0), [0.0; 3], None),
+            MotionJoint::new("thigh", Some(1), crotch.into(), Some([0.0, -thigh, 0.0])),
         ];
         let mut model = BodyModel::with_link_capsules(joints, 45.0);
         for c in model.capsules.iter_mut().filter(|c| c.joint == 2) {
@@ -703,9 +688,9 @@ mod tests {
     fn a_joint_the_sequence_never_turns_stays() {
         let voxel = 20.0;
         let joints = vec![
-            joint("trunk", None, [0.0; 3], None),
-            joint("shoulder", Some(0), [0.0; 3], None),
-            joint(
+            MotionJoint::new("trunk", None, [0.0; 3], None),
+            MotionJoint::new("shoulder", Some(0), [0.0; 3], None),
+            MotionJoint::new(
                 "elbow",
                 Some(1),
                 [0.0, -340.0, 0.0],

@@ -304,21 +304,6 @@ mod tests {
 
     const VS: f64 = 10.0;
 
-    fn joint(
-        name: &str,
-        parent: Option<usize>,
-        offset: [f64; 3],
-        end: Option<[f64; 3]>,
-    ) -> MotionJoint {
-        MotionJoint {
-            name: name.into(),
-            parent,
-            offset,
-            end_site: end,
-            track_link: None,
-        }
-    }
-
     /// A torso (on the root) with an arm: shoulder and elbow.
     fn arm_model() -> BodyModel {
         let cap = |joint, a, b, r| Capsule {
@@ -330,9 +315,9 @@ mod tests {
         };
         BodyModel {
             joints: vec![
-                joint("root", None, [0.0; 3], None),
-                joint("shoulder", Some(0), [110.0, 130.0, 0.0], None),
-                joint("elbow", Some(1), [250.0, 0.0, 0.0], Some([220.0, 0.0, 0.0])),
+                MotionJoint::new("root", None, [0.0; 3], None),
+                MotionJoint::new("shoulder", Some(0), [110.0, 130.0, 0.0], None),
+                MotionJoint::new("elbow", Some(1), [250.0, 0.0, 0.0], Some([220.0, 0.0, 0.0])),
             ],
             capsules: vec![
                 cap(0, [0.0, -150.0, 0.0], [0.0, 150.0, 0.0], 65.0),
@@ -528,7 +513,7 @@ mod tests {
         );
         // A leaf whose parent has other children is never merged.
         let mut m3 = arm_model();
-        m3.joints.push(joint(
+        m3.joints.push(MotionJoint::new(
             "other",
             Some(1),
             [0.0, 50.0, 0.0],
@@ -552,15 +537,15 @@ mod tests {
         };
         let out_of_order = BodyModel {
             joints: vec![
-                joint("root", None, [0.0; 3], None),
-                joint("shoulder", Some(0), [110.0, 130.0, 0.0], None),
-                joint(
+                MotionJoint::new("root", None, [0.0; 3], None),
+                MotionJoint::new("shoulder", Some(0), [110.0, 130.0, 0.0], None),
+                MotionJoint::new(
                     "other",
                     Some(0),
                     [-110.0, 130.0, 0.0],
                     Some([-250.0, 0.0, 0.0]),
                 ),
-                joint(
+                MotionJoint::new(
                     "forearm",
                     Some(1),
                     [250.0, 0.0, 0.0],
@@ -647,7 +632,12 @@ mod tests {
         let scan = FrameData::new(points, 10.0, Vec::new());
         let radius = |data: &FrameData, rays: Option<f64>| {
             let mut model = BodyModel {
-                joints: vec![joint("root", None, [0.0; 3], Some([400.0, 0.0, 0.0]))],
+                joints: vec![MotionJoint::new(
+                    "root",
+                    None,
+                    [0.0; 3],
+                    Some([400.0, 0.0, 0.0]),
+                )],
                 capsules: vec![Capsule {
                     joint: 0,
                     a: [0.0; 3],
@@ -791,7 +781,12 @@ mod tests {
         let data: Vec<FrameData> = vols.iter().map(|v| surface_data(v, |p| p)).collect();
         let refs: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
         let mut model = BodyModel {
-            joints: vec![joint("root", None, [0.0; 3], Some([0.0, 150.0, 0.0]))],
+            joints: vec![MotionJoint::new(
+                "root",
+                None,
+                [0.0; 3],
+                Some([0.0, 150.0, 0.0]),
+            )],
             capsules: vec![Capsule {
                 joint: 0,
                 a: [0.0, -120.0, 0.0],
@@ -834,9 +829,9 @@ mod tests {
         // Start from thin straight capsules; the hand is 40% too long.
         let mut model = BodyModel::with_link_capsules(
             vec![
-                joint("root", None, [0.0; 3], None),
-                joint("shoulder", Some(0), [110.0, 130.0, 0.0], None),
-                joint("elbow", Some(1), [250.0, 0.0, 0.0], Some([310.0, 0.0, 0.0])),
+                MotionJoint::new("root", None, [0.0; 3], None),
+                MotionJoint::new("shoulder", Some(0), [110.0, 130.0, 0.0], None),
+                MotionJoint::new("elbow", Some(1), [250.0, 0.0, 0.0], Some([310.0, 0.0, 0.0])),
             ],
             2.0 * VS,
         );

@@ -5,12 +5,15 @@ are segmented by an independent person segmenter (MediaPipe's legacy pose
 solution with `enable_segmentation`; a test dependency only, never one of
 the library), the masks carved and solved with the default options, and the
 BVH compared with the keypoints MediaPipe finds in the same views,
-triangulated (DLT on undistorted points, views with visibility > 0.5):
+triangulated (DLT on undistorted points, views with visibility >= 0.5; of
+those, the most views, at least three, that agree within 30 px: one view
+tracking something else would otherwise drag the point off):
 
 - leaves: the BVH's End Site count (a person has 5);
 - end effectors: per frame, the distance from each triangulated finger tip
   and toe (and, for reference, wrist and ankle) to the nearest End Site, in
-  voxels; the median and mean over frames;
+  voxels; the median and mean over frames; and the tips matched one to one
+  to distinct End Sites (extra End Sites cannot stand in for a missed limb);
 - bones inside the silhouettes: the share of the BVH's bone length (sampled
   every 10 mm) that projects inside the mask in every camera.
 
@@ -18,13 +21,14 @@ Needs `pip install mediapipe==0.10.14` (brings OpenCV) and a release build
 (`cargo build --release`). Usage:
 
     python3 tests/python/pose2sim_capture_report.py [WORKDIR] [--voxel MM] [--frames N]
-        [--reuse-masks] [-- CAPTURE OPTIONS]
+        [--reuse-masks] [--bounds X0,Y0,Z0,X1,Y1,Z1] [-- CAPTURE OPTIONS]
 
 The capture volume is the keypoints' bounding box with 0.5 m to spare (the
 floor at z = 0); the world is the calibration's (Z up, so `--up z`).
 """
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -99,22 +103,52 @@ def segment(cams, workdir, frames):
     return masks_dir, keypoints
 
 
-def triangulate(cams, views):
-    """DLT over the views (camera index, (u, v, visibility)) seen well."""
+# A keypoint's views must agree within this (pixels, on 1088 x 1920 images)
+# to be triangulated: MediaPipe's video-mode tracker sometimes follows
+# something else in one view for dozens of frames (cam02, frames 41-73 of
+# the demo: keypoints 270 px median from the other views' point), which a
+# plain least-squares DLT through every view turns into a point half a
+# metre off. On frames where the four views agree, the worst view of a
+# point is 12 px off (median; 21 px at the 90th percentile).
+AGREE_PX = 30.0
+
+
+def dlt(cams, views):
+    """Linear (DLT) triangulation of (camera index, (u, v, ...)) views."""
     rows = []
-    for ci, (u, v, vis) in views:
-        if vis < 0.5:
-            continue
+    for ci, (u, v, *_) in views:
         cam = cams[ci]
         n = cv2.undistortPoints(np.array([[[u, v]]], float), cam["K"], cam["dist"])[0, 0]
         p = np.hstack([cam["R"], cam["t"][:, None]])
         rows.append(n[0] * p[2] - p[0])
         rows.append(n[1] * p[2] - p[1])
-    if len(rows) < 4:
-        return None
     _, _, vt = np.linalg.svd(np.array(rows))
     x = vt[-1]
     return x[:3] / x[3]
+
+
+def reprojection(cams, ci, x, uv):
+    cam = cams[ci]
+    p, _ = cv2.projectPoints(x[None], cv2.Rodrigues(cam["R"])[0], cam["t"], cam["K"], cam["dist"])
+    return float(np.linalg.norm(p[0, 0] - np.array(uv[:2])))
+
+
+def triangulate(cams, views):
+    """The point seen by the most views (at least three, visibility 0.5 or
+    more) that agree: every one of them within AGREE_PX of its projection
+    (of equally many, the one with the smallest worst error); None when no
+    three views agree."""
+    good = [(ci, kp) for ci, kp in views if kp[2] >= 0.5]
+    for k in range(len(good), 2, -1):
+        best = None
+        for sub in itertools.combinations(good, k):
+            x = dlt(cams, sub)
+            worst = max(reprojection(cams, ci, x, kp) for ci, kp in sub)
+            if worst <= AGREE_PX and (best is None or worst < best[0]):
+                best = (worst, x)
+        if best is not None:
+            return best[1]
+    return None
 
 
 def read_bvh(path):
@@ -190,6 +224,7 @@ def main():
     ap.add_argument("workdir", nargs="?", default="/tmp/voxkin_pose2sim")
     ap.add_argument("--voxel", type=float, default=20.0)
     ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--bounds", help="capture volume x0,y0,z0,x1,y1,z1 (mm) instead of the keypoints' box")
     ap.add_argument("--reuse-masks", action="store_true",
                     help="reuse WORKDIR's masks and keypoints from an earlier run")
     argv = sys.argv[1:]
@@ -233,7 +268,7 @@ def main():
     lo, hi = allp.min(0) - 500.0, allp.max(0) + 500.0
     lo[2] = 0.0
     hi[2] = max(hi[2], 2000.0)
-    bounds = ",".join("%.0f" % v for v in list(lo) + list(hi))
+    bounds = args.bounds or ",".join("%.0f" % v for v in list(lo) + list(hi))
     exe = os.path.join(REPO, "target", "release", "voxkin")
     bvh = os.path.join(args.workdir, "capture.bvh")
     cmd = [exe, "capture", "--calib", calib, "--masks", masks_dir, "--bounds", bounds,
@@ -253,6 +288,10 @@ def main():
     def to_z_up(p):
         return np.array([p[0], -p[2], p[1]])
     errors = {name: [] for name in KEYPOINTS}
+    # The same with each tip matched to an End Site of its own (the
+    # assignment of the four tips to distinct End Sites with the least
+    # summed distance): extra End Sites cannot stand in for a missed limb.
+    matched = []
     inside, total = 0, 0
     masks = {}
     for t in range(min(args.frames, len(values))):
@@ -261,6 +300,12 @@ def main():
         ends = [to_z_up(e) for e in ends if e is not None]
         for name, x in truth[t].items():
             errors[name].append(min(np.linalg.norm(e - x) for e in ends) / args.voxel)
+        tips = [truth[t][n] for n in ENDS if n in truth[t]]
+        if tips and len(ends) >= len(tips):
+            best = min(
+                (sum(np.linalg.norm(ends[k] - x) for k, x in zip(perm, tips)), perm)
+                for perm in itertools.permutations(range(len(ends)), len(tips)))
+            matched.extend(np.linalg.norm(ends[k] - x) / args.voxel for k, x in zip(best[1], tips))
         # Bones: joint to child joint, and joint to End Site.
         segs = [(pos[j["parent"]], pos[i]) for i, j in enumerate(joints) if j["parent"] is not None]
         k = 0
@@ -290,6 +335,8 @@ def main():
             print(f"  {name}: median {np.median(e):.2f} voxels, mean {np.mean(e):.2f} ({len(e)} frames)")
     allerr = [x for n in ENDS for x in errors[n]]
     print(f"  hands and feet (finger and toe tips): median {np.median(allerr):.2f} voxels, mean {np.mean(allerr):.2f}")
+    if matched:
+        print(f"  the same, one End Site per tip: median {np.median(matched):.2f} voxels, mean {np.mean(matched):.2f}")
     print(f"  bone length inside every silhouette: {100.0 * inside / max(total, 1):.1f}%")
     return 0
 

@@ -20,7 +20,16 @@
 //! one in 28 to 2.22 / 34 / 29 (December 2026). Differences of that size
 //! are noise; judge a change by more than that, and on every clip.
 //!
-//! `cargo run --release --example real_motion_report [DIR] [VOXEL_MM]`
+//! **Lattice phases.** The same motions carved on another phase of the
+//! voxel lattice (every subject moved by a few mm) come out differently:
+//! in December 2026 a shift of 5, 10 or 15 mm along each axis moved the
+//! mean leaf error from 2.08 to 2.59, 2.45 and 2.54 voxels, the worst clip
+//! from 5.67 to 6.3 to 9.0. So every clip runs at four phases (0, 5, 10,
+//! 15 mm) by default; the summary of each phase and of all four is
+//! printed, and the mean over all four is the figure to judge by.
+//!
+//! `cargo run --release --example real_motion_report [DIR] [VOXEL_MM] [SHIFTS_MM]`
+//! (`SHIFTS_MM`: comma-separated shifts, e.g. `0` for one phase).
 use nalgebra::Vector3;
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -30,6 +39,13 @@ use voxkin::sequence::{solve_sequence, SequenceParams};
 use voxkin::solver::NssParams;
 use voxkin::synth::bvh_subject::{subject_from_bvh, BvhUnits};
 use voxkin::synth::Subject;
+
+/// Default lattice phases (mm along each axis). At 0 the lattice is
+/// symmetric about the subjects' sagittal plane (cell centres at
+/// `(i + 1/2) s`), so left and right limbs are carved alike; no rig
+/// guarantees that, and in December 2026 the other phases gave a mean leaf
+/// error of 2.45 to 2.59 voxels where phase 0 gave 2.08.
+const DEFAULT_SHIFTS: [f64; 4] = [0.0, 5.0, 10.0, 15.0];
 
 /// (start as a fraction of the file, step, frames)
 const CLIPS: [(f64, usize, usize); 5] = [
@@ -155,6 +171,20 @@ fn main() {
         PathBuf::from,
     );
     let vs: f64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20.0);
+    // Lattice phases: every subject moved by each of these (mm) along each
+    // axis, the same motions carved on another phase of the voxel lattice.
+    let shifts: Vec<f64> = args.get(3).map_or_else(
+        || DEFAULT_SHIFTS.to_vec(),
+        |a| {
+            a.split(',')
+                .map(|x| {
+                    x.trim()
+                        .parse()
+                        .expect("SHIFTS: numbers (mm), comma-separated")
+                })
+                .collect()
+        },
+    );
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -162,16 +192,18 @@ fn main() {
         .collect();
     files.sort();
     let solver = NssParams::default().validate().unwrap();
-    println!("clips: (start fraction, step, frames) {CLIPS:?}; voxel {vs} mm");
+    println!(
+        "clips: (start fraction, step, frames) {CLIPS:?}; voxel {vs} mm; lattice phases: subjects moved by {shifts:?} mm along each axis"
+    );
     println!(
         "per clip: 'leaf error / key-joint error (voxels) / joints (truth)', pass 4 then [pass 3]"
     );
-    let jobs: Vec<(usize, usize)> = (0..files.len())
-        .flat_map(|f| (0..CLIPS.len()).map(move |c| (f, c)))
+    let jobs: Vec<(usize, usize, usize)> = (0..shifts.len())
+        .flat_map(|k| (0..files.len()).flat_map(move |f| (0..CLIPS.len()).map(move |c| (k, f, c))))
         .collect();
     let results: Vec<Option<(Score, Score, usize, usize)>> = jobs
         .par_iter()
-        .map(|&(fi, ci)| {
+        .map(|&(k, fi, ci)| {
             let f = &files[fi];
             let bvh = Bvh::read(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
             let (subject, _) = subject_from_bvh(&bvh, "bvh", BvhUnits::Auto).unwrap();
@@ -181,7 +213,11 @@ fn main() {
             if n == 0 {
                 return None;
             }
-            let s = subject.resample(first, step, Some(n)).unwrap();
+            let mut s = subject.resample(first, step, Some(n)).unwrap();
+            let moved = nalgebra::Translation3::new(shifts[k], shifts[k], shifts[k]);
+            for p in s.poses.iter_mut().flatten() {
+                *p = moved * *p;
+            }
             let vols: Vec<_> = (0..n).map(|t| s.scan(t, vs).unwrap()).collect();
             let params = SequenceParams {
                 fps: s.fps,
@@ -205,8 +241,9 @@ fn main() {
                 let truth = shape(&parents);
                 let a = score(&s, &sol.motion, vs);
                 eprintln!(
-                    "{} clip {ci}: truth {truth} model {} elbow/shoulder/knee/hip {:.1?}",
+                    "{} clip {ci} shift {}: truth {truth} model {} elbow/shoulder/knee/hip {:.1?}",
                     f.file_stem().unwrap().to_string_lossy(),
+                    shifts[k],
                     a.shape,
                     a.kinds
                 );
@@ -219,50 +256,86 @@ fn main() {
             ))
         })
         .collect();
-    let (mut leaf, mut key, mut count, mut exact, mut off_by_one, mut worst) =
-        (0.0, 0.0, 0, 0, 0, 0.0f64);
-    let mut ends_right = 0;
-    let mut p3 = 0.0;
-    let mut kinds = [0.0; 4];
-    for (fi, f) in files.iter().enumerate() {
-        let mut line = format!("{}:", f.file_stem().unwrap().to_string_lossy());
-        for ci in 0..CLIPS.len() {
-            match &results[fi * CLIPS.len() + ci] {
-                None => line.push_str(" -"),
-                Some((a, b, tj, tl)) => {
-                    ends_right += usize::from(a.ends == *tl);
-                    line.push_str(&format!(
-                        " {:.2}/{:.2}/{}({}) [{:.2}/{:.2}/{}]",
-                        a.leaf, a.key, a.joints, tj, b.leaf, b.key, b.joints
-                    ));
-                    leaf += a.leaf;
-                    key += a.key;
-                    p3 += b.leaf;
-                    worst = worst.max(a.leaf);
-                    for (k, v) in kinds.iter_mut().zip(a.kinds) {
-                        *k += v;
+    let per_phase = files.len() * CLIPS.len();
+    let mut all = Summary::default();
+    for (k, shift) in shifts.iter().enumerate() {
+        println!("phase: subjects moved by {shift} mm");
+        let mut sum = Summary::default();
+        for (fi, f) in files.iter().enumerate() {
+            let mut line = format!("{}:", f.file_stem().unwrap().to_string_lossy());
+            for ci in 0..CLIPS.len() {
+                match &results[k * per_phase + fi * CLIPS.len() + ci] {
+                    None => line.push_str(" -"),
+                    Some((a, b, tj, tl)) => {
+                        line.push_str(&format!(
+                            " {:.2}/{:.2}/{}({}) [{:.2}/{:.2}/{}]",
+                            a.leaf, a.key, a.joints, tj, b.leaf, b.key, b.joints
+                        ));
+                        sum.add(a, b, *tj, *tl);
+                        all.add(a, b, *tj, *tl);
                     }
-                    count += 1;
-                    exact += usize::from(a.joints == *tj);
-                    off_by_one += usize::from(a.joints.abs_diff(*tj) <= 1);
                 }
             }
+            println!("{line}");
         }
-        println!("{line}");
+        sum.print(&format!("{} clips", sum.count));
     }
-    let c = count.max(1) as f64;
-    println!(
-        "over {count} clips: leaf error mean {:.2} voxels (worst {:.2}; pass 3 alone {:.2}), key joints mean {:.2}; joint count exact in {exact}, within one in {off_by_one}; End Sites as many as the truth's leaves in {ends_right}",
-        leaf / c,
-        worst,
-        p3 / c,
-        key / c
-    );
-    println!(
-        "key joints by kind (mean voxels): elbows {:.2}, shoulders {:.2}, knees {:.2}, hips {:.2}",
-        kinds[0] / c,
-        kinds[1] / c,
-        kinds[2] / c,
-        kinds[3] / c
-    );
+    if shifts.len() > 1 {
+        all.print(&format!(
+            "all {} phases ({} clip runs)",
+            shifts.len(),
+            all.count
+        ));
+    }
+}
+
+/// The summary of some clip runs.
+#[derive(Default)]
+struct Summary {
+    count: usize,
+    leaf: f64,
+    worst: f64,
+    key: f64,
+    pass3: f64,
+    kinds: [f64; 4],
+    exact: usize,
+    off_by_one: usize,
+    ends_right: usize,
+}
+
+impl Summary {
+    fn add(&mut self, a: &Score, pass3: &Score, truth_joints: usize, truth_leaves: usize) {
+        self.count += 1;
+        self.leaf += a.leaf;
+        self.worst = self.worst.max(a.leaf);
+        self.key += a.key;
+        self.pass3 += pass3.leaf;
+        for (k, v) in self.kinds.iter_mut().zip(a.kinds) {
+            *k += v;
+        }
+        self.exact += usize::from(a.joints == truth_joints);
+        self.off_by_one += usize::from(a.joints.abs_diff(truth_joints) <= 1);
+        self.ends_right += usize::from(a.ends == truth_leaves);
+    }
+
+    fn print(&self, over: &str) {
+        let c = self.count.max(1) as f64;
+        println!(
+            "over {over}: leaf error mean {:.2} voxels (worst {:.2}; pass 3 alone {:.2}), key joints mean {:.2}; joint count exact in {}, within one in {}; End Sites as many as the truth's leaves in {}",
+            self.leaf / c,
+            self.worst,
+            self.pass3 / c,
+            self.key / c,
+            self.exact,
+            self.off_by_one,
+            self.ends_right
+        );
+        println!(
+            "key joints by kind (mean voxels): elbows {:.2}, shoulders {:.2}, knees {:.2}, hips {:.2}",
+            self.kinds[0] / c,
+            self.kinds[1] / c,
+            self.kinds[2] / c,
+            self.kinds[3] / c
+        );
+    }
 }

@@ -13,7 +13,9 @@
 //! degrees, to the nearest BVH joint), in voxels. The goals are an exact
 //! count, leaves within 1 voxel and moving joints within 1.5.
 //!
-//! `cargo run --release --example preset_report [VOXEL_MM] [FRAMES]`
+//! `cargo run --release --example preset_report [VOXEL_MM] [FRAMES] [SHIFT_MM]`
+//! (`SHIFT_MM`: every subject moved by that much along each axis, another
+//! phase of the voxel lattice).
 use nalgebra::Vector3;
 use rayon::prelude::*;
 use voxkin::sequence::motion::Motion;
@@ -110,6 +112,9 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let vs: f64 = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(20.0);
     let frames: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(60);
+    // Another phase of the voxel lattice: every subject moved by this
+    // (mm) along each axis.
+    let shift: f64 = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(0.0);
     let names: Vec<&str> = PRESET_NAMES
         .iter()
         .chain(CONTACT_PRESET_NAMES)
@@ -134,7 +139,11 @@ fn main() {
     let rows: Vec<String> = jobs
         .par_iter()
         .map(|&(p, k)| {
-            let s = preset(names[p], frames).unwrap();
+            let mut s = preset(names[p], frames).unwrap();
+            let moved = nalgebra::Translation3::new(shift, shift, shift);
+            for p in s.poses.iter_mut().flatten() {
+                *p = moved * *p;
+            }
             let noise = &noises[k].1;
             let vols: Vec<_> = (0..s.frame_count())
                 .map(|t| noise.apply(&s.scan(t, vs).unwrap(), t as u64))
@@ -161,7 +170,7 @@ fn main() {
             )
         })
         .collect();
-    println!("{frames} frames at {vs} mm; errors in voxels; goals: exact joints, leaves <= 1, moving joints <= 1.5");
+    println!("{frames} frames at {vs} mm, subjects moved by {shift} mm along each axis; errors in voxels; goals: exact joints, leaves <= 1, moving joints <= 1.5");
     for r in &rows {
         println!("{r}");
     }

@@ -3,7 +3,9 @@
 //! cost and coverage, re-seeds. `VK_POS=t`, `VK_CAPS=t` and `VK_ARM=t`
 //! print the joints, the capsules or the arm's voxels of frame `t`.
 //!
-//! `cargo run --release --example track_probe FILE.bvh [START_FRACTION] [STEP] [FRAMES] [VOXEL_MM]`
+//! `cargo run --release --example track_probe FILE.bvh [START_FRACTION] [STEP] [FRAMES] [VOXEL_MM] [SHIFT_MM]`
+//! (`SHIFT_MM`: the subject moved by that much along each axis, another
+//! phase of the voxel lattice).
 use nalgebra::Vector3;
 use voxkin::bvh::Bvh;
 use voxkin::sequence::motion::Motion;
@@ -40,7 +42,14 @@ fn main() {
     let vs: f64 = a.get(5).and_then(|s| s.parse().ok()).unwrap_or(20.0);
     let first = (start * subject.frame_count() as f64) as usize;
     let n = frames.min(subject.frame_count().saturating_sub(first) / step);
-    let s = subject.resample(first, step, Some(n)).unwrap();
+    // Another phase of the voxel lattice: the subject moved by SHIFT_MM
+    // along each axis.
+    let shift: f64 = a.get(6).and_then(|s| s.parse().ok()).unwrap_or(0.0);
+    let mut s = subject.resample(first, step, Some(n)).unwrap();
+    let moved = nalgebra::Translation3::new(shift, shift, shift);
+    for p in s.poses.iter_mut().flatten() {
+        *p = moved * *p;
+    }
     let vols: Vec<_> = (0..n).map(|t| s.scan(t, vs).unwrap()).collect();
     let params = SequenceParams {
         fps: s.fps,

@@ -81,6 +81,11 @@ pub struct FrameModel {
     pub joints: Vec<ModelJoint>,
     /// Branches in depth-first order.
     pub branches: Vec<ModelBranch>,
+    /// Loops the solver found in the frame's shell tree (genus above 0: a
+    /// hand resting on the hip, arms folded): the tree was cut open there,
+    /// so its branches show where the cut fell, not the body's limbs.
+    #[serde(default)]
+    pub loops: usize,
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {

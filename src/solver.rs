@@ -445,7 +445,8 @@ impl NssSolver {
         let mut skeleton =
             SkeletonCurve::from_shell_tree(&tree, &emb.coords, &centres, solved.voxel_size());
         skeleton.refine(p.min_branch_shells, p.min_branch_voxels);
-        let model = FrameModel::from_skeleton(&skeleton, &centres, p.skew_threshold);
+        let mut model = FrameModel::from_skeleton(&skeleton, &centres, p.skew_threshold);
+        model.loops = tree.loops;
         let t4 = Instant::now();
         Ok(FrameSolution {
             volume: solved,

@@ -29,7 +29,8 @@
 //! 2. **Joints.** Tracks seen in fewer than `min_support` of the frames are
 //!    dropped (ghost and noise branches), and leaf tracks beyond the
 //!    persistent leaf count go, the least seen in clean frames first: frames
-//!    that show that many leaves, each at about its track's median length
+//!    that show that many leaves and no loop the solver had to cut
+//!    ([`FrameModel::loops`]), each at about its track's median length
 //!    (a limb in a contact loop is cut at a different place in each frame,
 //!    see `steady_frames`). Per track, the cut positions of
 //!    all frames (fractions of the branch length, paper figure 3) form a
@@ -663,7 +664,9 @@ fn persistent_leaf_count(frames: &[FrameModel], need: usize) -> Option<usize> {
 /// count) remain. A branch seen now and then beside the true limbs (a
 /// contact loop, a limb seen twice) goes, the least seen in the clean
 /// frames first (then the least seen at all): the frames showing that many
-/// leaves, each at its usual length ([`steady_frames`]). A track seen only
+/// leaves, no loop cut open ([`FrameModel::loops`]: where limbs touch, the
+/// branches end where the cut fell) and each branch at its usual length
+/// ([`steady_frames`]). A track seen only
 /// while limbs merge into the body (a trunk and head drawn as one limb
 /// while both arms hang against it, or rest their hands on the hips and
 /// close loops cut at changing places) is no limb of the clean frames,
@@ -681,7 +684,7 @@ fn drop_surplus_leaves(
     let steady = steady_frames(frames, al, keep);
     let mut clean_support = vec![0usize; nt];
     for ((f, a), &steady) in frames.iter().zip(&al.assign).zip(&steady) {
-        if steady && !f.branches.is_empty() && f.leaf_count() >= mode {
+        if steady && f.loops == 0 && !f.branches.is_empty() && f.leaf_count() >= mode {
             for k in a.iter().flatten() {
                 clean_support[*k] += 1;
             }
@@ -1328,6 +1331,53 @@ mod tests {
         assert_eq!(sel.support[down], 6);
         assert!(
             sel.kept.contains(&up) && !sel.kept.contains(&down),
+            "{:?}",
+            sel.kept
+        );
+    }
+
+    #[test]
+    fn a_limb_seen_only_in_frames_with_a_cut_loop_loses_to_one_seen_without() {
+        // The third limb is up, 500 mm, in frames 0-3, and down, 400 mm,
+        // in frames 4-9, every branch at its usual length in every frame,
+        // but frames 4-9 had a loop cut open (a hand resting on the hip:
+        // where the loop opens decides the branch). The down track has
+        // more frames and as steady ones; it goes, since no frame without
+        // a loop shows it.
+        let frames: Vec<FrameModel> = (0..10)
+            .map(|t| {
+                let mut f = star(&[LEFT, RIGHT, if t < 4 { UP } else { [0.0, -400.0, 0.0] }]);
+                f.loops = usize::from(t >= 4);
+                f
+            })
+            .collect();
+        let mut al = align(&frames, 2.0);
+        rejoin_broken_tracks(&frames, &mut al, 2.0);
+        let up = al.assign[0][2].unwrap();
+        let down = al.assign[4][2].unwrap();
+        assert_ne!(up, down);
+        assert!(steady_frames(&frames, &al, &vec![true; al.live.len()])
+            .iter()
+            .all(|&s| s));
+        let sel = select_tracks(&frames, &al, 0.3).unwrap();
+        assert_eq!((sel.support[up], sel.support[down]), (4, 6));
+        assert!(
+            sel.kept.contains(&up) && !sel.kept.contains(&down),
+            "{:?}",
+            sel.kept
+        );
+        // Without the loops the better-seen track stays.
+        let open: Vec<FrameModel> = frames
+            .iter()
+            .cloned()
+            .map(|mut f| {
+                f.loops = 0;
+                f
+            })
+            .collect();
+        let sel = select_tracks(&open, &al, 0.3).unwrap();
+        assert!(
+            sel.kept.contains(&down) && !sel.kept.contains(&up),
             "{:?}",
             sel.kept
         );

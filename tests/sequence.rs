@@ -492,15 +492,35 @@ fn limbs_against_the_body_are_tracked_without_identity_swaps() {
     assert_contact_tracked("human_arms_down", 25, None);
 }
 
+/// The same at another phase of the voxel lattice (the subject moved by
+/// half a voxel along each axis): pass 2's model has one arm, and the
+/// other grows from the wrong place (`preset_report 20 60 10`: a hand
+/// 8-15 voxels off, clean and with seeds 1-2).
+#[test]
+#[ignore = "known failure (issue 10): at a lattice phase of 10 mm the left hand is 6.4 voxels off in the first contact frame, clean"]
+fn limbs_against_the_body_are_tracked_at_another_lattice_phase() {
+    assert_contact_tracked_at("human_arms_down", 25, None, 10.0);
+}
+
 /// Every end effector of preset `name` (60 frames, 20 mm) (or, with
 /// `bounded`, those named) within 2 voxels in each of its contact frames
 /// (at least `min_contact` of them), and every one nearest the same End
 /// Site in every frame, clean and with the default carving noise, seeds 1
 /// to 3.
 fn assert_contact_tracked(name: &str, min_contact: usize, bounded: Option<&[&str]>) {
+    assert_contact_tracked_at(name, min_contact, bounded, 0.0)
+}
+
+/// [`assert_contact_tracked`] with the subject moved by `shift` mm along
+/// each axis: another phase of the voxel lattice.
+fn assert_contact_tracked_at(name: &str, min_contact: usize, bounded: Option<&[&str]>, shift: f64) {
     use voxkin::synth::noise::NoiseSpec;
     let n = 60;
-    let s = preset(name, n).unwrap();
+    let mut s = preset(name, n).unwrap();
+    let moved = nalgebra::Translation3::new(shift, shift, shift);
+    for p in s.poses.iter_mut().flatten() {
+        *p = moved * *p;
+    }
     let contact: Vec<usize> = (0..n).filter(|&t| s.clearance(t) < 2.0 * VS).collect();
     assert!(
         contact.len() >= min_contact,
@@ -582,6 +602,21 @@ fn hands_resting_on_the_hips_are_tracked() {
         "human_hands_on_hips",
         25,
         Some(&["l_hand", "r_hand", "l_foot", "r_foot"]),
+    );
+}
+
+/// The same at another phase of the voxel lattice (the subject moved by
+/// half a voxel along each axis). There the contact frames' arm branches
+/// happen to be as steady in length as the clean frames' arms, and the
+/// model took its arms from the contact frames (hands 18-28 voxels off),
+/// until pass 2 stopped counting frames with a loop cut open as clean.
+#[test]
+fn hands_resting_on_the_hips_are_tracked_at_another_lattice_phase() {
+    assert_contact_tracked_at(
+        "human_hands_on_hips",
+        25,
+        Some(&["l_hand", "r_hand", "l_foot", "r_foot"]),
+        10.0,
     );
 }
 

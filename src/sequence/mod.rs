@@ -381,6 +381,17 @@ impl crate::options::Options for SequenceParams {
                     Ok(())
                 },
             },
+            OptionSpec {
+                key: "track_grow_persistent_share",
+                values: "a number in [0, 1)",
+                help: "pass 4: look for the limbs the model lacks with capsules measured where the body persists in this share of frames, so that a limb swinging past the trunk is not taken for trunk (0: on every voxel)",
+                cli: true,
+                get: |p| show(tracker_or_default(p).grow_persistent_share),
+                set: |p, v| {
+                    tracker(p)?.grow_persistent_share = number(v)?;
+                    Ok(())
+                },
+            },
         ];
         T
     }

@@ -249,7 +249,7 @@ impl Acquisition<'_> {
             &self.poses,
             &self.sample,
             true,
-            p.persistent_share,
+            p.grow_persistent_share,
             p.fit.ray_tolerance_voxels,
         );
         limbs::grow_missing_limbs(

@@ -175,6 +175,21 @@ pub struct TrackParams {
     /// End Sites alone, without refining the poses: 2.23).
     #[serde(default = "default_refine_persistent_share")]
     pub refine_persistent_share: f64,
+    /// The copy of the model that finds the limbs it lacks
+    /// ([`limbs::grow_missing_limbs`]) has its capsules measured only
+    /// where the body persists in this share of the frames
+    /// ([`measure_shapes_with`]); 0 measures them on every voxel. Default
+    /// 0.5: a limb the model lacks that swings past the trunk (a runner's
+    /// forearm) no longer fattens the trunk's capsules over its sweep, so
+    /// its voxels stay unexplained and it grows. Over the four lattice
+    /// phases of the real-motion report the mean leaf error went from
+    /// 2.42 to 2.35 voxels (the running clips 4.89 to 4.53, the walks of
+    /// `07_03` 3.16 to 2.80), key joints 3.53 to 3.50, the joint count
+    /// within one of the truth in 105 of 200 runs instead of 99, but the
+    /// End Sites right in 120 instead of 127; on the presets at four
+    /// phases the goals are met as often as before (7, 7, 7 and 9 of 36).
+    #[serde(default = "default_refine_persistent_share")]
+    pub grow_persistent_share: f64,
 }
 
 fn default_true() -> bool {
@@ -206,6 +221,7 @@ impl Default for TrackParams {
             regrow_limbs: true,
             persistent_share: 0.0,
             refine_persistent_share: default_refine_persistent_share(),
+            grow_persistent_share: default_refine_persistent_share(),
         }
     }
 }
@@ -244,6 +260,14 @@ impl TrackParams {
             return Err(format!(
                 "refine_persistent_share must be in [0, 1), got {}",
                 crate::text::num(self.refine_persistent_share)
+            ));
+        }
+        if !(self.grow_persistent_share.is_finite()
+            && (0.0..1.0).contains(&self.grow_persistent_share))
+        {
+            return Err(format!(
+                "grow_persistent_share must be in [0, 1), got {}",
+                crate::text::num(self.grow_persistent_share)
             ));
         }
         if self.shape_frames == 0 {
@@ -755,6 +779,82 @@ mod tests {
                 fits[t].coverage
             );
         }
+    }
+
+    /// A model that lacks the arm, while the arm (hanging, its forearm
+    /// folded forward) swings about the shoulder past the trunk: with the
+    /// default probe (its trunk measured where the body persists) the arm
+    /// grows, from the shoulder. (Here a probe measured on every voxel
+    /// grows it too; on the real runs it did not, see
+    /// [`TrackParams::grow_persistent_share`].)
+    #[test]
+    fn an_arm_swinging_past_the_trunk_grows_from_the_shoulder() {
+        let truth_model = arm_model();
+        let n = 10;
+        let poses: Vec<Pose> = (0..n)
+            .map(|i| Pose {
+                root: Vector3::new(20.0, 10.0, -5.0),
+                local: vec![
+                    rot(Vector3::y(), 15.0),
+                    rot(Vector3::x(), -45.0 + 10.0 * i as f64) * rot(Vector3::z(), -90.0),
+                    rot(Vector3::y(), -90.0),
+                ],
+            })
+            .collect();
+        let vols: Vec<PointVolume> = poses
+            .iter()
+            .map(|p| voxelise(&truth_model, p, &[]))
+            .collect();
+        let data: Vec<FrameData> = vols.iter().map(|v| surface_data(v, |p| p)).collect();
+        let refs: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        let trunk = BodyModel {
+            joints: vec![MotionJoint::new(
+                "root",
+                None,
+                [0.0; 3],
+                Some([0.0, 150.0, 0.0]),
+            )],
+            capsules: vec![Capsule {
+                joint: 0,
+                a: [0.0, -120.0, 0.0],
+                b: [0.0, 120.0, 0.0],
+                ra: 40.0,
+                rb: 40.0,
+            }],
+        };
+        let trunk_poses: Vec<Pose> = poses
+            .iter()
+            .map(|p| Pose {
+                root: p.root,
+                local: vec![p.local[0]],
+            })
+            .collect();
+        let frames: Vec<usize> = (0..n).collect();
+        let grown = |share: f64| {
+            let mut probe = trunk.clone();
+            measure_shapes_with(&mut probe, &refs, &trunk_poses, &frames, true, share, None);
+            let mut model = trunk.clone();
+            let mut poses = trunk_poses.clone();
+            let mut seeds: Vec<Option<Pose>> = vec![None; n];
+            let k = limbs::grow_missing_limbs(
+                &probe,
+                &mut model,
+                &mut poses,
+                &mut seeds,
+                &refs,
+                &frames,
+                &limbs::GrowParams::default(),
+            );
+            (k, model, probe.capsules[0])
+        };
+        let (k, model, c) = grown(TrackParams::default().grow_persistent_share);
+        assert_eq!(k, 1, "the arm grows (trunk capsule {c:?})");
+        // It grows from the shoulder (110, 130, 0 in the trunk's frame).
+        let base = Vector3::from(model.joints[1].offset);
+        assert!(
+            (base - Vector3::new(110.0, 130.0, 0.0)).norm() < 6.0 * VS,
+            "arm grown at {base:?}"
+        );
     }
 
     /// The trunk of a model that lacks the arm, while the arm swings about

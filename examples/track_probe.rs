@@ -53,6 +53,8 @@ fn main() {
     let vols: Vec<_> = (0..n).map(|t| s.scan(t, vs).unwrap()).collect();
     let params = SequenceParams {
         fps: s.fps,
+        // A sparse clip (a large STEP) keeps its filter below Nyquist.
+        cutoff_hz: Some((0.4 * s.fps).min(6.0)),
         track: Some(voxkin::sequence::track::TrackParams::default()),
         ..SequenceParams::default()
     };

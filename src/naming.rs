@@ -103,9 +103,10 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// The humanoid limb of each End Site-carrying joint (`[joint] -> limb`),
-/// or `None` when the tree is not humanoid. `thickness[j]`, when known (the
-/// tracker's capsule radius of joint `j`'s link, mm), tells the head from
-/// the arms by far the most surely: it is about twice as thick.
+/// or `None` when the tree is not humanoid. `thickness[j]`, when known (for
+/// a leaf joint `j`, the median radius of the tracker's capsules along its
+/// limb, mm), tells the head from the arms by far the most surely: it is
+/// about twice as thick.
 pub fn humanoid_limbs(motion: &Motion, thickness: Option<&[f64]>) -> Option<Vec<(usize, Limb)>> {
     let nj = motion.joints.len();
     let nt = motion.frame_count();

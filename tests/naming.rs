@@ -202,7 +202,13 @@ fn real_motions_get_humanoid_names_with_left_and_right() {
     // phase 0 went from hands 14 to 28 voxels off to within 3. With the
     // growth probe's capsules measured where the body persists
     // (`TrackParams::grow_persistent_share`): 6, 9, 7 and 6 (28 of 40).
-    // The bound is on all four phases: 7 in 10 runs.
+    // With a leaf's thickness the median along its limb rather than its
+    // tip capsule's, 31 of 40; with every shape measured where the body
+    // persists (`TrackParams::persistent_share` 0.5, which cuts the
+    // real-motion report's end-effector error from 2.35 to 1.97 voxels)
+    // 28 of 40, where the tip capsule's thickness gave 23: a hand capsule
+    // stretched over a sweep looked like a head. The bound is on all four
+    // phases: 7 in 10 runs.
     if tried < files.len() * shifts.len() {
         // The excerpts of tests/data are other, shorter windows of four of
         // the files: the count is checked on the ten of ../shared only.

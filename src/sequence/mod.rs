@@ -362,7 +362,7 @@ impl crate::options::Options for SequenceParams {
             OptionSpec {
                 key: "track_persistent_share",
                 values: "a number in [0, 1)",
-                help: "pass 4: measure each capsule only on the voxels where the body persists in its joint's frame in this share of frames (0 off); 0.5 fits closer on real motions but grows more limbs",
+                help: "pass 4: measure each capsule only on the voxels where the body persists in its joint's frame in this share of frames (0: every voxel)",
                 cli: true,
                 get: |p| show(tracker_or_default(p).persistent_share),
                 set: |p, v| {
@@ -581,22 +581,43 @@ pub fn model_and_motion_observed(
         Some(t) => t.motion.clone(),
         None => initial.clone(),
     };
-    // Each joint's distal thickness: the radius of its capsule that reaches
-    // farthest from it (a head ends thick, a hand thin, whatever the link
-    // takes in on its way).
+    // Each leaf's thickness: the median of the mean radii of the capsules
+    // along its limb (the leaf's joint and its ancestors up to the first
+    // branching joint). A head is thick all along, an arm thin; one
+    // capsule stretched over whatever its link takes in (a hand's, over
+    // a sweep) does not decide.
     let thickness: Option<Vec<f64>> = tracked.as_ref().map(|t| {
-        let mut far = vec![(f64::NEG_INFINITY, 0.0f64); t.motion.joints.len()];
-        for c in &t.model.capsules {
-            let reach = nalgebra::Vector3::from(c.a)
-                .norm()
-                .max(nalgebra::Vector3::from(c.b).norm());
-            if let Some(x) = far.get_mut(c.joint) {
-                if reach > x.0 {
-                    *x = (reach, c.ra.max(c.rb));
-                }
+        let joints = &t.motion.joints;
+        let mut children = vec![0usize; joints.len()];
+        for j in joints {
+            if let Some(p) = j.parent {
+                children[p] += 1;
             }
         }
-        far.into_iter().map(|x| x.1).collect()
+        let mut radii: Vec<Vec<f64>> = vec![Vec::new(); joints.len()];
+        for c in &t.model.capsules {
+            if let Some(r) = radii.get_mut(c.joint) {
+                r.push(0.5 * (c.ra + c.rb));
+            }
+        }
+        (0..joints.len())
+            .map(|leaf| {
+                let mut along: Vec<f64> = Vec::new();
+                let mut j = leaf;
+                loop {
+                    along.extend(&radii[j]);
+                    match joints[j].parent {
+                        Some(p) if children[p] == 1 && joints[p].parent.is_some() => j = p,
+                        _ => break,
+                    }
+                }
+                if along.is_empty() {
+                    return 0.0;
+                }
+                along.sort_by(|a, b| a.total_cmp(b));
+                along[along.len() / 2]
+            })
+            .collect()
     });
     crate::naming::apply(&mut raw, params.naming, thickness.as_deref());
     if params.rest_pose == crate::sequence::motion::RestPose::Mean {

@@ -156,14 +156,17 @@ pub struct TrackParams {
     /// ([`measure_shapes_with`]), so that a limb the model lacks, swinging
     /// past a segment (a runner's forearm past the trunk), does not stretch
     /// the segment's capsules across its sweep; a segment that would lose
-    /// more than half its voxels keeps them all. Default 0 (off): on the
-    /// real-motion report 0.5 gives a mean leaf error of 1.92 voxels
-    /// instead of 2.43 (worst clip 5.79 instead of 6.05), key joints 3.26
-    /// instead of 3.52 and the joint count within one of the truth in 28
-    /// clips of 50 instead of 27, but the humanoid naming fails on 4 files
-    /// of 10 instead of 2 and two held-arm and saved-model tests leave
-    /// their bars.
-    #[serde(default)]
+    /// more than half its voxels keeps them all. Default 0.5: over the
+    /// four lattice phases of the real-motion report the mean leaf error
+    /// went from 2.35 voxels (0, every voxel) to 1.97 (at 0, 5, 10 and 15
+    /// mm: 1.81, 2.06, 1.92, 2.10), key joints 3.50 to 3.35, the End Sites
+    /// right in 131 runs of 200 instead of 120; the presets' mean worst
+    /// end effector over 36 runs at the four phases 0.87, 1.22, 2.16 and
+    /// 1.80 voxels instead of 1.07, 1.31, 3.34 and 1.76. (Until the
+    /// humanoid naming took a limb's thickness as the median along it
+    /// rather than its tip capsule's, this cost the naming 5 of 40 runs:
+    /// one stretched hand capsule looked like a head.)
+    #[serde(default = "default_persistent_share")]
     pub persistent_share: f64,
     /// The last step ([`refine_on_persistent_shapes`]): once the model's
     /// tree is final, the shapes are measured again only on the voxels
@@ -173,7 +176,7 @@ pub struct TrackParams {
     /// the real-motion report the mean leaf error falls from 2.43 to 2.15
     /// voxels (worst clip 6.05 to 5.67), every clip's tree unchanged (the
     /// End Sites alone, without refining the poses: 2.23).
-    #[serde(default = "default_refine_persistent_share")]
+    #[serde(default = "default_persistent_share")]
     pub refine_persistent_share: f64,
     /// The copy of the model that finds the limbs it lacks
     /// ([`limbs::grow_missing_limbs`]) has its capsules measured only
@@ -188,7 +191,7 @@ pub struct TrackParams {
     /// within one of the truth in 105 of 200 runs instead of 99, but the
     /// End Sites right in 120 instead of 127; on the presets at four
     /// phases the goals are met as often as before (7, 7, 7 and 9 of 36).
-    #[serde(default = "default_refine_persistent_share")]
+    #[serde(default = "default_persistent_share")]
     pub grow_persistent_share: f64,
 }
 
@@ -200,7 +203,7 @@ fn default_min_limb_share() -> f64 {
     0.15
 }
 
-fn default_refine_persistent_share() -> f64 {
+fn default_persistent_share() -> f64 {
     0.5
 }
 
@@ -219,9 +222,9 @@ impl Default for TrackParams {
             functional_centres: true,
             join_branch_points: false,
             regrow_limbs: true,
-            persistent_share: 0.0,
-            refine_persistent_share: default_refine_persistent_share(),
-            grow_persistent_share: default_refine_persistent_share(),
+            persistent_share: default_persistent_share(),
+            refine_persistent_share: default_persistent_share(),
+            grow_persistent_share: default_persistent_share(),
         }
     }
 }

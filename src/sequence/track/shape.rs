@@ -313,11 +313,86 @@ pub(super) struct Occupancy {
     reach: Vec<f64>,
     /// Per joint: cell -> (last frame counted, frames occupied), within
     /// the joint's reach.
-    cells: Vec<std::collections::HashMap<[i64; 3], (usize, usize)>>,
+    cells: Vec<CellCounts>,
     /// The same beyond the reach, from the joint's own voxels of one round
     /// ([`Occupancy::add_beyond_reach`]).
     beyond: std::collections::HashMap<[i64; 3], (usize, usize)>,
     need: f64,
+}
+
+/// Per cell of a joint's rest frame within its reach: the last frame
+/// counted and the frames occupied. A dense cube of cells when it is small
+/// enough (every lookup an index), else a map.
+enum CellCounts {
+    Dense {
+        /// Cells from the joint to the cube's face: keys in `[-half, half)`.
+        half: i64,
+        counts: Vec<(u32, u32)>,
+    },
+    Sparse(std::collections::HashMap<[i64; 3], (usize, usize)>),
+}
+
+/// A joint's dense cube holds at most this many cells (8 bytes each).
+const MAX_DENSE_CELLS: usize = 1 << 21;
+
+impl CellCounts {
+    fn new(reach: f64, cell: f64) -> CellCounts {
+        let half = (reach / cell).ceil() as i64 + 1;
+        let side = (2 * half) as usize;
+        if half > 0 && side.checked_pow(3).is_some_and(|n| n <= MAX_DENSE_CELLS) {
+            CellCounts::Dense {
+                half,
+                counts: vec![(u32::MAX, 0); side * side * side],
+            }
+        } else {
+            CellCounts::Sparse(std::collections::HashMap::new())
+        }
+    }
+
+    fn index(half: i64, k: &[i64; 3]) -> Option<usize> {
+        let side = 2 * half;
+        let mut i = 0i64;
+        for &c in k {
+            let c = c + half;
+            if !(0..side).contains(&c) {
+                return None;
+            }
+            i = i * side + c;
+        }
+        Some(i as usize)
+    }
+
+    /// Counts cell `k` for frame `f` (once per frame).
+    fn mark(&mut self, k: [i64; 3], f: usize) {
+        match self {
+            CellCounts::Dense { half, counts } => {
+                if let Some(i) = Self::index(*half, &k) {
+                    let e = &mut counts[i];
+                    if e.0 != f as u32 {
+                        *e = (f as u32, e.1 + 1);
+                    }
+                } else {
+                    debug_assert!(false, "a cell within reach lies in the cube");
+                }
+            }
+            CellCounts::Sparse(map) => {
+                let e = map.entry(k).or_insert((usize::MAX, 0));
+                if e.0 != f {
+                    *e = (f, e.1 + 1);
+                }
+            }
+        }
+    }
+
+    /// Frames that occupied cell `k`.
+    fn frames(&self, k: &[i64; 3]) -> usize {
+        match self {
+            CellCounts::Dense { half, counts } => {
+                Self::index(*half, k).map_or(0, |i| counts[i].1 as usize)
+            }
+            CellCounts::Sparse(map) => map.get(k).map_or(0, |e| e.1),
+        }
+    }
 }
 
 impl Occupancy {
@@ -345,28 +420,33 @@ impl Occupancy {
                     + pad
             })
             .collect();
-        let mut cells = vec![std::collections::HashMap::new(); nj];
-        let mut observed = 0usize;
-        for (fi, &t) in frames.iter().enumerate() {
-            let Some(d) = data[t] else { continue };
-            observed += 1;
-            let world = model.world(&poses[t]);
-            for j in (0..nj).filter(|&j| carriers[j]) {
-                let (p, r2) = (world.positions[j], reach[j] * reach[j]);
-                let inv = world.rotations[j].inverse();
-                for x in &d.points {
-                    if (x - p).norm_squared() > r2 {
-                        continue;
-                    }
-                    let e = cells[j]
-                        .entry(Self::key(cell, &(inv * (x - p))))
-                        .or_insert((usize::MAX, 0));
-                    if e.0 != fi {
-                        *e = (fi, e.1 + 1);
+        let worlds: Vec<_> = frames
+            .iter()
+            .map(|&t| data[t].map(|d| (d, model.world(&poses[t]))))
+            .collect();
+        let observed = worlds.iter().flatten().count();
+        // Joints in parallel, each over the frames in order.
+        let cells: Vec<CellCounts> = (0..nj)
+            .into_par_iter()
+            .map(|j| {
+                let mut counts = CellCounts::new(if carriers[j] { reach[j] } else { 0.0 }, cell);
+                if !carriers[j] {
+                    return counts;
+                }
+                for (fi, w) in worlds.iter().enumerate() {
+                    let Some((d, world)) = w else { continue };
+                    let (p, r2) = (world.positions[j], reach[j] * reach[j]);
+                    let inv = world.rotations[j].inverse();
+                    for x in &d.points {
+                        if (x - p).norm_squared() > r2 {
+                            continue;
+                        }
+                        counts.mark(Self::key(cell, &(inv * (x - p))), fi);
                     }
                 }
-            }
-        }
+                counts
+            })
+            .collect();
         Occupancy {
             cell,
             reach,
@@ -406,13 +486,55 @@ impl Occupancy {
     /// persists (beyond the joint's reach, where its own voxels do:
     /// [`Occupancy::add_beyond_reach`] on `j` first).
     fn persists(&self, j: usize, x: &Vector3<f64>) -> bool {
-        let cells = if x.norm() > self.reach[j] {
-            &self.beyond
+        let k = Self::key(self.cell, x);
+        let n = if x.norm() > self.reach[j] {
+            self.beyond.get(&k).map_or(0, |e| e.1)
         } else {
-            &self.cells[j]
+            self.cells[j].frames(&k)
         };
-        cells
-            .get(&Self::key(self.cell, x))
-            .is_some_and(|&(_, n)| n as f64 >= self.need)
+        n as f64 >= self.need
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The dense cube and the map count the same frames per cell: each
+    /// frame once, however many of its voxels fall in the cell.
+    #[test]
+    fn dense_and_sparse_cell_counts_agree() {
+        let (reach, cell) = (130.0, 40.0);
+        let mut dense = CellCounts::new(reach, cell);
+        assert!(matches!(dense, CellCounts::Dense { .. }));
+        let mut sparse = CellCounts::Sparse(std::collections::HashMap::new());
+        let key = |x: Vector3<f64>| Occupancy::key(cell, &x);
+        // Points within the reach, frame by frame (ascending, as counted).
+        let mut marks = Vec::new();
+        for f in 0..5usize {
+            for k in 0..40 {
+                let t = (k * 7 + f * 3) as f64;
+                let x = Vector3::new(
+                    reach * (t * 0.37).sin(),
+                    reach * (t * 0.11).cos(),
+                    0.3 * reach * (t * 0.5).sin(),
+                ) * 0.57;
+                assert!(x.norm() <= reach);
+                marks.push((key(x), f));
+            }
+        }
+        for (k, f) in &marks {
+            dense.mark(*k, *f);
+            sparse.mark(*k, *f);
+        }
+        for (k, _) in &marks {
+            assert_eq!(dense.frames(k), sparse.frames(k), "cell {k:?}");
+            assert!((1..=5).contains(&dense.frames(k)));
+        }
+        // A cell no voxel fell in, and one outside the cube, count none.
+        assert_eq!(dense.frames(&[3, -3, 3]), sparse.frames(&[3, -3, 3]));
+        assert_eq!(dense.frames(&[1000, 0, 0]), 0);
+        // A cube too large for memory falls back on the map.
+        assert!(matches!(CellCounts::new(1e6, 1.0), CellCounts::Sparse(_)));
     }
 }

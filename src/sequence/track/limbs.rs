@@ -896,7 +896,11 @@ pub fn split_bent_links(
                 }
                 let da = direction_about(&near, &zero, &d0);
                 let p = da * (u * len);
-                let db = direction_about(&far, &p, &da);
+                // The far ray points where its voxels are (a foot
+                // beyond an ankle lies across the shin: `da` cannot tell
+                // its toe from its heel).
+                let towards = far.iter().map(|y| y - p).sum::<Vector3<f64>>();
+                let db = direction_about(&far, &p, &towards);
                 var.push(radial_variance(pts, &da, Some((p, db))));
                 bend.push(da.angle(&db).to_degrees());
                 at.push(p);
@@ -1653,6 +1657,65 @@ mod tests {
             0
         );
         assert_eq!(m2, straight);
+    }
+
+    /// A foot link whose joint sits above the ankle (the shin's lower end,
+    /// then the foot across it): the split puts a joint below the link's
+    /// joint and the new End Site at the toe. (The foot's axis is oriented
+    /// by its voxels, not by the shin's direction, which it lies across;
+    /// this scene's far voxels point along the shin's too, so it does not
+    /// tell the two orientations apart: a real clip's foot did.)
+    #[test]
+    fn a_foot_across_its_link_gets_its_end_site_at_the_toe() {
+        let toe = [0.0, -40.0, 150.0];
+        let mut truth = model();
+        truth.joints.truncate(2);
+        truth.joints[1].end_site = Some(toe);
+        truth.capsules = vec![
+            cap(0, [0.0, -150.0, 0.0], [0.0, 150.0, 0.0], 65.0),
+            cap(1, [0.0; 3], [0.0, -90.0, 0.0], 30.0),
+            cap(1, [0.0, -90.0, 0.0], toe, 30.0),
+        ];
+        let frames: Vec<usize> = (0..5).collect();
+        let poses_truth: Vec<Pose> = frames
+            .iter()
+            .map(|&t| {
+                let mut p = Pose::rest(2, Vector3::zeros());
+                p.local[1] = UnitQuaternion::from_axis_angle(
+                    &Vector3::x_axis(),
+                    (8.0 * t as f64 - 16.0).to_radians(),
+                );
+                p
+            })
+            .collect();
+        let vols: Vec<PointVolume> = poses_truth
+            .iter()
+            .map(|p| voxelise(&truth, p, &[0, 1, 2]))
+            .collect();
+        let data: Vec<_> = vols.iter().map(|v| surface_data(v, |x| x)).collect();
+        let data: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        // The model: one straight link from the joint to the toe.
+        let mut m = truth.clone();
+        m.capsules = vec![
+            cap(0, [0.0, -150.0, 0.0], [0.0, 150.0, 0.0], 65.0),
+            cap(1, [0.0; 3], toe, 45.0),
+        ];
+        let mut poses = poses_truth.clone();
+        let n = split_bent_links(&mut m, &mut poses, &mut [], &data, &frames, false);
+        assert_eq!(n, 1);
+        m.validate().unwrap();
+        let (tip, ankle) = (Vector3::from(toe), Vector3::new(0.0f64, -90.0, 0.0));
+        let cut = Vector3::from(m.joints[2].offset);
+        // Below the joint, towards the ankle.
+        assert!(
+            cut.y < -0.3 * ankle.y.abs() && cut.y > ankle.y - 2.0 * VS,
+            "cut at {cut:?}"
+        );
+        let end = cut + Vector3::from(m.joints[2].end_site.expect("the new leaf's End Site"));
+        assert!(
+            (end - tip).norm() < 2.0 * VS,
+            "End Site at {end:?}, toe {tip:?}"
+        );
     }
 
     /// A forearm folded at a fixed right angle (a runner's), which the

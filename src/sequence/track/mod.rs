@@ -112,10 +112,13 @@ pub struct TrackParams {
     pub grow_limbs: bool,
     /// After the last track, split every leaf link that bends (a missed
     /// elbow or ankle, [`limbs::split_bent_links`]) and track once more;
-    /// default off: on the real-motion report it moved the key joints from
-    /// 4.00 to 3.72 voxels and the leaves from 2.48 to 2.46, but also
-    /// split links that do not bend (joint count within one of the truth in
-    /// 18 clips of 50 instead of 21), at the cost of a third track.
+    /// default off: over the four lattice phases of the real-motion report
+    /// it moves the key joints from 3.34 to 3.15 voxels (elbows 3.86 to
+    /// 3.17), but the end effectors from 2.01 to 2.21 and the joint count
+    /// exact in 25 runs of 200 instead of 38 (within one in 77 instead of
+    /// 111): it also splits links whose joint sits off the bend (a foot
+    /// link that starts above the ankle gets a second joint at the
+    /// ankle), at the cost of a third track.
     #[serde(default)]
     pub split_bends: bool,
     /// The same for limbs of a single link only (an arm grown from the

@@ -121,29 +121,15 @@ pub fn track_poses_observed(
                 Some(near),
             )
         };
-        // Two starts whose capsules all lie within a voxel of each other
-        // fall into one basin of the cost: the second fit would repeat the
-        // first (on real motions, where it ran every frame, the two fits
-        // ended within a quarter voxel of each other in all but one frame
-        // of 478), so it runs only when the two best starts differ.
-        let distinct = |a: &Pose, b: &Pose| {
-            let reach = d.voxel_size * d.voxel_size;
-            let (wa, wb) = (model.world(a), model.world(b));
-            model
-                .capsule_axes(&wa)
-                .iter()
-                .zip(&model.capsule_axes(&wb))
-                .any(|((a0, a1), (b0, b1))| {
-                    (a0 - b0).norm_squared() > reach || (a1 - b1).norm_squared() > reach
-                })
-        };
         let results: Vec<(fit::FitResult, bool)> = match ranked.as_slice() {
-            [(_, a, ra, na), (_, b, rb, nb)] if distinct(a, b) => {
+            [(_, a, ra, na), (_, b, rb, nb)] => {
                 let (x, y) = rayon::join(|| fit_from(a, na), || fit_from(b, nb));
                 vec![(x, *ra), (y, *rb)]
             }
-            [(_, a, ra, na), ..] => vec![(fit_from(a, na), *ra)],
-            [] => Vec::new(),
+            _ => ranked
+                .iter()
+                .map(|(_, s, r, n)| (fit_from(s, n), *r))
+                .collect(),
         };
         let mut best: Option<(fit::FitResult, bool)> = None;
         for (r, reseed) in results {

@@ -896,11 +896,7 @@ pub fn split_bent_links(
                 }
                 let da = direction_about(&near, &zero, &d0);
                 let p = da * (u * len);
-                // The far ray points where its voxels are (a foot
-                // beyond an ankle lies across the shin: `da` cannot tell
-                // its toe from its heel).
-                let towards = far.iter().map(|y| y - p).sum::<Vector3<f64>>();
-                let db = direction_about(&far, &p, &towards);
+                let db = direction_about(&far, &p, &da);
                 var.push(radial_variance(pts, &da, Some((p, db))));
                 bend.push(da.angle(&db).to_degrees());
                 at.push(p);
@@ -1661,10 +1657,7 @@ mod tests {
 
     /// A foot link whose joint sits above the ankle (the shin's lower end,
     /// then the foot across it): the split puts a joint below the link's
-    /// joint and the new End Site at the toe. (The foot's axis is oriented
-    /// by its voxels, not by the shin's direction, which it lies across;
-    /// this scene's far voxels point along the shin's too, so it does not
-    /// tell the two orientations apart: a real clip's foot did.)
+    /// joint and the new End Site at the toe.
     #[test]
     fn a_foot_across_its_link_gets_its_end_site_at_the_toe() {
         let toe = [0.0, -40.0, 150.0];

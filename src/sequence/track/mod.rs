@@ -113,12 +113,13 @@ pub struct TrackParams {
     /// After the last track, split every leaf link that bends (a missed
     /// elbow or ankle, [`limbs::split_bent_links`]) and track once more;
     /// default off: over the four lattice phases of the real-motion report
-    /// it moves the key joints from 3.34 to 3.15 voxels (elbows 3.86 to
-    /// 3.17), but the end effectors from 2.01 to 2.21 and the joint count
-    /// exact in 25 runs of 200 instead of 38 (within one in 77 instead of
-    /// 111): it also splits links whose joint sits off the bend (a foot
-    /// link that starts above the ankle gets a second joint at the
-    /// ankle), at the cost of a third track.
+    /// (December 24, 2026) it moved the key joints from 3.35 to 3.21
+    /// voxels (elbows 3.94 to 3.40) and the end effectors from 1.97 to
+    /// 1.98, but the joint count was exact in 35 runs of 200 instead of 37
+    /// (within one in 98 instead of 103): it also splits links whose joint
+    /// sits off the bend (a foot link that starts above the ankle gets a
+    /// second joint at the ankle, and `cmu_14_19_laugh`'s re-tracked foot
+    /// then pointed its toe at the heel), at the cost of a third track.
     #[serde(default)]
     pub split_bends: bool,
     /// The same for limbs of a single link only (an arm grown from the

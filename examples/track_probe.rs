@@ -75,14 +75,17 @@ fn main() {
             t.parent, t.is_leaf, t.mean_length, t.joints, t.support, t.root_body
         );
     }
-    println!(
-        "  tracked joints: {:?}",
-        tr.model
-            .joints
-            .iter()
-            .map(|j| j.name.as_str())
-            .collect::<Vec<_>>()
-    );
+    for j in &tr.model.joints {
+        let parent = j.parent.map_or("-", |p| tr.model.joints[p].name.as_str());
+        let len = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        println!(
+            "  joint {:>10} parent {:>10} offset {:6.1} end site {}",
+            j.name,
+            parent,
+            len(j.offset),
+            j.end_site.map_or("-".into(), |e| format!("{:.1}", len(e)))
+        );
+    }
     for c in &tr.model.capsules {
         println!(
             "  capsule on {:>8}: len {:6.1} ra {:5.1} rb {:5.1}",
@@ -154,6 +157,37 @@ fn main() {
             b / n as f64
         );
     }
+    print_inner_joint_errors(&s, &sol.raw, vs);
+}
+
+/// Mean distance (voxels) of each inner joint of the truth (one with
+/// children, the root left out) from the nearest joint of the tracked
+/// motion: how far the model's articulations sit from the body's.
+fn print_inner_joint_errors(s: &voxkin::synth::Subject, m: &Motion, vs: f64) {
+    let children = s.children();
+    let n = m.frame_count();
+    let inner: Vec<usize> = (0..s.joints.len())
+        .filter(|&j| s.joints[j].parent.is_some() && !children[j].is_empty())
+        .collect();
+    let mut sum = vec![0.0; inner.len()];
+    for t in 0..n {
+        let truth = s.joint_positions(t);
+        let (pos, _) = m.world_positions(t);
+        for (k, &j) in inner.iter().enumerate() {
+            let x = Vector3::from(truth[j]);
+            sum[k] += pos
+                .iter()
+                .map(|p| (Vector3::from(*p) - x).norm())
+                .fold(f64::INFINITY, f64::min)
+                / vs;
+        }
+    }
+    let line: Vec<String> = inner
+        .iter()
+        .zip(&sum)
+        .map(|(&j, e)| format!("{} {:.2}", s.joints[j].name, e / n as f64))
+        .collect();
+    println!("  inner joints: {}", line.join(", "));
 }
 
 /// With `VK_POS=t`: the truth's joints and the tracked motion's joints and

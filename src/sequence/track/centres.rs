@@ -6,7 +6,8 @@
 //! joint, wherever the model first put it. Per sampled frame, the surface
 //! voxels nearest the segment's capsules (its joint regions, the first 25 %
 //! and the last 15 % of its length, left out) give an axis line independent of the
-//! joint: centroid `o_t` and principal direction `d_t`, carried into the
+//! joint: the axis of the tube they form (`tube_axis`: a point `o_t` and
+//! direction `d_t`), carried into the
 //! rest frame of the joint's nearest trustworthy ancestor (the root, or an
 //! elongated segment: not a short link such as a pelvis drawn from the
 //! waist to the crotch, whose tracked rotation follows whatever voxels it
@@ -69,26 +70,78 @@ struct Line {
     dir: Vector3<f64>,
 }
 
-/// Principal line of `pts` (centroid, unit direction), if they are spread
-/// along one direction.
-fn principal_line(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, Vector3<f64>)> {
-    if pts.len() < 12 {
+/// The axis of a tube whose surface points are `pts`: the line (a point on
+/// it, unit direction) from which their distances vary least, with the
+/// tube's radius, found by Gauss–Newton from the line through `pts`'
+/// centroid along `dir0` (a segment's tracked axis).
+///
+/// Per point, `ρ_i = |(I − d dᵀ)(x_i − p)|` is its distance from the line;
+/// the residual is `ρ_i − R`. With `u_i` the unit vector from the line to
+/// the point and `s_i = d·(x_i − p)` its place along the line (`p` the
+/// points' centroid projected on the line, so that tilt and offset
+/// decouple), a tilt `δd = a e₁ + b e₂` moves `ρ_i` by `−s_i u_i·δd`, an
+/// offset `δp = α e₁ + β e₂` by `−u_i·δp`, and `R` by `−1`. Unlike the
+/// principal direction, this does not need the points to be longer than
+/// wide: a thigh's surface voxels between hip and knee spread about as
+/// much across it as along it (on `cmu_16_36_run` their principal
+/// direction was 52° from the tracked thigh axis on average, the tube's
+/// axis 24°, the shins' 4° and 3°). `None` when the points do not pin a
+/// line down (fewer than 12, or a singular normal matrix).
+fn tube_axis(
+    pts: &[Vector3<f64>],
+    dir0: &Vector3<f64>,
+) -> Option<(Vector3<f64>, Vector3<f64>, f64)> {
+    if pts.len() < 12 || dir0.norm() < 1e-12 {
         return None;
     }
-    let c = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
-    let mut cov = Matrix3::zeros();
-    for p in pts {
-        let d = p - c;
-        cov += d * d.transpose();
+    let n = pts.len() as f64;
+    let centroid = pts.iter().sum::<Vector3<f64>>() / n;
+    let mut d = dir0.normalize();
+    let mut p = centroid;
+    let mut radius = 0.0;
+    for _ in 0..8 {
+        // The pivot: the centroid's foot on the line.
+        p += d * (centroid - p).dot(&d);
+        let e1 = d.cross(&if d.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        });
+        let e1 = e1.normalize();
+        let e2 = d.cross(&e1);
+        let rho: Vec<(f64, f64, Vector3<f64>)> = pts
+            .iter()
+            .map(|x| {
+                let w = x - p;
+                let s = w.dot(&d);
+                let r = w - d * s;
+                let rn = r.norm();
+                let u = if rn > 1e-12 { r / rn } else { e1 };
+                (rn, s, u)
+            })
+            .collect();
+        radius = rho.iter().map(|r| r.0).sum::<f64>() / n;
+        let mut jtj = nalgebra::Matrix5::<f64>::zeros();
+        let mut jtr = nalgebra::Vector5::<f64>::zeros();
+        for &(rn, s, u) in &rho {
+            let (u1, u2) = (u.dot(&e1), u.dot(&e2));
+            let jac = nalgebra::Vector5::new(-s * u1, -s * u2, -u1, -u2, -1.0);
+            jtj += jac * jac.transpose();
+            jtr += jac * (rn - radius);
+        }
+        let step = jtj.cholesky()?.solve(&(-jtr));
+        if !step.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        d = (d + e1 * step[0] + e2 * step[1]).normalize();
+        p += e1 * step[2] + e2 * step[3];
+        let small = step[0].hypot(step[1]) < 1e-4;
+        if small && step[2].hypot(step[3]) < 1e-3 * radius.max(1e-9) {
+            break;
+        }
     }
-    let eig = cov.symmetric_eigen();
-    let mut order = [0usize, 1, 2];
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    // Clearly longer than wide.
-    if eig.eigenvalues[order[0]] < 1.5 * eig.eigenvalues[order[1]] {
-        return None;
-    }
-    Some((c, eig.eigenvectors.column(order[0]).into()))
+    p += d * (centroid - p).dot(&d);
+    Some((p, d, radius))
 }
 
 /// The least-squares meeting point of `lines`, pulled towards `x0` with
@@ -288,7 +341,7 @@ fn centre_round(
                 })
                 .copied()
                 .collect();
-            let Some((c, dir)) = principal_line(&inner) else {
+            let Some((c, dir, _)) = tube_axis(&inner, &span) else {
                 continue;
             };
             for (k, &p) in candidates[j].iter().enumerate() {
@@ -399,6 +452,68 @@ mod tests {
             }
         }
         out
+    }
+
+    /// Principal line of `pts` (centroid, unit direction), if they are spread
+    /// along one direction.
+    fn principal_line(pts: &[Vector3<f64>]) -> Option<(Vector3<f64>, Vector3<f64>)> {
+        if pts.len() < 12 {
+            return None;
+        }
+        let c = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        let mut cov = Matrix3::zeros();
+        for p in pts {
+            let d = p - c;
+            cov += d * d.transpose();
+        }
+        let eig = cov.symmetric_eigen();
+        let mut order = [0usize, 1, 2];
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        // Clearly longer than wide.
+        if eig.eigenvalues[order[0]] < 1.5 * eig.eigenvalues[order[1]] {
+            return None;
+        }
+        Some((c, eig.eigenvectors.column(order[0]).into()))
+    }
+
+    /// A thigh-like tube, shorter than twice its diameter, whose surface
+    /// is only seen over 240° of its circumference (the inner side against
+    /// the other thigh) and on a 20 mm lattice: its principal direction is
+    /// far off the axis, the tube fit started 25° off finds it within 2°
+    /// and within a fifth of a voxel.
+    #[test]
+    fn a_short_fat_tube_gets_its_axis_where_the_principal_direction_fails() {
+        let voxel = 20.0;
+        let axis = Vector3::new(0.2, -1.0, 0.1).normalize();
+        let a = Vector3::new(30.0, 500.0, -40.0);
+        let (len, r) = (160.0, 70.0);
+        let e1 = axis.cross(&Vector3::x()).normalize();
+        let snap = |x: Vector3<f64>| x.map(|c| (c / voxel).round() * voxel);
+        let pts: Vec<Vector3<f64>> = capsule_surface(a, a + axis * len, r, 8.0)
+            .into_iter()
+            // Drop the ring's inner third (and the caps' points beyond the
+            // ends, which `capsule_surface` does not make anyway).
+            .filter(|x| {
+                let w = x - a;
+                let radial = w - axis * w.dot(&axis);
+                radial.normalize().dot(&e1) < 0.5
+            })
+            .map(snap)
+            .collect();
+        let principal = principal_line(&pts).map(|(_, d)| d.angle(&axis).to_degrees());
+        assert!(
+            principal.is_none_or(|deg| deg.min(180.0 - deg) > 20.0),
+            "the principal direction should miss this tube: {principal:?}"
+        );
+        let rot =
+            UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(e1), 25f64.to_radians());
+        let (p, d, radius) = tube_axis(&pts, &(rot * axis)).expect("an axis");
+        let deg = d.angle(&axis).to_degrees();
+        assert!(deg < 2.0, "axis {deg:.2}° off");
+        let w = p - a;
+        let off = (w - axis * w.dot(&axis)).norm();
+        assert!(off < 0.2 * voxel, "axis {off:.1} mm off");
+        assert!((radius - r).abs() < 0.5 * voxel, "radius {radius:.1}");
     }
 
     /// A two-link arm whose elbow truly sits 300 mm below the shoulder,

@@ -484,12 +484,23 @@ fn match_branches(
     assign
 }
 
+/// Share of the shorter of two tracks' frames that they may both be seen
+/// in and still be one identity ([`rejoin_broken_tracks`]).
+const REJOIN_SHARED_SHARE: f64 = 0.05;
+
 /// Step 1b: rejoins broken identities. A limb that moved too far between
 /// two frames starts a new track, so one limb can own several tracks that
-/// never appear in the same frame. Two such tracks with the same parent
-/// and leaf-ness merge when their branches at the frames where one ends
-/// and the other begins are alike (the paper's cost against twice
-/// `new_track_cost`); closest pairs first.
+/// (almost) never appear in the same frame. Two such tracks with the same
+/// parent and leaf-ness merge when their branches at the frames where one
+/// ends and the other begins are alike (the paper's cost against twice
+/// `new_track_cost`); closest pairs first. They may share a few frames
+/// (at most [`REJOIN_SHARED_SHARE`] of the shorter track's): where the
+/// identity changes hands, a frame can match one branch to the old track
+/// and another (a limb's neighbour, a piece of the body) to the new one;
+/// there the merged track keeps the branch of the track seen more often,
+/// and the other branch is left unassigned. (A dancer's trunk split in two
+/// tracks of 91 and 94 frames, sharing one, became two trunks carrying
+/// one arm each.)
 fn rejoin_broken_tracks(frames: &[FrameModel], al: &mut Alignment, new_track_cost: f64) {
     loop {
         let nt = al.live.len();
@@ -514,10 +525,15 @@ fn rejoin_broken_tracks(frames: &[FrameModel], al: &mut Alignment, new_track_cos
             }
         }
         let Some((_, a, b)) = best else { break };
-        // Merge b into a: frames, votes, children.
+        // Merge b into a: frames, votes, children. In a frame both are
+        // seen in, the branch of the track seen more often stays.
+        let b_wins = seen[b].len() > seen[a].len();
         for row in al.assign.iter_mut() {
+            let both = row.contains(&Some(a)) && row.contains(&Some(b));
             for x in row.iter_mut() {
-                if *x == Some(b) {
+                if both && *x == Some(if b_wins { a } else { b }) {
+                    *x = None;
+                } else if *x == Some(b) {
                     *x = Some(a);
                 }
             }
@@ -535,19 +551,24 @@ fn rejoin_broken_tracks(frames: &[FrameModel], al: &mut Alignment, new_track_cos
 }
 
 /// The paper's matching cost between two tracks' observations closest in
-/// time (`(frame, branch)` lists); `None` when they share a frame.
+/// time (`(frame, branch)` lists) outside the frames they share; `None`
+/// when they share more than [`REJOIN_SHARED_SHARE`] of the shorter
+/// one's frames.
 fn handover_cost(
     frames: &[FrameModel],
     seen_a: &[(usize, usize)],
     seen_b: &[(usize, usize)],
 ) -> Option<f64> {
     let ta: HashSet<usize> = seen_a.iter().map(|x| x.0).collect();
-    if seen_b.iter().any(|x| ta.contains(&x.0)) {
+    let tb: HashSet<usize> = seen_b.iter().map(|x| x.0).collect();
+    let shared = tb.intersection(&ta).count();
+    let shorter = ta.len().min(tb.len());
+    if shared as f64 > REJOIN_SHARED_SHARE * shorter as f64 || shared == shorter {
         return None;
     }
     let (mut gap, mut pair) = (usize::MAX, ((0, 0), (0, 0)));
-    for &x in seen_a {
-        for &y in seen_b {
+    for &x in seen_a.iter().filter(|x| !tb.contains(&x.0)) {
+        for &y in seen_b.iter().filter(|y| !ta.contains(&y.0)) {
             let g = x.0.abs_diff(y.0);
             if g < gap {
                 gap = g;
@@ -1266,6 +1287,55 @@ mod tests {
         rejoin_broken_tracks(&frames, &mut al, 2.0);
         assert_eq!(al.observations(0).len(), 1);
         assert_eq!(al.observations(2).len(), 1);
+    }
+
+    #[test]
+    fn a_limb_handed_over_in_a_shared_frame_is_rejoined() {
+        // The up limb swings forward at frame 20, where its old track also
+        // matches a stray branch next to where it was: the two tracks share
+        // that one frame of 21 each. They are one identity; in the shared
+        // frame the merged track keeps one branch and the other is left
+        // unassigned.
+        let fwd = [0.0, 0.0, 500.0];
+        let stray = [30.0, 480.0, 0.0];
+        let frames: Vec<FrameModel> = (0..=40)
+            .map(|t| match t {
+                0..=19 => star(&[UP, LEFT]),
+                20 => star(&[stray, LEFT, fwd]),
+                _ => star(&[fwd, LEFT]),
+            })
+            .collect();
+        let mut al = align(&frames, 2.0);
+        assert_eq!(al.live.len(), 3, "a new track at the jump");
+        let (old, new) = (al.assign[0][0].unwrap(), al.assign[20][2].unwrap());
+        assert_ne!(old, new);
+        assert_eq!(
+            al.assign[20][0],
+            Some(old),
+            "the stray branch keeps the old track"
+        );
+        rejoin_broken_tracks(&frames, &mut al, 2.0);
+        let limb = al.assign[0][0].unwrap();
+        assert_eq!(al.assign[40][0], Some(limb), "{:?}", al.assign);
+        assert_eq!(al.observations(limb).len(), 41);
+        let at_handover: Vec<_> = al.assign[20].iter().filter(|x| **x == Some(limb)).collect();
+        assert_eq!(at_handover.len(), 1, "one branch per track and frame");
+        // Sharing more than a few frames is two limbs, not one.
+        let frames: Vec<FrameModel> = (0..=40)
+            .map(|t| match t {
+                0..=17 => star(&[UP, LEFT]),
+                18..=20 => star(&[stray, LEFT, fwd]),
+                _ => star(&[fwd, LEFT]),
+            })
+            .collect();
+        let mut al = align(&frames, 2.0);
+        let (old, new) = (al.assign[0][0].unwrap(), al.assign[40][0].unwrap());
+        rejoin_broken_tracks(&frames, &mut al, 2.0);
+        assert_ne!(
+            al.assign[0][0], al.assign[40][0],
+            "{old} {new}: {:?}",
+            al.assign
+        );
     }
 
     #[test]

@@ -485,7 +485,9 @@ fn match_branches(
 }
 
 /// Share of the shorter of two tracks' frames that they may both be seen
-/// in and still be one identity ([`rejoin_broken_tracks`]).
+/// in and still be one identity ([`rejoin_broken_tracks`]). (On the
+/// real-motion report over four lattice phases, 0.1 gave a mean leaf
+/// error of 1.89 voxels where 0.05 gives 1.83, worst clip 6.42 and 5.90.)
 const REJOIN_SHARED_SHARE: f64 = 0.05;
 
 /// Step 1b: rejoins broken identities. A limb that moved too far between

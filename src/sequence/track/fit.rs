@@ -587,8 +587,22 @@ fn prior_targets(
     g
 }
 
-/// Builds the Gauss–Newton system at `pose`: returns (H, -gradient, total
-/// cost) over the data term and the prior.
+/// The Gauss–Newton system of the fit at one pose.
+struct Linearised {
+    /// `J^T W J` (with the prior's diagonal).
+    h: DMatrix<f64>,
+    /// `-J^T W r` (with the prior's pull).
+    b: DVector<f64>,
+    /// Total cost: the data term's and the prior's.
+    cost: f64,
+    /// The data term alone (mean robust cost per term, as [`data_cost`]).
+    data_cost: f64,
+    /// The share of terms within one voxel of the model's surface.
+    coverage: f64,
+}
+
+/// Builds the Gauss–Newton system at `pose` over the data term and the
+/// prior.
 fn linearise(
     model: &BodyModel,
     chains: &[Vec<usize>],
@@ -597,7 +611,7 @@ fn linearise(
     prior: Option<&Pose>,
     params: &FitParams,
     cands: &mut Candidates,
-) -> (DMatrix<f64>, DVector<f64>, f64) {
+) -> Linearised {
     let nj = model.joints.len();
     let np = 3 + 3 * nj;
     let world = model.world(pose);
@@ -614,7 +628,7 @@ fn linearise(
     // O(chain^2).
     let mut moments = vec![Matrix6::<f64>::zeros(); nj];
     let mut forces = vec![Vector6::<f64>::zeros(); nj];
-    let mut cost = 0.0;
+    let (mut cost, mut covered) = (0.0, 0.0);
     cands.refresh(&ax, &data.points);
     let near: Vec<(f64, usize, Vector3<f64>)> = data
         .points
@@ -639,6 +653,9 @@ fn linearise(
         let r = residuals[i];
         let rr = r * r;
         cost += wt * rr / (1.0 + rr / s2);
+        if r.abs() <= 1.0 {
+            covered += wt;
+        }
         if dist < 1e-9 {
             continue;
         }
@@ -707,6 +724,7 @@ fn linearise(
     h /= n;
     b /= n;
     cost /= n;
+    let data_cost = cost;
     if let Some(prior) = prior {
         let g = prior_targets(pose, &world, prior, model);
         for (blk, gv) in g.iter().enumerate() {
@@ -722,7 +740,13 @@ fn linearise(
             cost += lam * gv.norm_squared();
         }
     }
-    (h, b, cost)
+    Linearised {
+        h,
+        b,
+        cost,
+        data_cost,
+        coverage: covered / n,
+    }
 }
 
 /// Applies a step to `pose`.
@@ -822,30 +846,29 @@ pub fn fit_pose_knowing(
     if let Some(known) = start_nearest {
         cands.refresh_knowing(&axes(model, &model.world(&pose)), &data.points, Some(known));
     }
-    let (mut h, mut b, mut cost) = linearise(model, chains, &pose, data, prior, params, &mut cands);
+    let mut lin = linearise(model, chains, &pose, data, prior, params, &mut cands);
     let mut mu = 1e-4;
     while iterations < params.max_iterations {
         iterations += 1;
-        let mut damped = h.clone();
+        let mut damped = lin.h.clone();
         for i in 0..damped.nrows() {
-            damped[(i, i)] += mu * (h[(i, i)] + 1e-6);
+            damped[(i, i)] += mu * (lin.h[(i, i)] + 1e-6);
         }
         let Some(chol) = damped.cholesky() else {
             mu *= 10.0;
             continue;
         };
-        let step = chol.solve(&b);
+        let step = chol.solve(&lin.b);
         let trial = apply(model, &pose, &step);
         // The trial's linearisation carries its cost: one pass over the
         // voxels per iteration.
-        let (th, tb, trial_cost) =
-            linearise(model, chains, &trial, data, prior, params, &mut cands);
-        if trial_cost < cost {
-            let gain = cost - trial_cost;
+        let trial_lin = linearise(model, chains, &trial, data, prior, params, &mut cands);
+        if trial_lin.cost < lin.cost {
+            let gain = lin.cost - trial_lin.cost;
             pose = trial;
-            (h, b, cost) = (th, tb, trial_cost);
+            lin = trial_lin;
             mu = (mu / 3.0).max(1e-7);
-            if gain < 1e-4 * cost.max(1e-9) || step.norm() < 1e-6 {
+            if gain < 1e-4 * lin.cost.max(1e-9) || step.norm() < 1e-6 {
                 break;
             }
         } else {
@@ -856,21 +879,11 @@ pub fn fit_pose_knowing(
         }
     }
     // The data term alone at the fitted pose, and its coverage.
-    let ax = axes(model, &model.world(&pose));
-    cands.refresh(&ax, &data.points);
-    let inv = 1.0 / data.voxel_size;
-    let r: Vec<f64> = data
-        .points
-        .iter()
-        .enumerate()
-        .map(|(i, x)| cands.nearest(i, x, &ax).0 * inv)
-        .collect();
-    let (cost, coverage) =
-        cost_and_coverage(&r, data, params.sigma_voxels, params.ray_tolerance_voxels);
+    // (kept from its linearisation, which summed them in the same order).
     FitResult {
         pose,
-        cost,
-        coverage,
+        cost: lin.data_cost,
+        coverage: lin.coverage,
         iterations,
     }
 }
@@ -1175,7 +1188,8 @@ mod tests {
         let (model, chains, data, pose) = chain(false);
         let params = FitParams::default();
         let mut cands = Candidates::new(CANDIDATE_MARGIN_VOXELS * data.voxel_size);
-        let (h, b, cost) = linearise(&model, &chains, &pose, &data, None, &params, &mut cands);
+        let lin = linearise(&model, &chains, &pose, &data, None, &params, &mut cands);
+        let (h, b, cost) = (lin.h, lin.b, lin.cost);
         let cost_at = |step: &DVector<f64>| {
             let p = apply(&model, &pose, step);
             data_cost(
@@ -1185,9 +1199,15 @@ mod tests {
                 params.sigma_voxels,
                 params.ray_tolerance_voxels,
             )
-            .0
         };
-        assert!((cost - cost_at(&DVector::zeros(12))).abs() < 1e-12);
+        // Without a prior the total is the data term, and the data term
+        // and coverage it keeps are `data_cost`'s (to the last bit: a fit
+        // reports them from its last linearisation).
+        let (cost0, coverage0) = cost_at(&DVector::zeros(12));
+        assert!((cost - cost0).abs() < 1e-12);
+        assert_eq!(lin.data_cost, cost0);
+        assert_eq!(lin.coverage, coverage0);
+        let cost_at = |step: &DVector<f64>| cost_at(step).0;
         for k in 0..12 {
             let eps = if k < 3 { 1e-4 } else { 1e-6 };
             let mut e = DVector::zeros(12);

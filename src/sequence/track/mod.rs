@@ -35,9 +35,9 @@
 //!    every joint of a limb segment moves to its functional centre, where
 //!    the segment's own axis lines meet in its parent's frame over the
 //!    first track ([`centres`]); the shapes are re-measured and the
-//!    sequence re-tracked. Optionally
-//!    ([`TrackParams::split_bends`]) a leaf link that bends gets the joint
-//!    the model missed, and the sequence is tracked once more.
+//!    sequence re-tracked. Then ([`TrackParams::split_bends`]) a leaf
+//!    link that bends gets the joint the model missed, and the sequence is
+//!    tracked once more.
 //! 5. **Limbs seen only now** ([`TrackParams::regrow_limbs`]): the
 //!    unexplained pieces are looked for once more on the last track (a
 //!    forearm folded on an arm that step 3 grew), and the sequence is
@@ -112,15 +112,21 @@ pub struct TrackParams {
     pub grow_limbs: bool,
     /// After the last track, split every leaf link that bends (a missed
     /// elbow or ankle, [`limbs::split_bent_links`]) and track once more;
-    /// default off: over the four lattice phases of the real-motion report
-    /// (December 24, 2026) it moved the key joints from 3.35 to 3.21
-    /// voxels (elbows 3.94 to 3.40) and the end effectors from 1.97 to
-    /// 1.98, but the joint count was exact in 35 runs of 200 instead of 37
-    /// (within one in 98 instead of 103): it also splits links whose joint
-    /// sits off the bend (a foot link that starts above the ankle gets a
-    /// second joint at the ankle, and `cmu_14_19_laugh`'s re-tracked foot
-    /// then pointed its toe at the heel), at the cost of a third track.
-    #[serde(default)]
+    /// default on. Over the four lattice phases of the real-motion report
+    /// (December 25, 2026) it moved the key joints from 3.36 to 3.19
+    /// voxels (elbows 3.97 to 3.31, knees 1.84 to 1.79), the joint count
+    /// exact in 42 runs of 200 instead of 36 (within one in 103 instead of
+    /// 106), the End Sites right in 131 instead of 128, and the end
+    /// effectors from 1.83 to 1.88 voxels (noise level); the presets met
+    /// their goals as often (9, 11, 10 and 10 runs of 36 at the four
+    /// phases). On the Pose2Sim capture the leaves went from 8 to 10 (two
+    /// more limbs grown after the re-track; hands and feet 3.36 voxels
+    /// from the keypoints instead of 3.37). When it was first measured
+    /// (December 24, before the functional centres fitted tubes) it also
+    /// split links whose joint sat off the bend (a foot link starting above
+    /// the ankle got a second joint at the ankle) and was off by default.
+    /// It costs a third track when a link splits.
+    #[serde(default = "default_true")]
     pub split_bends: bool,
     /// The same for limbs of a single link only (an arm grown from the
     /// chest, shoulder to hand, lacks its elbow); default on.
@@ -221,7 +227,7 @@ impl Default for TrackParams {
             refine_shapes: true,
             min_limb_share: default_min_limb_share(),
             grow_limbs: true,
-            split_bends: false,
+            split_bends: true,
             split_lone_limbs: true,
             functional_centres: true,
             join_branch_points: false,

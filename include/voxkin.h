@@ -240,7 +240,7 @@ enum voxkin_status voxkin_sequence_new(double fps, double cutoff_hz, struct voxk
 // orientation), pass 2's "new_track_cost", "min_support",
 // "bandwidth", "min_peak_mass", "min_joint_rotation_deg", and pass 4's
 // "track_sigma", "track_ray_tolerance", "track_min_limb_share",
-// "track_grow_limbs", "track_persistent_share",
+// "track_grow_limbs", "track_split_bends", "track_persistent_share",
 // "track_refine_persistent_share", "track_grow_persistent_share"
 // (refused while "track" is off); `voxkin_options_describe("sequence", ...)` lists them with their
 // values, defaults and help. An unreadable body model is

@@ -671,6 +671,8 @@ fn tracker_flags_tune_pass_4_and_bad_ones_are_refused() {
         "0.5",
         "--track-grow-limbs",
         "off",
+        "--track-split-bends",
+        "off",
         "--track-ray-tolerance",
         "off",
         "--track-sigma",

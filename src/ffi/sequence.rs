@@ -86,7 +86,7 @@ pub unsafe extern "C" fn voxkin_sequence_new(
 /// orientation), pass 2's "new_track_cost", "min_support",
 /// "bandwidth", "min_peak_mass", "min_joint_rotation_deg", and pass 4's
 /// "track_sigma", "track_ray_tolerance", "track_min_limb_share",
-/// "track_grow_limbs", "track_persistent_share",
+/// "track_grow_limbs", "track_split_bends", "track_persistent_share",
 /// "track_refine_persistent_share", "track_grow_persistent_share"
 /// (refused while "track" is off); `voxkin_options_describe("sequence", ...)` lists them with their
 /// values, defaults and help. An unreadable body model is

@@ -360,6 +360,17 @@ impl crate::options::Options for SequenceParams {
                 },
             },
             OptionSpec {
+                key: "track_split_bends",
+                values: "on | off",
+                help: "pass 4: after the last track, give every leaf link that bends the joint the model missed (an elbow, an ankle) and track once more",
+                cli: true,
+                get: |p| on_off(tracker_or_default(p).split_bends),
+                set: |p, v| {
+                    tracker(p)?.split_bends = switch(v)?;
+                    Ok(())
+                },
+            },
+            OptionSpec {
                 key: "track_persistent_share",
                 values: "a number in [0, 1)",
                 help: "pass 4: measure each capsule only on the voxels where the body persists in its joint's frame in this share of frames (0: every voxel)",
@@ -901,6 +912,7 @@ mod tests {
         p.set_option("track_ray_tolerance", "off").unwrap();
         p.set_option("track_min_limb_share", "0").unwrap();
         p.set_option("track_grow_limbs", "off").unwrap();
+        p.set_option("track_split_bends", "off").unwrap();
         p.set_option("track_refine_persistent_share", "0").unwrap();
         let t = p.track.unwrap();
         assert_eq!(t.refine_persistent_share, 0.0);
@@ -909,6 +921,7 @@ mod tests {
         assert_eq!(t.fit.ray_tolerance_voxels, None);
         assert_eq!(t.min_limb_share, 0.0);
         assert!(!t.grow_limbs);
+        assert!(!t.split_bends);
         assert_eq!(p.get_option("track_ray_tolerance").unwrap(), "off");
         p.set_option("track_ray_tolerance", "1.5").unwrap();
         assert_eq!(p.track.unwrap().fit.ray_tolerance_voxels, Some(1.5));

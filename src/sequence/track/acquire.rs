@@ -504,28 +504,33 @@ pub fn unsupported_tracks(
         .map(|c| model.joints[c.joint].track_link.map(|(k, _)| k))
         .collect();
     let nk = tracks.iter().flatten().max().map_or(0, |k| k + 1);
-    let mut counts = vec![vec![0usize; nk]; nt];
-    for t in 0..nt {
-        let Some(d) = data[t] else { continue };
-        let world = model.world(&poses[t]);
-        let axes = model.capsule_axes(&world);
-        for x in &d.points {
-            let mut best = (f64::INFINITY, 0usize);
-            for (i, ((a, b), c)) in axes.iter().zip(&model.capsules).enumerate() {
-                let ab = b - a;
-                let s = segment_parameter(x, a, &ab, ab.norm_squared());
-                let sd = ((x - (a + ab * s)).norm() - (c.ra + (c.rb - c.ra) * s)).abs();
-                if sd < best.0 {
-                    best = (sd, i);
+    // Per frame (frames in parallel): voxels each track explains.
+    let counts: Vec<Vec<usize>> = (0..nt)
+        .into_par_iter()
+        .map(|t| {
+            let mut row = vec![0usize; nk];
+            let Some(d) = data[t] else { return row };
+            let world = model.world(&poses[t]);
+            let axes = model.capsule_axes(&world);
+            for x in &d.points {
+                let mut best = (f64::INFINITY, 0usize);
+                for (i, ((a, b), c)) in axes.iter().zip(&model.capsules).enumerate() {
+                    let ab = b - a;
+                    let s = segment_parameter(x, a, &ab, ab.norm_squared());
+                    let sd = ((x - (a + ab * s)).norm() - (c.ra + (c.rb - c.ra) * s)).abs();
+                    if sd < best.0 {
+                        best = (sd, i);
+                    }
+                }
+                if best.0 <= d.voxel_size {
+                    if let Some(k) = tracks[best.1] {
+                        row[k] += 1;
+                    }
                 }
             }
-            if best.0 <= d.voxel_size {
-                if let Some(k) = tracks[best.1] {
-                    counts[t][k] += 1;
-                }
-            }
-        }
-    }
+            row
+        })
+        .collect();
     let mut out = vec![Vec::new(); nt];
     #[allow(clippy::needless_range_loop)]
     for k in 0..nk {
@@ -546,4 +551,67 @@ pub fn unsupported_tracks(
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sequence::motion::MotionJoint;
+    use crate::sequence::track::body::Capsule;
+
+    /// A torso on the root and an arm (track 0), surface points of both,
+    /// or of the torso alone.
+    fn torso_and_arm(arm: bool) -> (BodyModel, FrameData) {
+        let mut shoulder =
+            MotionJoint::new("arm", Some(0), [110.0, 130.0, 0.0], Some([250.0, 0.0, 0.0]));
+        shoulder.track_link = Some((0, 0));
+        let model = BodyModel {
+            joints: vec![MotionJoint::new("root", None, [0.0; 3], None), shoulder],
+            capsules: vec![
+                Capsule {
+                    joint: 0,
+                    a: [0.0, -150.0, 0.0],
+                    b: [0.0, 150.0, 0.0],
+                    ra: 65.0,
+                    rb: 65.0,
+                },
+                Capsule {
+                    joint: 1,
+                    a: [0.0; 3],
+                    b: [250.0, 0.0, 0.0],
+                    ra: 30.0,
+                    rb: 30.0,
+                },
+            ],
+        };
+        let mut points = Vec::new();
+        for k in 0..24 {
+            let a = k as f64 * std::f64::consts::TAU / 24.0;
+            for s in 0..15 {
+                points.push(Vector3::new(
+                    65.0 * a.cos(),
+                    -140.0 + 20.0 * s as f64,
+                    65.0 * a.sin(),
+                ));
+                if arm && s < 12 {
+                    points.push(Vector3::new(
+                        115.0 + 20.0 * s as f64,
+                        130.0 + 30.0 * a.cos(),
+                        30.0 * a.sin(),
+                    ));
+                }
+            }
+        }
+        (model, FrameData::new(points, 10.0, Vec::new()))
+    }
+
+    #[test]
+    fn a_track_without_its_voxels_in_a_frame_is_unsupported_there() {
+        let (model, with_arm) = torso_and_arm(true);
+        let (_, without) = torso_and_arm(false);
+        let data = [Some(&with_arm), Some(&without), Some(&with_arm), None];
+        let poses = vec![Pose::rest(2, Vector3::zeros()); 4];
+        let missing = unsupported_tracks(&model, &data, &poses, 0.25);
+        assert_eq!(missing, vec![vec![], vec![0], vec![], vec![0]]);
+    }
 }

@@ -38,14 +38,28 @@ pub struct CentreParams {
     /// capsules' mean diameter to have a usable axis (a torso or a head
     /// does not).
     pub min_elongation: f64,
-    /// Largest move of one joint (voxels): a trust region.
+    /// Largest move of one joint (voxels): a trust region. (Measured
+    /// alternative, December 25, 2026, four lattice phases of the
+    /// real-motion report: 8 voxels left the mean end-effector error at
+    /// 1.88 voxels, the worst clip 5.95 -> 6.27, key joints 3.19 -> 3.20,
+    /// hips 4.32 -> 4.20 but elbows 3.31 -> 3.39: a thigh drawn from the
+    /// crotch has its hip 5 to 10 voxels away, yet its lines meet there
+    /// about 1.1 to 2 voxels apart, so the gate below, not the trust
+    /// region, keeps it.)
     pub max_shift_voxels: f64,
     /// Frames with a usable axis needed per joint (and at least half the
     /// sampled frames with voxels).
     pub min_frames: usize,
     /// Largest root-mean-square distance (voxels) of the axis lines from
     /// their meeting point: lines farther apart do not meet at a joint,
-    /// and the joint stays.
+    /// and the joint stays. (Measured alternatives, December 25, 2026, on
+    /// the same report: a Huber meeting point, iteratively reweighted at
+    /// a scale of one voxel, gated by the lines' median distance instead
+    /// of their rms, at 1 voxel: end effectors 1.88 -> 1.97, worst clip
+    /// 5.95 -> 8.23, key joints 3.19 -> 3.17; the same at 1.5 voxels with
+    /// an 8-voxel trust region: end effectors 1.90, worst 6.91, key
+    /// joints 3.16, hips 4.32 -> 3.87 but elbows 3.31 -> 3.50 and knees
+    /// 1.79 -> 1.96. Neither landed.)
     pub max_rms_voxels: f64,
     /// Rounds of assignment and centring at most.
     pub rounds: usize,

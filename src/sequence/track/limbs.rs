@@ -622,6 +622,20 @@ pub fn grow_missing_limbs(
 /// Clusters the pieces `(frame, piece)` of [`grow_missing_limbs`] into
 /// limbs: `(parent joint, base, base → end)` in the parent's frame, for
 /// each place of a joint where pieces of at least `need` frames attach.
+///
+/// Each limb is grown on its own. (Measured alternative, December 25,
+/// 2026: a runner's bent arm can grow as two limbs in one call, the upper
+/// arm on the chest and the forearm, swinging in front of the hip, on the
+/// pelvis. Joining a one-link limb to another whose free end its piece
+/// starts from within 6 voxels in most common frames, the one whose base
+/// scatters more in its parent's frame as the continuation, fixed that
+/// clip (`cmu_16_36_run` from a third in, 5 mm phase: end effectors 4.01
+/// -> 2.75 voxels, the left hand 12.1 -> 1.9) but over the four lattice
+/// phases of the real-motion report changed 4 runs of 200, one of them a
+/// walk whose two wrong limbs it joined into a 540 mm arm (1.95 -> 5.20
+/// voxels): mean end effectors 1.88 either way. At 3 voxels it joined
+/// nothing: the pieces are 2 to 7 voxels apart, the elbow between them
+/// explained by the trunk.)
 fn attachments(
     pieces: &[(usize, Piece)],
     need: usize,

@@ -101,8 +101,10 @@ typedef struct voxkin_camera {
   double mm_per_unit;
 } voxkin_camera;
 
-// Progress of a long call: `stage` ("normalise", "motion", then "track"
-// once per tracking sweep), `done` of `total` steps. Return 0 to go on,
+// Progress of a long call: `stage` ("normalise", "motion", then
+// "acquire" once per tracking sweep over the frames sampled for
+// acquiring the model, on sequences longer than that sample, and "track"
+// once per sweep over every frame), `done` of `total` steps. Return 0 to go on,
 // non-zero to cancel (the call then fails with `VOXKIN_STATUS_CANCELLED`
 // and keeps or writes nothing). Called from the calling thread or one of
 // voxkin's worker threads, never two calls at once.

@@ -520,7 +520,9 @@ pub fn model_and_motion(
 }
 
 /// [`model_and_motion`], reporting to `progress` (stages "normalise",
-/// "motion", then "track" once per tracking sweep) and returning
+/// "motion", then "acquire" once per sweep over the frames sampled for
+/// acquiring the model, on sequences longer than that sample, and "track"
+/// once per sweep over every frame) and returning
 /// [`SequenceError::Cancelled`] when its observer asks to stop.
 pub fn model_and_motion_observed(
     frame_models: &[Option<FrameModel>],

@@ -503,7 +503,9 @@ class Sequence(_Configurable):
     def set_progress(self, callback: Optional[Callable[[str, int, int], Optional[bool]]]) -> None:
         """Calls ``callback(stage, done, total)`` as :meth:`finish`,
         :meth:`write_bvh` and :meth:`write_model` advance (stages
-        "normalise", "motion", then "track" once per tracking sweep),
+        "normalise", "motion", then "acquire" once per sweep over the
+        frames sampled for acquiring the model, on sequences longer than
+        that sample, and "track" once per sweep over every frame),
         possibly from a worker thread, never twice at once. Returning
         ``False`` cancels: the call raises :class:`VoxkinError` with
         ``Status.CANCELLED`` and keeps nothing. An exception in the

@@ -4,7 +4,7 @@ use super::body::{segment_parameter, BodyModel, Pose};
 use super::fit::{fit_pose, FitParams, FrameData};
 use super::joints::{merge_like, merge_still_joints, rebase};
 use super::shape::{measure_shapes_with, spaced};
-use super::sweep::track_poses_observed;
+use super::sweep::{track_poses_observed, track_poses_staged};
 use super::{centres, fit, limbs, FrameFit, TrackParams};
 use crate::algo::stats::quantile;
 use crate::progress::Progress;
@@ -87,6 +87,7 @@ pub fn acquire_and_track_observed(
         poses: initial_poses,
         seeds,
         fits: Vec::new(),
+        tracked_whole: false,
         data,
         sample: spaced(&has_data, params.shape_frames),
         anchor,
@@ -97,7 +98,7 @@ pub fn acquire_and_track_observed(
     let ok: Vec<bool> = (0..nt).map(|t| trusted[t] && data[t].is_some()).collect();
     a.measure_shapes_on(&spaced(&ok, params.shape_frames));
     if params.refine_shapes || params.merge_below_deg > 0.0 {
-        a.track();
+        a.track_sample();
         // Step 3: limbs the voxels do not need (copies, ghosts) go first,
         // then the missing ones grow.
         if params.min_limb_share > 0.0 {
@@ -139,7 +140,7 @@ pub fn acquire_and_track_observed(
             );
         }
         if split > 0 {
-            a.reshape_and_track();
+            a.reshape_and_track_sample();
         }
         // Step 4: joints the body never bends at go; every segment's
         // joint moves to its functional centre; shapes are re-measured.
@@ -157,6 +158,7 @@ pub fn acquire_and_track_observed(
             a.measure_shapes();
         }
     }
+    // A sweep over every frame: the output's unless the model changes.
     a.track();
     if params.split_bends || params.split_lone_limbs {
         // Links that bend get the joint the model missed; re-track.
@@ -169,14 +171,18 @@ pub fn acquire_and_track_observed(
             !params.split_bends,
         ) > 0
         {
-            a.reshape_and_track();
+            a.reshape_and_track_sample();
         }
     }
     // Step 5: limbs the first round could not see: pieces that attach to
     // a limb grown or tracked only now (a forearm folded on an arm that
     // the first track lacked); re-track.
     if params.grow_limbs && params.regrow_limbs && a.grow_limbs() > 0 {
-        a.reshape_and_track();
+        a.reshape_and_track_sample();
+    }
+    // The output: every frame tracked with the final model.
+    if !a.tracked_whole {
+        a.track();
     }
     a.finish(initial.fps)
 }
@@ -188,7 +194,10 @@ struct Acquisition<'a> {
     poses: Vec<Pose>,
     /// Each frame's pass-3 pose, a tracking start (`None`: no voxels).
     seeds: Vec<Option<Pose>>,
+    /// Fit records of the last sweep over every frame.
     fits: Vec<FrameFit>,
+    /// Whether the last sweep covered every frame (not only the sample).
+    tracked_whole: bool,
     data: &'a [Option<&'a FrameData>],
     /// The frames shapes and limbs are measured on (evenly spaced).
     sample: Vec<usize>,
@@ -229,12 +238,57 @@ impl Acquisition<'_> {
             &self.params.fit,
             self.progress,
         );
+        self.tracked_whole = true;
     }
 
-    /// After a change of the tree: shapes re-measured, sequence re-tracked.
-    fn reshape_and_track(&mut self) {
+    /// Tracks the sample frames (and the anchor) with the current model,
+    /// as one sequence of their own: the steps between two sweeps measure
+    /// only on them. The other frames keep their poses, which only the
+    /// last sweep, over every frame, replaces. A sequence whose frames with
+    /// voxels are all sampled is tracked whole. Reported to the progress as stage
+    /// "acquire".
+    ///
+    /// On a 300-frame sequence with a 60-frame sample the sweeps of
+    /// acquisition cost a fifth of a whole sweep each; the tracker's
+    /// constant-velocity prediction then spans the sample's step, and
+    /// every sampled frame still starts also from its own pass-3 pose.
+    fn track_sample(&mut self) {
+        let mut frames = self.sample.clone();
+        if !frames.contains(&self.anchor) {
+            frames.push(self.anchor);
+            frames.sort_unstable();
+        }
+        let with_data = self.data.iter().filter(|d| d.is_some()).count();
+        if frames.len() >= with_data {
+            self.track();
+            return;
+        }
+        let data: Vec<Option<&FrameData>> = frames.iter().map(|&t| self.data[t]).collect();
+        let seeds: Vec<Option<Pose>> = frames.iter().map(|&t| self.seeds[t].clone()).collect();
+        let anchor = frames
+            .iter()
+            .position(|&t| t == self.anchor)
+            .expect("the anchor is sampled");
+        let (poses, _) = track_poses_staged(
+            &self.model,
+            &data,
+            &seeds,
+            anchor,
+            &self.params.fit,
+            self.progress,
+            "acquire",
+        );
+        for (&t, p) in frames.iter().zip(poses) {
+            self.poses[t] = p;
+        }
+        self.tracked_whole = false;
+    }
+
+    /// After a change of the tree: shapes re-measured, the sample frames
+    /// re-tracked.
+    fn reshape_and_track_sample(&mut self) {
         self.measure_shapes();
-        self.track();
+        self.track_sample();
     }
 
     /// Grows the limbs a copy of the model with its capsules held on their
@@ -263,16 +317,15 @@ impl Acquisition<'_> {
         )
     }
 
-    /// Merges the joints that never swing by `merge_below_deg`
-    /// ([`merge_still_joints`]), the tracking starts alike.
+    /// Merges the joints that never swing by `merge_below_deg` over the
+    /// sample frames ([`merge_still_joints`]), every pose and tracking
+    /// start alike.
     fn merge_still_joints(&mut self) {
         let before = self.model.joints.clone();
-        merge_still_joints(
-            &mut self.model,
-            &mut self.poses,
-            self.params.merge_below_deg,
-        );
+        let mut judged: Vec<Pose> = self.sample.iter().map(|&t| self.poses[t].clone()).collect();
+        merge_still_joints(&mut self.model, &mut judged, self.params.merge_below_deg);
         if self.model.joint_count() != before.len() {
+            merge_like(&before, &self.model, &mut self.poses);
             let mut init: Vec<Pose> = self.seeds.iter().flatten().cloned().collect();
             merge_like(&before, &self.model, &mut init);
             let mut init = init.into_iter();

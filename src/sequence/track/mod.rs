@@ -48,6 +48,15 @@
 //!    itself, and each leaf ends where its own voxels do in most frames,
 //!    not where another limb's sweep past its tip reached.
 //!
+//! The steps of 3–5 measure only on the frames sampled for shapes
+//! ([`TrackParams::shape_frames`]), so the re-tracks that feed them (after
+//! step 2, after a split in step 3, after a split or a new limb in steps 4
+//! and 5) sweep those frames alone as one shorter sequence (stage
+//! "acquire" of the progress); the track after the functional centres
+//! sweeps every frame, and so does a last one if the tree changed after
+//! it. When every frame with voxels is sampled, every sweep covers every
+//! frame.
+//!
 //! **Files.** `acquire.rs`: steps 1–6 end to end, and tracking a model
 //! from another take; `shape.rs`: capsule shapes; `sweep.rs`: the
 //! tracking sweep; `joints.rs`: joint swings, merging, rebasing;
@@ -85,7 +94,7 @@ pub struct TrackParams {
     /// The per-frame fit.
     pub fit: FitParams,
     /// A joint whose links swing less than this (degrees, 90th percentile
-    /// over the sequence, from their mean direction in the parent's frame)
+    /// over the sampled frames, from their mean direction in the parent's frame)
     /// is merged into its parent; default 0 (off: on the real-motion
     /// report 10 degrees merged little and cost accuracy).
     pub merge_below_deg: f64,
@@ -790,6 +799,88 @@ mod tests {
                 fits[t].coverage > 0.8,
                 "frame {t}: coverage {}",
                 fits[t].coverage
+            );
+        }
+    }
+
+    /// On a sequence longer than the acquisition sample, the sweeps between
+    /// the steps of acquisition track only the sampled frames (stage
+    /// "acquire", as many frames as sampled), and the last sweep every
+    /// frame (stage "track"): the frames between the samples come out
+    /// tracked, on the truth.
+    #[test]
+    fn acquisition_tracks_the_sample_and_the_last_sweep_every_frame() {
+        let model = arm_model();
+        let n = 12;
+        let poses: Vec<Pose> = (0..n)
+            .map(|i| true_pose(-30.0 + 4.0 * i as f64, 20.0 + 3.0 * i as f64))
+            .collect();
+        let vols: Vec<PointVolume> = poses.iter().map(|p| voxelise(&model, p, &[])).collect();
+        let data: Vec<FrameData> = vols.iter().map(|v| surface_data(v, |p| p)).collect();
+        let refs: Vec<Option<&FrameData>> = data.iter().map(Some).collect();
+        // Pass 3's motion: the truth, every frame off by the same error.
+        let initial = acquire::motion_of(
+            &model,
+            &poses.iter().map(perturbed).collect::<Vec<_>>(),
+            30.0,
+            vec![Default::default(); n],
+        );
+        let params = TrackParams {
+            shape_frames: 4,
+            ..TrackParams::default()
+        };
+        let seen = std::sync::Mutex::new(Vec::new());
+        let observe = |s: &str, d: usize, t: usize| {
+            seen.lock().unwrap().push((s.to_string(), d, t));
+            true
+        };
+        let tracked = acquire_and_track_observed(
+            &initial,
+            &refs,
+            &vec![true; n],
+            5,
+            &params,
+            &Progress::new(&observe),
+        );
+        let seen = seen.into_inner().unwrap();
+        let sweeps: Vec<(&str, usize)> = seen
+            .iter()
+            .filter(|c| c.1 == 0)
+            .map(|c| (c.0.as_str(), c.2))
+            .collect();
+        // Four sampled frames (0, 3, 6, 9) and the anchor (5).
+        assert!(sweeps.contains(&("acquire", 5)), "{sweeps:?}");
+        assert!(
+            sweeps
+                .iter()
+                .all(|&s| s == ("acquire", 5) || s == ("track", n)),
+            "{sweeps:?}"
+        );
+        let last_acquire = sweeps.iter().rposition(|s| s.0 == "acquire").unwrap();
+        assert!(
+            sweeps[last_acquire..].contains(&("track", n)),
+            "a sweep over every frame comes last: {sweeps:?}"
+        );
+        // Per frame, the hand's distance (voxels) from the nearest End Site.
+        let end = Vector3::from(model.joints[2].end_site.unwrap());
+        let off: Vec<f64> = (0..n)
+            .map(|t| {
+                let w = model.world(&poses[t]);
+                let hand = w.positions[2] + w.rotations[2] * end;
+                let (_, ends) = tracked.motion.world_positions(t);
+                ends.iter()
+                    .flatten()
+                    .map(|e| (Vector3::from(*e) - hand).norm() / VS)
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        let sampled = [0, 3, 5, 6, 9];
+        let worst_sampled = sampled.iter().map(|&t| off[t]).fold(0.0, f64::max);
+        for (t, e) in off.iter().enumerate() {
+            assert!(*e < 2.0, "frame {t}: hand {e:.2} voxels off ({off:.2?})");
+            assert!(
+                *e <= worst_sampled + 0.5,
+                "frame {t} (not sampled): hand {e:.2} voxels off, sampled frames {worst_sampled:.2}"
             );
         }
     }

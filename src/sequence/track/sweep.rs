@@ -33,8 +33,21 @@ pub fn track_poses_observed(
     params: &FitParams,
     progress: &Progress,
 ) -> (Vec<Pose>, Vec<FrameFit>) {
+    track_poses_staged(model, data, seeds, anchor, params, progress, "track")
+}
+
+/// [`track_poses_observed`], reporting to `progress` as `stage`.
+pub(super) fn track_poses_staged(
+    model: &BodyModel,
+    data: &[Option<&FrameData>],
+    seeds: &[Option<Pose>],
+    anchor: usize,
+    params: &FitParams,
+    progress: &Progress,
+    stage: &str,
+) -> (Vec<Pose>, Vec<FrameFit>) {
     let nt = data.len();
-    progress.begin("track", nt);
+    progress.begin(stage, nt);
     let chains = model.chains();
     let mut poses: Vec<Option<Pose>> = vec![None; nt];
     let mut fits = vec![FrameFit::default(); nt];
@@ -59,7 +72,7 @@ pub fn track_poses_observed(
             (Some((a, _, _)), _) => Some(a.clone()),
             _ => None,
         };
-        progress.tick("track", nt);
+        progress.tick(stage, nt);
         let Some(d) = data[t].filter(|_| !progress.cancelled()) else {
             let fit = FrameFit {
                 no_data: true,

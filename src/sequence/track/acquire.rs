@@ -146,16 +146,8 @@ pub fn acquire_and_track_observed(
         // joint moves to its functional centre; shapes are re-measured.
         a.merge_still_joints();
         a.measure_shapes();
-        if params.functional_centres
-            && centres::move_to_functional_centres(
-                &mut a.model,
-                &a.poses,
-                data,
-                &a.sample,
-                &centres::CentreParams::default(),
-            ) > 0
-        {
-            a.measure_shapes();
+        if params.functional_centres {
+            a.move_to_functional_centres(&centres::CentreParams::default());
         }
     }
     // A sweep over every frame: the output's unless the model changes.
@@ -320,6 +312,32 @@ impl Acquisition<'_> {
     /// Merges the joints that never swing by `merge_below_deg` over the
     /// sample frames ([`merge_still_joints`]), every pose and tracking
     /// start alike.
+    /// Every joint to its functional centre ([`centres::CentreSearch`]);
+    /// shapes are re-measured. A joint that moved by more than half a
+    /// voxel, and every joint below it, is measured again on the sample
+    /// re-tracked with the moved joints (the poses turned their segments
+    /// about the old places), up to [`centres::CentreParams::retracks`]
+    /// times: tracking and centring alternate towards a fixed point.
+    fn move_to_functional_centres(&mut self, params: &centres::CentreParams) {
+        let mut search = centres::CentreSearch::new(&self.model);
+        for call in 0..=params.retracks {
+            let moves = search.step(
+                &mut self.model,
+                &self.poses,
+                self.data,
+                &self.sample,
+                params,
+            );
+            if moves.moved > 0 {
+                self.measure_shapes();
+            }
+            if moves.pending == 0 || call == params.retracks {
+                return;
+            }
+            self.track_sample();
+        }
+    }
+
     fn merge_still_joints(&mut self) {
         let before = self.model.joints.clone();
         let mut judged: Vec<Pose> = self.sample.iter().map(|&t| self.poses[t].clone()).collect();

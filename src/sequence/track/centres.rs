@@ -26,6 +26,13 @@
 //! position along its axis. This is the sphere-fit/SCoRE idea of
 //! biomechanics (Ehrig et al. 2006) with the segment's own voxels standing
 //! in for markers.
+//!
+//! The lines are measured on poses tracked with the joints where they
+//! were: a joint moved far changes how its descendants' segments turn, so
+//! each call moves a joint by at most a trust region and leaves the
+//! joints below a moved one for the next call, which acquisition makes
+//! after re-tracking the sample (Gauss–Newton-like alternation of
+//! centring and tracking).
 
 use super::body::{BodyModel, Pose};
 use super::fit::FrameData;
@@ -38,14 +45,21 @@ pub struct CentreParams {
     /// capsules' mean diameter to have a usable axis (a torso or a head
     /// does not).
     pub min_elongation: f64,
-    /// Largest move of one joint (voxels): a trust region. (Measured
-    /// alternative, December 25, 2026, four lattice phases of the
-    /// real-motion report: 8 voxels left the mean end-effector error at
-    /// 1.88 voxels, the worst clip 5.95 -> 6.27, key joints 3.19 -> 3.20,
-    /// hips 4.32 -> 4.20 but elbows 3.31 -> 3.39: a thigh drawn from the
-    /// crotch has its hip 5 to 10 voxels away, yet its lines meet there
-    /// about 1.1 to 2 voxels apart, so the gate below, not the trust
-    /// region, keeps it.)
+    /// Largest move of one joint in one step of the search (voxels): a
+    /// trust region about its place when the step began. A centre farther
+    /// away, where the lines still meet (a thigh drawn from the crotch has
+    /// its hip 5 to 10 voxels away, its lines meeting there within about a
+    /// voxel), moves the joint to the region's edge; the next step, after
+    /// a re-track, goes on from there ([`CentreParams::retracks`]).
+    /// (Measured, December 25, 2026, real-motion report, 200 clip runs at
+    /// each of two sets of four lattice phases, against one step with a
+    /// region of 4 voxels that refused a centre beyond it: key joints 3.22
+    /// -> 3.03 and 3.24 -> 3.07 voxels, hips 4.34 -> 3.81 and 4.36 ->
+    /// 3.84, knees 1.88 -> 1.80 and 1.76 -> 1.68; end effectors 1.96 ->
+    /// 2.02 and 2.17 -> 2.19, within the noise. An 8-voxel region in one
+    /// step alone had moved hips 4.32 -> 4.20 only: the joints below a
+    /// moved one were re-centred on poses that turned them about its old
+    /// place.)
     pub max_shift_voxels: f64,
     /// Frames with a usable axis needed per joint (and at least half the
     /// sampled frames with voxels).
@@ -63,16 +77,22 @@ pub struct CentreParams {
     pub max_rms_voxels: f64,
     /// Rounds of assignment and centring at most.
     pub rounds: usize,
+    /// Re-tracks at most, in acquisition, between steps of the search
+    /// ([`CentreSearch`]): after a step that moved joints by more than
+    /// half a voxel, the sample is re-tracked and their centres measured
+    /// again.
+    pub retracks: usize,
 }
 
 impl Default for CentreParams {
     fn default() -> Self {
         CentreParams {
             min_elongation: 2.5,
-            max_shift_voxels: 4.0,
+            max_shift_voxels: 8.0,
             min_frames: 8,
             max_rms_voxels: 1.0,
             rounds: 6,
+            retracks: 2,
         }
     }
 }
@@ -184,37 +204,120 @@ fn rms(lines: &[Line], p: Vector3<f64>) -> f64 {
 }
 
 /// Moves every joint whose link is an elongated segment to its functional
-/// centre (module docs), measured on the tracked `poses` of `frames`.
-/// The moved joint's children, End Site and capsules keep their rest
-/// places; local rotations are kept. The pull `λ` and the trust region
-/// are about the joints' places before the call. Returns the joints moved
-/// by more than a tenth of a voxel.
+/// centre (module docs), measured on the tracked `poses` of `frames`: one
+/// [`CentreSearch::step`] of a new search.
 pub fn move_to_functional_centres(
     model: &mut BodyModel,
     poses: &[Pose],
     data: &[Option<&FrameData>],
     frames: &[usize],
     params: &CentreParams,
-) -> usize {
-    // The voxels are assigned to segments by the model itself, so a joint
-    // far off first takes some of its neighbour's voxels: a few rounds
-    // re-assign them from the moved joints.
-    let start = rest_positions(model);
-    let voxel = frames
-        .iter()
-        .find_map(|&t| data[t].map(|d| d.voxel_size))
-        .unwrap_or(1.0);
-    let mut frozen = vec![false; model.joint_count()];
-    for _ in 0..params.rounds {
-        if centre_round(model, poses, data, frames, params, &start, &mut frozen) == 0 {
-            break;
+) -> CentreMoves {
+    CentreSearch::new(model).step(model, poses, data, frames, params)
+}
+
+/// A search for the functional centres over several steps, the caller
+/// re-tracking between them (a Levenberg–Marquardt-like alternation: each
+/// step's trust region and pull `λ` are about the joints' places when the
+/// step begins). A joint whose lines do not meet stays where the step
+/// before put it (the last place measured on fresh poses), for good. The
+/// model's joints must not change between steps.
+#[derive(Debug, Clone)]
+pub struct CentreSearch {
+    /// Per joint, where the search stands.
+    state: Vec<JointState>,
+}
+
+/// A joint's place in a [`CentreSearch`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum JointState {
+    /// Measured in this step's rounds.
+    Free,
+    /// Moved by more than half a voxel in this step, or below one that
+    /// did: measured again in the next step, after a re-track.
+    Pending,
+    /// Its lines did not meet: it stays.
+    Frozen,
+}
+
+impl CentreSearch {
+    /// A search from `model`'s joints as they are.
+    pub fn new(model: &BodyModel) -> Self {
+        CentreSearch {
+            state: vec![JointState::Free; model.joint_count()],
         }
     }
-    rest_positions(model)
-        .iter()
-        .zip(&start)
-        .filter(|(now, s)| (*now - *s).norm() > 0.1 * voxel)
-        .count()
+
+    /// One step on the tracked `poses` of `frames`. The moved joint's
+    /// children, End Site and capsules keep their rest places; local
+    /// rotations are kept. A joint whose lines meet beyond the trust region
+    /// moves to its edge. Once a joint has moved by more than half a voxel,
+    /// it and the joints below it are left where they are for the rest of
+    /// the step: the poses turn their segments about its old place, so
+    /// their voxels and lines no longer fit the model; they are counted
+    /// [`CentreMoves::pending`], and the caller re-tracks and steps again.
+    pub fn step(
+        &mut self,
+        model: &mut BodyModel,
+        poses: &[Pose],
+        data: &[Option<&FrameData>],
+        frames: &[usize],
+        params: &CentreParams,
+    ) -> CentreMoves {
+        let nj = model.joint_count();
+        assert_eq!(nj, self.state.len(), "the model's joints changed");
+        for s in self.state.iter_mut() {
+            if *s == JointState::Pending {
+                *s = JointState::Free;
+            }
+        }
+        // The voxels are assigned to segments by the model itself, so a
+        // joint far off first takes some of its neighbour's voxels: a few
+        // rounds re-assign them from the moved joints.
+        let before = rest_positions(model);
+        let voxel = frames
+            .iter()
+            .find_map(|&t| data[t].map(|d| d.voxel_size))
+            .unwrap_or(1.0);
+        for _ in 0..params.rounds {
+            let round = centre_round(model, poses, data, frames, params, &before, &mut self.state);
+            if round == 0 {
+                break;
+            }
+            let now = rest_positions(model);
+            let moved_far = |q: usize| (now[q] - before[q]).norm() > 0.5 * voxel;
+            for (j, s) in self.state.iter_mut().enumerate() {
+                let mut a = Some(j);
+                while let Some(q) = a {
+                    if *s == JointState::Free && moved_far(q) {
+                        *s = JointState::Pending;
+                    }
+                    a = model.joints[q].parent;
+                }
+            }
+        }
+        let now = rest_positions(model);
+        CentreMoves {
+            moved: (0..nj)
+                .filter(|&j| (now[j] - before[j]).norm() > 0.1 * voxel)
+                .count(),
+            pending: self
+                .state
+                .iter()
+                .filter(|&&s| s == JointState::Pending)
+                .count(),
+        }
+    }
+}
+
+/// What one step of a [`CentreSearch`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CentreMoves {
+    /// Joints moved by more than a tenth of a voxel.
+    pub moved: usize,
+    /// Joints that moved by more than half a voxel, or below one that
+    /// did: their lines are measured again after a re-track.
+    pub pending: usize,
 }
 
 /// Every joint's place in the rest pose (the root's frame; rest rotations
@@ -228,12 +331,12 @@ fn rest_positions(model: &BodyModel) -> Vec<Vector3<f64>> {
     out
 }
 
-/// One round of [`move_to_functional_centres`]; `start` holds the joints'
-/// rest places before the first round (the trust region's centre). A joint
-/// whose lines do not meet goes back to its start and is `frozen` from
-/// then on. (Joints are moved by [`shift_joint`], which keeps every other
-/// joint's rest place, so the places of a round's start stay valid
-/// through the round.)
+/// One round of a [`CentreSearch`] step; `start` holds the joints' rest
+/// places when the step began (the trust region's centre). A joint whose
+/// lines do not meet goes back to its start and is frozen from then on;
+/// only free joints are measured ([`JointState`]). (Joints are moved by
+/// [`shift_joint`], which keeps every other joint's rest place, so the
+/// places of a round's start stay valid through the round.)
 fn centre_round(
     model: &mut BodyModel,
     poses: &[Pose],
@@ -241,7 +344,7 @@ fn centre_round(
     frames: &[usize],
     params: &CentreParams,
     start: &[Vector3<f64>],
-    frozen: &mut [bool],
+    state: &mut [JointState],
 ) -> usize {
     let nj = model.joint_count();
     let Some(voxel) = frames.iter().find_map(|&t| data[t].map(|d| d.voxel_size)) else {
@@ -372,11 +475,11 @@ fn centre_round(
     let needed = params.min_frames.max(with_data / 2);
     let mut moved = 0;
     for j in 0..nj {
-        if !movable[j] || frozen[j] {
+        if !movable[j] || state[j] != JointState::Free {
             continue;
         }
         let mut give_up = |model: &mut BodyModel| {
-            frozen[j] = true;
+            state[j] = JointState::Frozen;
             let back = start[j] - rest[j];
             if back.norm() > 0.0 {
                 shift_joint(model, j, back);
@@ -397,10 +500,13 @@ fn centre_round(
         let meeting = (0..candidates[j].len()).rev().find_map(|k| {
             let x0 = start[j] - rest[candidates[j][k]];
             let mut x = meeting_point(&lines[j][k], x0, lambda)?;
+            if rms(&lines[j][k], x) > params.max_rms_voxels * voxel {
+                return None;
+            }
             if (x - x0).norm() > cap {
                 x = x0 + (x - x0) * (cap / (x - x0).norm());
             }
-            (rms(&lines[j][k], x) <= params.max_rms_voxels * voxel).then_some((k, x))
+            Some((k, x))
         });
         let Some((k, x)) = meeting else {
             // The segment's axis lines do not meet (within the trust
@@ -586,7 +692,8 @@ mod tests {
             &data,
             &sample,
             &CentreParams::default(),
-        );
+        )
+        .moved;
         assert!(moved >= 1);
         // The shoulder, where the upper arm turns, stays within half a
         // voxel; the elbow comes within half a voxel of the truth.
@@ -744,6 +851,99 @@ mod tests {
         assert!(
             (at - hip).norm() < 0.5 * voxel,
             "thigh joint at {at:?}, hip at {hip:?}"
+        );
+    }
+
+    /// A hip 7 voxels from the crotch: one step takes the thigh's joint
+    /// there and reports it pending, the next (after a re-track, here the
+    /// same true rotations) settles it on the hip. With a trust region of 4 voxels
+    /// the first step stops at its edge, and the next goes on to the hip.
+    #[test]
+    fn a_far_hip_is_reached_within_the_trust_region_of_the_search() {
+        let voxel = 20.0;
+        let (crotch, hip, thigh) = (
+            Vector3::new(0.0, -100.0, 0.0),
+            Vector3::new(140.0, -60.0, 0.0),
+            400.0,
+        );
+        let joints = vec![
+            MotionJoint::new("trunk", None, [0.0; 3], None),
+            MotionJoint::new("pelvis", Some(0), [0.0; 3], None),
+            MotionJoint::new("thigh", Some(1), crotch.into(), Some([0.0, -thigh, 0.0])),
+        ];
+        let mut model = BodyModel::with_link_capsules(joints, 45.0);
+        for c in model.capsules.iter_mut().filter(|c| c.joint == 2) {
+            let side = hip - crotch;
+            c.a = side.into();
+            c.b = (side + Vector3::new(0.0, -thigh, 0.0)).into();
+            (c.ra, c.rb) = (55.0, 55.0);
+        }
+        let n = 30;
+        let root = Vector3::new(0.0, 1000.0, 0.0);
+        let (mut frames, mut poses) = (Vec::new(), Vec::new());
+        for t in 0..n {
+            let s = t as f64;
+            let swing = UnitQuaternion::from_euler_angles(
+                0.5 * (0.4 * s).sin(),
+                0.0,
+                0.25 * (0.9 * s).cos(),
+            );
+            let top = root + hip;
+            let knee = top + swing * Vector3::new(0.0, -thigh, 0.0);
+            let mut pts = capsule_surface(root, root + Vector3::new(0.0, 400.0, 0.0), 110.0, voxel);
+            pts.extend(capsule_surface(top, knee, 55.0, voxel));
+            frames.push(FrameData {
+                points: pts,
+                voxel_size: voxel,
+                viewpoints: Vec::new(),
+                rays: Default::default(),
+            });
+            poses.push(Pose {
+                root,
+                local: vec![
+                    UnitQuaternion::identity(),
+                    UnitQuaternion::identity(),
+                    swing,
+                ],
+            });
+        }
+        let data: Vec<Option<&FrameData>> = frames.iter().map(Some).collect();
+        let sample: Vec<usize> = (0..n).collect();
+        let run = |max_shift_voxels: f64| {
+            let params = CentreParams {
+                max_shift_voxels,
+                ..CentreParams::default()
+            };
+            let mut model = model.clone();
+            let mut search = CentreSearch::new(&model);
+            let first = search.step(&mut model, &poses, &data, &sample, &params);
+            let after_first = rest_positions(&model)[2];
+            let second = search.step(&mut model, &poses, &data, &sample, &params);
+            (first, after_first, second, rest_positions(&model)[2])
+        };
+        let (first, at, second, again) = run(CentreParams::default().max_shift_voxels);
+        assert_eq!((first.moved, first.pending), (1, 1));
+        assert!(
+            (at - hip).norm() < 0.5 * voxel,
+            "thigh joint at {at:?}, hip at {hip:?}"
+        );
+        // The second step, pulled towards the first's place rather than
+        // the crotch, takes out the pull's bias.
+        assert_eq!(second.pending, 0);
+        assert!(
+            (again - hip).norm() < 0.1 * voxel,
+            "thigh joint at {again:?} after two steps"
+        );
+        let (first, at, second, again) = run(4.0);
+        assert_eq!((first.moved, first.pending), (1, 1));
+        assert!(
+            ((at - crotch).norm() - 4.0 * voxel).abs() < 0.05 * voxel,
+            "at {at:?}: not at the trust region's edge"
+        );
+        assert_eq!((second.moved, second.pending), (1, 1));
+        assert!(
+            (again - hip).norm() < 0.5 * voxel,
+            "thigh joint at {again:?} after two steps, hip at {hip:?}"
         );
     }
 

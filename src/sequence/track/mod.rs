@@ -34,8 +34,10 @@
 //!    over the tracked sequence is merged into the parent (off by default);
 //!    every joint of a limb segment moves to its functional centre, where
 //!    the segment's own axis lines meet in its parent's frame over the
-//!    first track ([`centres`]); the shapes are re-measured and the
-//!    sequence re-tracked. Then ([`TrackParams::split_bends`]) a leaf
+//!    first track ([`centres`]; a centre beyond the trust region, such as
+//!    a hip 5–10 voxels from the crotch where the legs part, is reached in
+//!    steps, the sample re-tracked between them); the shapes are
+//!    re-measured and the sequence re-tracked. Then ([`TrackParams::split_bends`]) a leaf
 //!    link that bends gets the joint the model missed, and the sequence is
 //!    tracked once more.
 //! 5. **Limbs seen only now** ([`TrackParams::regrow_limbs`]): the

@@ -10,7 +10,9 @@
 //! its end; knees and hips, up each leg: ankle, knee, hip) to the nearest
 //! BVH joint; and the model's joint count against the truth's (joints
 //! with children, the root included); the summary also counts the clips
-//! whose End Sites are as many as the truth's leaves.
+//! whose End Sites are as many as the truth's leaves, and gives the mean
+//! errors by kind: elbows, shoulders, knees and hips; hands, feet and the
+//! head.
 //!
 //! **Noise floor.** The pipeline's discrete choices (which start a frame
 //! keeps, which limbs grow, where a leaf ends) make its output sensitive
@@ -118,6 +120,8 @@ struct Score {
     shape: String,
     /// Mean error of elbows, shoulders, knees, hips (voxels).
     kinds: [f64; 4],
+    /// Mean error of hands, feet, head (voxels), end effectors by kind.
+    ends_by_kind: [f64; 3],
 }
 
 fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
@@ -133,6 +137,17 @@ fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
     };
     let (mut leaf, mut key) = (0.0, 0.0);
     let mut kinds = [0.0; 4];
+    // End effectors by kind from their rest height: head, then two hands,
+    // then two feet (a five-leaf human).
+    let rest = s.joint_positions(0);
+    let mut by_height = leaves.clone();
+    by_height.sort_by(|&a, &b| rest[b][1].total_cmp(&rest[a][1]));
+    let end_kind = |l: usize| match by_height.iter().position(|&x| x == l) {
+        Some(0) => 2,
+        Some(1 | 2) => 0,
+        _ => 1,
+    };
+    let mut ends_by_kind = [0.0; 3];
     for t in 0..n {
         let truth = s.joint_positions(t);
         let (pos, ends) = m.world_positions(t);
@@ -143,7 +158,12 @@ fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
             .filter_map(|(e, &c)| e.filter(|_| c))
             .collect();
         for &l in &leaves {
-            leaf += nearest(&mut ends.iter().copied(), truth[l]);
+            let d = nearest(&mut ends.iter().copied(), truth[l]);
+            leaf += d;
+            if leaves.len() == 5 {
+                let share = if end_kind(l) == 2 { 1.0 } else { 0.5 };
+                ends_by_kind[end_kind(l)] += share * d / n as f64 / vs;
+            }
         }
         for (i, &k) in keys.iter().enumerate() {
             let d = nearest(&mut pos.iter().copied(), truth[k]);
@@ -160,6 +180,7 @@ fn score(s: &Subject, m: &Motion, vs: f64) -> Score {
         joints: m.joints.len(),
         ends: m.joints.iter().filter(|j| j.end_site.is_some()).count(),
         kinds,
+        ends_by_kind,
         shape: shape(&m.joints.iter().map(|j| j.parent).collect::<Vec<_>>()),
     }
 }
@@ -298,6 +319,7 @@ struct Summary {
     key: f64,
     pass3: f64,
     kinds: [f64; 4],
+    ends_by_kind: [f64; 3],
     exact: usize,
     off_by_one: usize,
     ends_right: usize,
@@ -311,6 +333,9 @@ impl Summary {
         self.key += a.key;
         self.pass3 += pass3.leaf;
         for (k, v) in self.kinds.iter_mut().zip(a.kinds) {
+            *k += v;
+        }
+        for (k, v) in self.ends_by_kind.iter_mut().zip(a.ends_by_kind) {
             *k += v;
         }
         self.exact += usize::from(a.joints == truth_joints);
@@ -336,6 +361,12 @@ impl Summary {
             self.kinds[1] / c,
             self.kinds[2] / c,
             self.kinds[3] / c
+        );
+        println!(
+            "end effectors by kind (mean voxels): hands {:.2}, feet {:.2}, head {:.2}",
+            self.ends_by_kind[0] / c,
+            self.ends_by_kind[1] / c,
+            self.ends_by_kind[2] / c
         );
     }
 }

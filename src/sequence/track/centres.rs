@@ -73,7 +73,18 @@ pub struct CentreParams {
     /// 5.95 -> 8.23, key joints 3.19 -> 3.17; the same at 1.5 voxels with
     /// an 8-voxel trust region: end effectors 1.90, worst 6.91, key
     /// joints 3.16, hips 4.32 -> 3.87 but elbows 3.31 -> 3.50 and knees
-    /// 1.79 -> 1.96. Neither landed.)
+    /// 1.79 -> 1.96. Neither landed. Also measured, the same day: lines
+    /// that miss by more yet pass at most half as far from their meeting
+    /// point as from the joint's place also meeting (a runner's thighs,
+    /// rms 1.7 and 2.0 voxels about points 8 to 9 voxels off, 4.5 and 5.4
+    /// about the crotch), only for a joint that roots an unbranched limb
+    /// and only where no candidate frame meets by the rms: hips 3.81 ->
+    /// 3.48 and key joints 3.03 -> 2.96, but end effectors 2.02 -> 2.15,
+    /// hands 2.86 -> 3.11 and feet 1.75 -> 1.84, worst clip 6.19 -> 7.11;
+    /// for every joint, the gain tried in each candidate frame in turn,
+    /// key joints 2.94 and end effectors 2.14, and at the other four
+    /// phases 2.19 -> 2.34 (worst 7.49 -> 9.43): spine joints moved, and
+    /// an arm the model had grown was not grown. Not landed.)
     pub max_rms_voxels: f64,
     /// Rounds of assignment and centring at most.
     pub rounds: usize,

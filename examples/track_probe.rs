@@ -1,7 +1,10 @@
 //! Per-frame view of the tracking pass on one clip of a real BVH motion
 //! driving the capsule human: leaf error of pass 3 and of pass 4, the fit
-//! cost and coverage, re-seeds. `VK_POS=t`, `VK_CAPS=t` and `VK_ARM=t`
-//! print the joints, the capsules or the arm's voxels of frame `t`.
+//! cost and coverage, re-seeds; per leaf, its error along and across the
+//! model's leaf bone; the inner joints' errors. `VK_POS=t`, `VK_CAPS=t`
+//! and `VK_ARM=t` print the joints, the capsules or the arm's voxels of
+//! frame `t`. A synthetic preset's name in place of the file runs that
+//! preset (FRAMES its length).
 //!
 //! `cargo run --release --example track_probe FILE.bvh [START_FRACTION] [STEP] [FRAMES] [VOXEL_MM] [SHIFT_MM]`
 //! (`SHIFT_MM`: the subject moved by that much along each axis, another
@@ -158,6 +161,43 @@ fn main() {
         );
     }
     print_inner_joint_errors(&s, &sol.raw, vs);
+    print_leaf_error_split(&s, &sol.raw, vs);
+}
+
+/// Per true leaf, the mean over frames of its nearest End Site's error
+/// split along the model's leaf bone (its joint to the End Site; positive:
+/// beyond the true leaf) and across it (voxels): a systematic End Site
+/// length shows as an along error in every clip, a limb tracked or built
+/// wrong (a foot missing, a forearm on the trunk) as large errors in some.
+fn print_leaf_error_split(s: &voxkin::synth::Subject, m: &Motion, vs: f64) {
+    for l in s.leaves() {
+        let (mut along, mut across, mut n) = (0.0, 0.0, 0.0);
+        for t in 0..m.frame_count() {
+            let truth = Vector3::from(s.joint_positions(t)[l]);
+            let (pos, ends) = m.world_positions(t);
+            let nearest = ends
+                .iter()
+                .enumerate()
+                .filter_map(|(j, e)| e.map(|e| (j, Vector3::from(e))))
+                .min_by(|a, b| (a.1 - truth).norm().total_cmp(&(b.1 - truth).norm()));
+            let Some((j, e)) = nearest else { continue };
+            let Some(u) = (e - Vector3::from(pos[j])).try_normalize(1e-9) else {
+                continue;
+            };
+            let d = e - truth;
+            along += d.dot(&u);
+            across += (d - u * d.dot(&u)).norm();
+            n += 1.0;
+        }
+        if n > 0.0 {
+            println!(
+                "  leaf {} error along its bone {:.2}, across {:.2}",
+                s.joints[l].name,
+                along / n / vs,
+                across / n / vs
+            );
+        }
+    }
 }
 
 /// Mean distance (voxels) of each inner joint of the truth (one with

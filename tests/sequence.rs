@@ -576,9 +576,16 @@ fn assert_contact_tracked_at(name: &str, min_contact: usize, bounded: Option<&[&
 /// arm. Measured (`preset_report`): 13 joints for 10 clean (14-16 noisy),
 /// worst leaf 3.4 voxels clean (`l_hand`, mean over all frames), 2.9-3.8
 /// noisy, and shoulders 6-8 voxels from the nearest model joint. Pass 1
-/// sees five leaves in all 60 frames (`nss_probe`).
+/// sees five leaves in all 60 frames (`nss_probe`). December 25, 2026
+/// (`track_probe human_arms_folded 0 1 60`, clean): hands 3.27 and 2.20
+/// voxels (mean over frames), shoulders 8.7 and 9.4: both arms hang from
+/// the base of the neck, where pass 2 branched them, and one has a
+/// spurious joint mid-forearm. A joint moved out to its shoulder (axis
+/// lines from the segment's distal half, free of the girdle's voxels)
+/// brings that shoulder within a voxel, but the forearm then folds back
+/// onto the chest in the frames before contact (hand 16 voxels off).
 #[test]
-#[ignore = "known failure (issue 10): clean, the left hand is 4.2 voxels off in the first contact frame, although pass 1 sees five leaves in every frame"]
+#[ignore = "known failure (issue 10): clean, the left hand is 2.4 voxels off in the first contact frame (26), although pass 1 sees five leaves in every frame"]
 fn arms_folded_across_the_chest_are_tracked() {
     assert_contact_tracked("human_arms_folded", 30, None);
 }

@@ -39,6 +39,21 @@ use super::fit::FrameData;
 use nalgebra::{Matrix3, Vector3};
 
 /// Limits of [`move_to_functional_centres`].
+///
+/// (Measured, December 25, 2026: a segment drawn from a branching point
+/// short of its joint, an arm from the base of the neck, holds near its
+/// joint the shoulder girdle's voxels, which stay with the trunk; the
+/// tube they form with the arm's turns about a point pulled towards them,
+/// or about none. Axis lines from the segment's distal half alone (0.5 to
+/// 0.85 of its span) are free of them: taking their meeting point where
+/// the whole segment's lines do not meet brought the folded-arms preset's
+/// shoulder from 8.7 voxels to 0.7, and on the real-motion report (four
+/// default phases) moved end effectors 2.02 -> 2.03, key joints 3.03 ->
+/// 3.01; taking it also where the two meeting points lie more than a
+/// voxel apart: 2.02 -> 1.96 and 3.03 -> 3.00 at the default phases but
+/// 2.19 -> 2.32 (worst clip 7.49 -> 8.26) and 3.07 -> 3.08 at the phases
+/// 2.5, 7.5, 12.5 and 17.5 mm. Not landed: within the noise of the
+/// lattice phase.)
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CentreParams {
     /// A segment's bone must be at least this many times longer than its
@@ -91,7 +106,14 @@ pub struct CentreParams {
     /// Re-tracks at most, in acquisition, between steps of the search
     /// ([`CentreSearch`]): after a step that moved joints by more than
     /// half a voxel, the sample is re-tracked and their centres measured
-    /// again.
+    /// again. (Within a step's first round every joint is measured on the
+    /// same poses. Measured alternative, December 25, 2026, real-motion
+    /// report at the four default phases: a joint below one moved by more
+    /// than half a voxel in that round waits for the re-track, together
+    /// with lines from a segment's distal half where they meet apart from
+    /// the whole segment's (below): end effectors 2.02 -> 2.05, key joints
+    /// 3.03 -> 3.11, the joint count within one of the truth in 94 runs of
+    /// 200 instead of 101. Not landed.)
     pub retracks: usize,
 }
 

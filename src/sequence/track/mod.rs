@@ -98,7 +98,10 @@ pub struct TrackParams {
     /// A joint whose links swing less than this (degrees, 90th percentile
     /// over the sampled frames, from their mean direction in the parent's frame)
     /// is merged into its parent; default 0 (off: on the real-motion
-    /// report 10 degrees merged little and cost accuracy).
+    /// report 10 degrees merged little and cost accuracy; on December 25,
+    /// 2026, over the four default lattice phases, key joints 3.03 -> 3.15
+    /// voxels, knees 1.80 -> 2.09, the joint count exact in 27 runs of 200
+    /// instead of 37 and within one in 92 instead of 101).
     pub merge_below_deg: f64,
     /// Frames used to measure shapes at most (evenly spaced); default 60.
     pub shape_frames: usize,

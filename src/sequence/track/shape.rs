@@ -75,6 +75,16 @@ pub fn measure_bone_shapes(
 /// `persistent_share` of the frames ([`super::TrackParams::persistent_share`]; 0
 /// keeps every voxel), and, on a carved frame with `ray_tolerance`, only
 /// the voxels the pose fit counts ([`fit::RayGroups`]).
+///
+/// A leaf's End Site is the far end of the capsule it ended at before.
+/// (Measured, December 25, 2026: the far end of whichever of its capsules
+/// reaches farthest from its joint instead, so that a foot at right
+/// angles to the lower shin of one leaf link gets its End Site at the
+/// toe, not the ankle: on `cmu_05_15_dance` from a third of the file the
+/// left foot's error went from 2.7 along and 5.8 across its bone to -0.7
+/// and 1.5 voxels, but over the real-motion report's four default phases
+/// end effectors 2.02 -> 2.03, feet 1.75 -> 1.72, hands 2.86 -> 2.92, the
+/// joint count exact in 35 runs of 200 instead of 37. Not landed.)
 pub fn measure_shapes_with(
     model: &mut BodyModel,
     data: &[Option<&FrameData>],
